@@ -1,0 +1,1 @@
+"""The two FMUs: pythonfmu slaves wrapping ``plant`` and ``controller``, and their builder."""

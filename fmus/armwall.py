@@ -1,0 +1,176 @@
+"""ArmWall.fmu: the 2-link arm of Table 1 pressing on the Kelvin-Voigt wall (NOTES 1 and 5).
+
+Input tau (held over each communication step); outputs the measured state, the contact force
+and the energy ledger. No output depends directly on tau: qdd is the acceleration at the end of
+the last step under the torque held during it (at t0, under the torque set when initialization
+ended).
+"""
+from __future__ import annotations
+
+import math
+
+import rpic_fmi
+from rpic_fmi import Var, vector
+from pythonfmu import Fmi2Slave
+from pythonfmu.default_experiment import DefaultExperiment
+
+from plant import arm, integrator, wall
+from plant.params import ArmParams, WallParams
+
+_ARM, _WALL = ArmParams(), WallParams()  # Table 1 and NOTES 3: the one place defaults live
+
+PARAMETERS = [
+    ("m1", _ARM.m1, "kg", "mass of link 1"),
+    ("m2", _ARM.m2, "kg", "mass of link 2"),
+    ("I1", _ARM.I1, "kg.m2", "inertia of link 1 about its centre of mass"),
+    ("I2", _ARM.I2, "kg.m2", "inertia of link 2 about its centre of mass"),
+    ("l1", _ARM.l1, "m", "joint 1 to centre of mass of link 1"),
+    ("l2", _ARM.l2, "m", "joint 2 to centre of mass of link 2"),
+    ("L1", _ARM.L1, "m", "length of link 1"),
+    ("L2", _ARM.L2, "m", "length of link 2"),
+    ("ke", _WALL.ke, "N/m", "wall stiffness"),
+    ("de", _WALL.de, "N.s/m", "wall damping"),
+    ("wall_point[1]", _WALL.point[0], "m", "a point on the wall, x"),
+    ("wall_point[2]", _WALL.point[1], "m", "a point on the wall, y"),
+    ("wall_normal[1]", _WALL.normal[0], "1", "wall normal into free space, x"),
+    ("wall_normal[2]", _WALL.normal[1], "1", "wall normal into free space, y"),
+    ("q0[1]", 0.0, "rad", "initial joint angle 1"),
+    ("q0[2]", math.pi / 2, "rad", "initial joint angle 2 (end effector at (0.5, 0.5) m)"),
+    ("qd0[1]", 0.0, "rad/s", "initial joint velocity 1"),
+    ("qd0[2]", 0.0, "rad/s", "initial joint velocity 2"),
+    ("max_substep", 2.5e-4, "s", "longest RK4 substep inside a communication step"),
+]
+
+OUTPUTS = [
+    ("q", "rad", "joint angle"),
+    ("qd", "rad/s", "joint velocity"),
+    ("fe", "N", "force of the wall on the end effector (world frame)"),
+    ("x", "m", "end-effector position"),
+    ("xdot", "m/s", "end-effector velocity"),
+    ("qdd", "rad/s2", "joint acceleration at the end of the last step"),
+]
+SCALAR_OUTPUTS = [
+    ("kinetic_energy", "J", "1/2 qd^T M qd"),
+    ("wall_work", "J", "energy delivered to the wall since t0 (integral of -xdot . fe)"),
+    ("actuator_work", "J", "energy delivered by the joint torques since t0 (integral of tau . qd)"),
+]
+
+
+class ArmWall(Fmi2Slave):
+    author = "rpic-cosim"
+    description = "Planar 2-link arm (Table 1) in contact with a unilateral Kelvin-Voigt wall"
+    version = "0.1.0"
+    license = "MIT"
+    default_experiment = DefaultExperiment(start_time=0.0, stop_time=8.0, step_size=1e-3)
+
+    def __init__(self, **kwargs):
+        super().__init__(**kwargs)
+        self._rpic_error = None
+        self.par = {name: start for name, start, _, _ in PARAMETERS}
+        self.tau = [0.0, 0.0]
+        self.model = None
+        self.y = None
+        self.contact = False
+        self.out = [0.0] * 15  # q(2) qd(2) fe(2) x(2) xdot(2) qdd(2) ke ww wa
+        self.tau_held = (0.0, 0.0)
+
+        variables = [
+            Var(name, "parameter", unit, desc, start=start,
+                getter=(lambda n=name: self.par[n]), setter=(lambda v, n=name: self._set_par(n, v)))
+            for name, start, unit, desc in PARAMETERS
+        ]
+        variables += [
+            Var(n, "input", "N.m", f"joint torque {i + 1}", start=0.0,
+                getter=(lambda i=i: self.tau[i]), setter=(lambda v, i=i, n=n: self._set_tau(i, n, v)))
+            for i, n in enumerate(vector("tau"))
+        ]
+        params = [name for name, _, _, _ in PARAMETERS]
+        slot = 0
+        for prefix, unit, desc in OUTPUTS:
+            for i, n in enumerate(vector(prefix)):
+                init_deps = params + (vector("tau") if prefix == "qdd" else [])
+                variables.append(Var(n, "output", unit, f"{desc}, component {i + 1}",
+                                     getter=(lambda s=slot: self.out[s]), initial_depends_on=init_deps))
+                slot += 1
+        for n, unit, desc in SCALAR_OUTPUTS:
+            variables.append(Var(n, "output", unit, desc, getter=(lambda s=slot: self.out[s]),
+                                 initial_depends_on=params))
+            slot += 1
+        rpic_fmi.register(self, variables)
+        self._start()
+
+    get_real = rpic_fmi.get_real
+    set_real = rpic_fmi.set_real
+
+    def to_xml(self, model_options=dict()):
+        return rpic_fmi.model_description(self, super().to_xml(model_options))
+
+    def _set_par(self, name: str, value: float) -> None:
+        if rpic_fmi.checked(self, name, value) is not None:
+            self.par[name] = value
+
+    def _set_tau(self, i: int, name: str, value: float) -> None:
+        if rpic_fmi.checked(self, name, value) is not None:
+            self.tau[i] = value
+
+    def _start(self) -> bool:
+        """Build the model from the parameters and put the arm at (q0, qd0); False on bad values."""
+        p = self.par
+        try:
+            a = ArmParams(p["m1"], p["m2"], p["I1"], p["I2"], p["l1"], p["l2"], p["L1"], p["L2"])
+            w = WallParams(p["ke"], p["de"], (p["wall_point[1]"], p["wall_point[2]"]),
+                           (p["wall_normal[1]"], p["wall_normal[2]"]))
+            if not (math.isfinite(p["max_substep"]) and p["max_substep"] > 0.0):
+                raise ValueError(f"max_substep must be a finite positive number, got {p['max_substep']!r}")
+            q0 = (p["q0[1]"], p["q0[2]"])
+            qd0 = (p["qd0[1]"], p["qd0[2]"])
+        except ValueError as e:
+            rpic_fmi.fail(self, f"ArmWall: {e}")
+            return False
+        self.model = integrator.PlantModel(a, w)
+        self.y = (q0[0], q0[1], qd0[0], qd0[1], 0.0, 0.0)
+        self.contact = integrator.switching_value(self.model, self.y) > 0.0
+        self._update_outputs()
+        return True
+
+    def enter_initialization_mode(self):
+        self._start()
+
+    def exit_initialization_mode(self):
+        # parameters are final now; the torque set during initialization is the first one held
+        if self._start():
+            self.tau_held = (self.tau[0], self.tau[1])
+            self._update_outputs()
+
+    def _update_outputs(self) -> None:
+        m, y = self.model, self.y
+        x, xdot = integrator.task_state(m, y)
+        if self.contact:
+            fn = max(0.0, wall.normal_force(m.wall, x, xdot))
+            fe = (m.wall.normal[0] * fn, m.wall.normal[1] * fn)
+        else:
+            fe = (0.0, 0.0)
+        d = integrator.derivatives(m.coefficients, y, self.contact, self.tau_held[0], self.tau_held[1])
+        self.out = [y[0], y[1], y[2], y[3], fe[0], fe[1], x[0], x[1], xdot[0], xdot[1], d[2], d[3],
+                    arm.kinetic_energy(m.arm, y[1], y[2], y[3]), y[5], y[4]]
+
+    def do_step(self, current_time: float, step_size: float) -> bool:
+        if rpic_fmi.step_refused(self):
+            return False
+        if not (step_size > 0.0 and math.isfinite(step_size)):
+            rpic_fmi.fail(self, f"ArmWall: communication step size must be positive, got {step_size!r}")
+            return False
+        self.tau_held = (self.tau[0], self.tau[1])
+        try:
+            y, contact = integrator.advance(self.model, self.y, self.contact, self.tau[0], self.tau[1],
+                                            step_size, self.par["max_substep"])
+            finite = all(math.isfinite(v) for v in y)
+        except (ArithmeticError, ValueError) as e:  # overflow of a runaway state
+            finite, y = False, str(e)
+        if not finite:
+            rpic_fmi.fail(self, f"ArmWall: the state became non-finite in the step from t = {current_time!r} s "
+                                f"(q = ({self.y[0]!r}, {self.y[1]!r}) rad, tau = {self.tau_held!r} N m: {y})")
+            return False
+        self.y, self.contact = y, contact
+        self._update_outputs()
+        return True

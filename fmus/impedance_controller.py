@@ -1,0 +1,197 @@
+"""ImpedanceController.fmu: IC / PIC / RPIC with the passivity valve (NOTES 5).
+
+tau is direct feedthrough: it is computed lazily from the current inputs and state when it is
+read, so a master may set q, qd, fe and read tau at the same communication point. x_d and S are
+the controller's state, advanced in fmi2DoStep with the inputs held. Getters never raise (a
+host such as libcosim dies on a Python exception in a getter): trouble is logged and reported as
+fmi2Error by the call that found it and by every fmi2DoStep after it.
+"""
+from __future__ import annotations
+
+import math
+
+import rpic_fmi
+from rpic_fmi import Var, vector
+from pythonfmu import Fmi2Slave
+from pythonfmu.default_experiment import DefaultExperiment
+
+from controller import centre, law
+from controller.impedance import SingularJacobianError
+from controller.params import ControllerParams
+from controller.valve import damping_power
+from plant import arm
+from plant.params import ArmParams
+
+_C = ControllerParams()  # the paper's gains and NOTES 3's valve settings
+_M = _C.model
+
+REAL_PARAMETERS = [
+    ("mass_scale", _C.mass_scale, "1", "model estimate: m_hat = s m, I_hat = s I (IC and PIC)"),
+    ("m1", _M.m1, "kg", "model: mass of link 1"),
+    ("m2", _M.m2, "kg", "model: mass of link 2"),
+    ("I1", _M.I1, "kg.m2", "model: inertia of link 1 about its centre of mass"),
+    ("I2", _M.I2, "kg.m2", "model: inertia of link 2 about its centre of mass"),
+    ("l1", _M.l1, "m", "model: joint 1 to centre of mass of link 1"),
+    ("l2", _M.l2, "m", "model: joint 2 to centre of mass of link 2"),
+    ("L1", _M.L1, "m", "model: length of link 1"),
+    ("L2", _M.L2, "m", "model: length of link 2"),
+    ("md", _C.md, "kg", "desired inertia, Md = md I"),
+    ("dd", _C.dd, "N.s/m", "desired damping, Dd = dd I"),
+    ("kd", _C.kd, "N/m", "desired stiffness, Kd = kd I"),
+    ("S0", _C.S0, "J", "initial storage S(0)"),
+    ("gamma", _C.gamma, "1/s", "storage decay bound of the valve, Eq. (11)"),
+    ("c", _C.c, "1/W", "valve slope of Eq. (12), at least 0.5569"),
+    ("V[1]", _C.V[0], "m/s", "nominal velocity of the impedance centre, x"),
+    ("V[2]", _C.V[1], "m/s", "nominal velocity of the impedance centre, y"),
+]
+INTEGER_PARAMETERS = [
+    ("mode", int(_C.mode), "0 = IC (alpha = 1), 1 = PIC, 2 = RPIC"),
+    ("valve", int(_C.valve), "0 = Eq. (12), 1 = saturating"),
+]
+INPUTS = [
+    ("q", "rad", "measured joint angle", (0.0, math.pi / 2)),
+    ("qd", "rad/s", "measured joint velocity", (0.0, 0.0)),
+    ("fe", "N", "measured contact force on the end effector", (0.0, 0.0)),
+]
+
+
+class ImpedanceController(Fmi2Slave):
+    author = "rpic-cosim"
+    description = "Robust passive impedance controller (IC / PIC / RPIC) with the passivity valve"
+    version = "0.1.0"
+    license = "MIT"
+    default_experiment = DefaultExperiment(start_time=0.0, stop_time=8.0, step_size=1e-3)
+
+    def __init__(self, **kwargs):
+        super().__init__(**kwargs)
+        self._rpic_error = None
+        self.par = {name: start for name, start, _, _ in REAL_PARAMETERS}
+        self.ipar = {name: start for name, start, _ in INTEGER_PARAMETERS}
+        self.u = [0.0, math.pi / 2, 0.0, 0.0, 0.0, 0.0]  # q(2) qd(2) fe(2)
+        self.params = None
+        self.state = None  # (x_d[1], x_d[2], S) once initialization has ended
+        self.out = None  # lazily computed [tau1, tau2, x_d1, x_d2, S, alpha, z, E]
+        self.last_out = [0.0] * 8
+
+        variables = [Var(n, "parameter", "1", d, start=s, integer=True, getter=(lambda n=n: self.ipar[n]),
+                         setter=(lambda v, n=n: self.ipar.__setitem__(n, int(v))))
+                     for n, s, d in INTEGER_PARAMETERS]
+        variables += [Var(n, "parameter", unit, d, start=s, getter=(lambda n=n: self.par[n]),
+                          setter=(lambda v, n=n: self._set_par(n, v)))
+                      for n, s, unit, d in REAL_PARAMETERS]
+        slot = 0
+        for prefix, unit, desc, start in INPUTS:
+            for i, n in enumerate(vector(prefix)):
+                variables.append(Var(n, "input", unit, f"{desc}, component {i + 1}", start=start[i],
+                                     getter=(lambda s=slot: self.u[s]),
+                                     setter=(lambda v, s=slot, n=n: self._set_input(s, n, v))))
+                slot += 1
+        q, qd, fe = vector("q"), vector("qd"), vector("fe")
+        params = [n for n, _, _ in INTEGER_PARAMETERS] + [n for n, _, _, _ in REAL_PARAMETERS]
+        outputs = [
+            ("tau[1]", "N.m", "joint torque 1, Eq. (14)", q + qd + fe),
+            ("tau[2]", "N.m", "joint torque 2, Eq. (14)", q + qd + fe),
+            ("x_d[1]", "m", "impedance centre, x", ()),
+            ("x_d[2]", "m", "impedance centre, y", ()),
+            ("S", "J", "storage of the valve, Eq. (10)", ()),
+            ("alpha", "1", "scaling of the centre velocity, Eqs. (8), (11), (12)", q + qd),
+            ("z", "W", "z = V^T Kd (x - x_d), Eq. (9)", q),
+            ("E", "J", "mechanic energy, Eq. (4)", q + qd),
+        ]
+        for slot, (n, unit, desc, deps) in enumerate(outputs):
+            init_deps = params + (q if n.startswith("x_d") else list(deps))
+            variables.append(Var(n, "output", unit, desc, getter=(lambda s=slot: self._output(s)),
+                                 depends_on=deps, initial_depends_on=init_deps))
+        rpic_fmi.register(self, variables)
+        self._configure()
+
+    get_real = rpic_fmi.get_real
+    set_real = rpic_fmi.set_real
+
+    def to_xml(self, model_options=dict()):
+        return rpic_fmi.model_description(self, super().to_xml(model_options))
+
+    def _set_par(self, name: str, value: float) -> None:
+        if rpic_fmi.checked(self, name, value) is not None:
+            self.par[name] = value
+            self.out = None
+
+    def _set_input(self, slot: int, name: str, value: float) -> None:
+        if rpic_fmi.checked(self, name, value) is not None:
+            self.u[slot] = value
+            self.out = None
+
+    def _configure(self) -> bool:
+        p = self.par
+        try:
+            model = ArmParams(p["m1"], p["m2"], p["I1"], p["I2"], p["l1"], p["l2"], p["L1"], p["L2"])
+            self.params = ControllerParams(
+                mode=self.ipar["mode"], valve=self.ipar["valve"], mass_scale=p["mass_scale"], model=model,
+                md=p["md"], dd=p["dd"], kd=p["kd"], S0=p["S0"], gamma=p["gamma"], c=p["c"],
+                V=(p["V[1]"], p["V[2]"]),
+            )
+        except ValueError as e:
+            rpic_fmi.fail(self, f"ImpedanceController: {e}")
+            return False
+        self.out = None
+        return True
+
+    def enter_initialization_mode(self):
+        self._configure()
+
+    def exit_initialization_mode(self):
+        # x_d(0) = FK(q(0)) from the q the master set during initialization, S(0) = S0
+        if self._configure():
+            x = arm.forward_kinematics(self.params.model, self.u[0], self.u[1])
+            self.state = (x[0], x[1], self.params.S0)
+            self.out = None
+
+    def _current_state(self) -> centre.CentreState:
+        if self.state is not None:
+            return self.state
+        x = arm.forward_kinematics(self.params.model, self.u[0], self.u[1])
+        return (x[0], x[1], self.params.S0)
+
+    def _evaluate(self) -> list[float]:
+        u, prm = self.u, self.params
+        s = self._current_state()
+        q, qd, fe = (u[0], u[1]), (u[2], u[3]), (u[4], u[5])
+        tau = law.torque(prm, q, qd, fe, (s[0], s[1]))
+        x, xdot = law.task_motion(prm, q, qd)
+        a, z, e = law.monitors(prm, x, xdot, s)
+        return [tau[0], tau[1], s[0], s[1], s[2], a, z, e]
+
+    def _output(self, slot: int) -> float:
+        out = self.out
+        if out is None:
+            out = self._refresh()
+        return out[slot]
+
+    def _refresh(self) -> list[float]:
+        """Compute the outputs; on failure log it and serve the last good values (never raise)."""
+        if self.params is None:
+            return self.last_out
+        try:
+            out = self._evaluate()
+            if not all(math.isfinite(v) for v in out):
+                raise ValueError(f"non-finite output {out!r}")
+        except (SingularJacobianError, ValueError, ZeroDivisionError, OverflowError) as e:
+            rpic_fmi.fail(self, f"ImpedanceController: q = ({self.u[0]!r}, {self.u[1]!r}) rad: {e}")
+            self.out = self.last_out
+            return self.last_out
+        self.out = self.last_out = out
+        return out
+
+    def do_step(self, current_time: float, step_size: float) -> bool:
+        if self.out is None:
+            self._refresh()  # surfaces a singular pose even when nobody read tau
+        if rpic_fmi.step_refused(self):
+            return False
+        if not (step_size > 0.0 and math.isfinite(step_size)):
+            rpic_fmi.fail(self, f"ImpedanceController: communication step size must be positive, got {step_size!r}")
+            return False
+        u, prm = self.u, self.params
+        x, xdot = law.task_motion(prm, (u[0], u[1]), (u[2], u[3]))
+        self.state = centre.advance(prm, x, damping_power(prm.dd, xdot), self._current_state(), step_size)
+        self.out = None
+        return True

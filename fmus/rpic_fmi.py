@@ -1,0 +1,157 @@
+"""What both slaves share: declaring variables with units, fast get/set, ModelStructure, errors.
+
+This module travels inside each FMU (as a top-level module of its resources folder), so it
+imports only pythonfmu and the standard library.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Callable, Optional, Sequence
+from xml.etree.ElementTree import Element, SubElement
+
+from pythonfmu import Fmi2Causality, Fmi2Variability, Integer, Real
+from pythonfmu.enums import Fmi2Initial, Fmi2Status
+
+# SI exponents (kg, m, s) of every unit the contract uses, for <UnitDefinitions>.
+UNITS: dict[str, dict[str, int]] = {
+    "1": {},
+    "kg": {"kg": 1},
+    "kg.m2": {"kg": 1, "m": 2},
+    "m": {"m": 1},
+    "m/s": {"m": 1, "s": -1},
+    "s": {"s": 1},
+    "1/s": {"s": -1},
+    "rad": {"rad": 1},
+    "rad/s": {"rad": 1, "s": -1},
+    "rad/s2": {"rad": 1, "s": -2},
+    "N": {"kg": 1, "m": 1, "s": -2},
+    "N.m": {"kg": 1, "m": 2, "s": -2},
+    "J": {"kg": 1, "m": 2, "s": -2},
+    "W": {"kg": 1, "m": 2, "s": -3},
+    "1/W": {"kg": -1, "m": -2, "s": 3},
+    "N/m": {"kg": 1, "s": -2},
+    "N.s/m": {"kg": 1, "s": -1},
+}
+
+
+@dataclass
+class Var:
+    """One variable of the contract: its name, causality, unit, description and start value."""
+
+    name: str
+    causality: str  # "parameter", "input" or "output"
+    unit: str
+    description: str
+    start: Optional[float] = None
+    integer: bool = False
+    getter: Optional[Callable[[], float]] = None
+    setter: Optional[Callable[[float], None]] = None
+    #: outputs: names of the inputs it depends on directly (ModelStructure/Outputs)
+    depends_on: Sequence[str] = field(default_factory=tuple)
+    #: outputs: names it depends on during initialization (ModelStructure/InitialUnknowns)
+    initial_depends_on: Sequence[str] = field(default_factory=tuple)
+
+
+def register(slave, variables: Sequence[Var]) -> None:
+    """Register the variables with pythonfmu and build the tables that ``get_real`` etc. use."""
+    slave._rpic_vars = list(variables)
+    for v in variables:
+        kind = Integer if v.integer else Real
+        kwargs = dict(description=v.description, getter=v.getter, setter=v.setter)
+        if v.causality == "parameter":
+            kwargs.update(causality=Fmi2Causality.parameter, variability=Fmi2Variability.fixed,
+                          initial=Fmi2Initial.exact, start=v.start)
+        elif v.causality == "input":
+            kwargs.update(causality=Fmi2Causality.input, start=v.start)
+        else:
+            kwargs.update(causality=Fmi2Causality.output, initial=Fmi2Initial.calculated)
+        slave.register_variable(kind(v.name, **kwargs))
+    pv = list(slave.vars.values())
+    slave._real_get = [None if isinstance(x, Integer) else x.getter for x in pv]
+    slave._real_set = [None if isinstance(x, Integer) else x.setter for x in pv]
+
+
+def get_real(slave, vrs: Sequence[int]) -> list[float]:
+    """Fast replacement of Fmi2Slave.get_real: one table look-up per value reference."""
+    g = slave._real_get
+    return [g[i]() for i in vrs]
+
+
+def set_real(slave, vrs: Sequence[int], values: Sequence[float]) -> None:
+    """Fast replacement of Fmi2Slave.set_real."""
+    s = slave._real_set
+    for i, v in zip(vrs, values):
+        s[i](v)
+
+
+def checked(slave, name: str, value: float) -> Optional[float]:
+    """``value`` if it is finite; otherwise log an fmi2Error naming the variable and return None."""
+    if math.isfinite(value):
+        return value
+    fail(slave, f"{name} = {value!r} is not finite")
+    return None
+
+
+def fail(slave, message: str) -> None:
+    """Log an error; the FMU's status shim turns the call that logged it into fmi2Error.
+
+    The first error is kept: after it every fmi2DoStep fails with the same message, since the
+    instance is no longer in a valid state (FMI 2.0 allows only terminate/free after an error).
+    """
+    if slave._rpic_error is None:
+        slave._rpic_error = message
+    slave.log(message, Fmi2Status.error)
+
+
+def step_refused(slave) -> bool:
+    """True (and the error logged again) when an earlier error makes stepping impossible."""
+    if slave._rpic_error is None:
+        return False
+    if not slave.log_queue:  # not already said during this very call
+        slave.log(f"cannot step: {slave._rpic_error}", Fmi2Status.error)
+    return True
+
+
+def model_description(slave, root: Element) -> Element:
+    """Complete pythonfmu's XML: units, <UnitDefinitions>, a full <ModelStructure>."""
+    by_name = {v.name: v for v in slave._rpic_vars}
+    index = {}
+    for i, sv in enumerate(root.find("ModelVariables"), start=1):
+        name = sv.get("name")
+        index[name] = i
+        unit = by_name[name].unit
+        if unit != "1" and sv.find("Real") is not None:
+            sv.find("Real").set("unit", unit)
+    used = sorted({v.unit for v in slave._rpic_vars if not v.integer and v.unit != "1"})
+    defs = Element("UnitDefinitions")
+    for u in used:
+        SubElement(SubElement(defs, "Unit", name=u), "BaseUnit",
+                   {k: str(e) for k, e in UNITS[u].items()})
+    position = list(root).index(root.find("CoSimulation")) + 1
+    root.insert(position, defs)
+
+    structure = root.find("ModelStructure")
+    for child in list(structure):
+        structure.remove(child)
+    outputs = [v for v in slave._rpic_vars if v.causality == "output"]
+    out_node = SubElement(structure, "Outputs")
+    for v in outputs:
+        deps = " ".join(str(index[d]) for d in sorted(v.depends_on, key=index.get))
+        attrib = {"index": str(index[v.name]), "dependencies": deps}
+        if deps:
+            attrib["dependenciesKind"] = " ".join("dependent" for _ in v.depends_on)
+        SubElement(out_node, "Unknown", attrib)
+    init_node = SubElement(structure, "InitialUnknowns")
+    for v in outputs:
+        deps = sorted(v.initial_depends_on, key=index.get)
+        attrib = {"index": str(index[v.name]), "dependencies": " ".join(str(index[d]) for d in deps)}
+        if deps:
+            attrib["dependenciesKind"] = " ".join("dependent" for _ in deps)
+        SubElement(init_node, "Unknown", attrib)
+    return root
+
+
+def vector(prefix: str, n: int = 2) -> list[str]:
+    """Structured names prefix[1] .. prefix[n]."""
+    return [f"{prefix}[{i}]" for i in range(1, n + 1)]

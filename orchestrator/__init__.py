@@ -1,0 +1,1 @@
+"""The co-simulation master, the scenarios, the analysis and the command line."""

@@ -1,0 +1,169 @@
+"""The execution: owns the FMU instances and their connections, and keeps time.
+
+Time is t_k = t0 + k h from an integer step counter (never t += h), so a sweep over h lands on
+the stop time exactly; a stop time that is not a multiple of h ends with one shorter step.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Mapping, Optional
+
+from orchestrator.algorithms import Algorithm, GaussSeidel
+from orchestrator.observers import Observer
+from orchestrator.simulator import Simulator
+
+
+@dataclass(frozen=True)
+class Connection:
+    """An output of one simulator feeding an input of another."""
+
+    source: str
+    output: str
+    target: str
+    input: str
+
+
+class Execution:
+    """Simulators, connections and observers, stepped by an algorithm at a fixed step."""
+
+    def __init__(self, step_size: float, start_time: float = 0.0, algorithm: Optional[Algorithm] = None):
+        if not (math.isfinite(step_size) and step_size > 0.0):
+            raise ValueError(f"step size must be a finite positive number, got {step_size!r}")
+        if not math.isfinite(start_time):
+            raise ValueError(f"start time must be finite, got {start_time!r}")
+        self.step_size = float(step_size)
+        self.start_time = float(start_time)
+        self.algorithm = algorithm or GaussSeidel()
+        self.simulators: list[Simulator] = []
+        self.by_name: dict[str, Simulator] = {}
+        self.connections: list[Connection] = []
+        self.sources: dict[str, set[str]] = {}
+        self._transfers: dict[str, list] = {}
+        self.observers: list[Observer] = []
+        self.step_index = 0
+        self.stop_time = math.inf
+        self._n_steps = 0
+        self.time = self.start_time
+
+    # -- building ---------------------------------------------------------------------------
+    def add_observer(self, observer: Observer) -> None:
+        self.observers.append(observer)
+        for sim in self.simulators:
+            observer.simulator_added(self, sim)
+
+    def add_simulator(self, sim: Simulator) -> None:
+        if sim.name in self.by_name:
+            raise ValueError(f"a simulator named {sim.name!r} was already added")
+        self.simulators.append(sim)
+        self.by_name[sim.name] = sim
+        self.sources[sim.name] = set()
+        self._transfers[sim.name] = []
+        for obs in self.observers:
+            obs.simulator_added(self, sim)
+
+    def connect(self, source: str, output: str, target: str, input: str) -> Connection:
+        """Connect ``source.output`` to ``target.input``; names are checked against the FMUs."""
+        src, dst = self.by_name.get(source), self.by_name.get(target)
+        if src is None or dst is None:
+            raise KeyError(f"no simulator named {source if src is None else target!r}")
+        if output not in src.output_index:
+            raise KeyError(f"{source} has no output {output!r}")
+        if input not in dst.input_index:
+            raise KeyError(f"{target} has no input {input!r}")
+        conn = Connection(source, output, target, input)
+        self.connections.append(conn)
+        self.sources[target].add(source)
+        self._transfers[target].append((src.outputs, src.output_index[output], dst.input_index[input]))
+        for obs in self.observers:
+            obs.variables_connected(self, conn)
+        return conn
+
+    def pull_inputs(self, sim: Simulator) -> None:
+        """Copy the connected sources' last-read outputs into ``sim.inputs`` (no FMI call)."""
+        inputs = sim.inputs
+        for outputs, i, j in self._transfers[sim.name]:
+            inputs[j] = outputs[i]
+
+    # -- running ----------------------------------------------------------------------------
+    @property
+    def progress(self) -> float:
+        if not math.isfinite(self.stop_time) or self.stop_time <= self.start_time:
+            return 0.0
+        return min(1.0, (self.time - self.start_time) / (self.stop_time - self.start_time))
+
+    def initialize(self, parameters: Mapping[str, Mapping[str, float]], stop_time: Optional[float] = None) -> None:
+        """Instantiate every simulator and run the initialization protocol (NOTES 4).
+
+        Parameters are set by name, then in initialization mode every connection is resolved
+        in the algorithm's order (so the controller sees the plant's initial outputs and
+        starts from x_d(0) = FK(q(0))), then initialization ends and the values at t0 are
+        settled and observed.
+        """
+        if stop_time is not None:
+            if not stop_time > self.start_time:
+                raise ValueError(f"stop time must be after the start time {self.start_time!r}, got {stop_time!r}")
+            self.stop_time = float(stop_time)
+            self._n_steps = self.steps_to(self.stop_time)
+        unknown = set(parameters) - set(self.by_name)
+        if unknown:
+            raise KeyError(f"parameters given for unknown simulator(s) {sorted(unknown)}")
+        for sim in self.simulators:
+            sim.instantiate(self.start_time, None if math.isinf(self.stop_time) else self.stop_time)
+            sim.set_parameters(dict(parameters.get(sim.name, {})))
+        for sim in self.simulators:
+            sim.enter_initialization_mode()
+        self.algorithm.exchange(self)
+        for sim in self.simulators:
+            sim.exit_initialization_mode()
+        self.algorithm.exchange(self)
+        self.step_index = 0
+        self.time = self.start_time
+        for obs in self.observers:
+            obs.simulation_initialized(self)
+
+    def _time_at(self, k: int) -> float:
+        if 0 < self._n_steps <= k:
+            return self.stop_time  # exactly, whatever the rounding of t0 + k h
+        return self.start_time + k * self.step_size
+
+    def step(self) -> None:
+        """Advance by one communication step and settle the values at the new point."""
+        t = self.time
+        t_next = self._time_at(self.step_index + 1)
+        self.algorithm.step(self, t, t_next - t)
+        self.step_index += 1
+        self.time = t_next
+        self.algorithm.exchange(self)
+        for obs in self.observers:
+            obs.step_complete(self)
+
+    def steps_to(self, stop_time: float) -> int:
+        """Number of communication steps from t0 to stop_time (the last one may be shorter)."""
+        return max(0, math.ceil((stop_time - self.start_time) / self.step_size - 1e-9))
+
+    def run(self) -> None:
+        """Step until the stop time; observers hear simulation_ended on every path."""
+        n = self._n_steps
+        error: Optional[BaseException] = None
+        try:
+            while self.step_index < n:
+                self.step()
+        except BaseException as e:
+            error = e
+            raise
+        finally:
+            for obs in self.observers:
+                obs.simulation_ended(self, error)
+
+    def close(self) -> None:
+        """Terminate and free every instance (called on every path, errors included)."""
+        for sim in self.simulators:
+            sim.close()
+
+    def __enter__(self) -> "Execution":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+

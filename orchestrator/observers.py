@@ -1,0 +1,116 @@
+"""Observers: what watches an execution. The algorithm never knows who is watching.
+
+As in libcosim, an observer hears a handful of events: a simulator was added, variables were
+connected, the simulation was initialized, a step completed, and (here) the simulation ended.
+Each reads what it needs from the execution's simulators (their last-read ``outputs``), so
+watching costs no FMI call.
+"""
+from __future__ import annotations
+
+import sys
+import time
+from typing import TYPE_CHECKING, Optional, TextIO
+
+import numpy as np
+
+if TYPE_CHECKING:
+    from orchestrator.execution import Connection, Execution
+    from orchestrator.simulator import Simulator
+
+
+class Observer:
+    """Base class: every event is a no-op; override the ones you need."""
+
+    def simulator_added(self, execution: "Execution", simulator: "Simulator") -> None:
+        pass
+
+    def variables_connected(self, execution: "Execution", connection: "Connection") -> None:
+        pass
+
+    def simulation_initialized(self, execution: "Execution") -> None:
+        pass
+
+    def step_complete(self, execution: "Execution") -> None:
+        pass
+
+    def simulation_ended(self, execution: "Execution", error: Optional[BaseException]) -> None:
+        pass
+
+
+class TimeSeriesRecorder(Observer):
+    """Records every output of every simulator at every communication point, in memory.
+
+    Rows are preallocated in blocks so a run that stops halfway keeps everything it recorded.
+    """
+
+    def __init__(self, block: int = 8192):
+        self._block = block
+        self._views: dict[str, np.ndarray] = {}
+        self._data: dict[str, np.ndarray] = {}
+        self._time = np.empty(block)
+        self.rows = 0
+
+    def simulator_added(self, execution, simulator) -> None:
+        self._views[simulator.name] = np.frombuffer(simulator.outputs, dtype=np.float64)
+        self._data[simulator.name] = np.empty((self._block, len(simulator.output_names)))
+
+    def _record(self, execution) -> None:
+        k = self.rows
+        if k == self._time.shape[0]:
+            grow = max(self._block, k)
+            self._time = np.concatenate([self._time, np.empty(grow)])
+            for n, d in self._data.items():
+                self._data[n] = np.concatenate([d, np.empty((grow, d.shape[1]))])
+        self._time[k] = execution.time
+        for n, v in self._views.items():
+            self._data[n][k] = v
+        self.rows = k + 1
+
+    simulation_initialized = _record
+    step_complete = _record
+
+    @property
+    def time(self) -> np.ndarray:
+        return self._time[: self.rows]
+
+    def series(self, simulator: str) -> np.ndarray:
+        """(rows, outputs) array of one simulator, in the order of its ``output_names``."""
+        return self._data[simulator][: self.rows]
+
+
+class ProgressBar(Observer):
+    """A text progress bar on stderr for runs that last longer than ``after`` seconds."""
+
+    def __init__(self, label: str = "", after: float = 2.0, stream: TextIO = sys.stderr, width: int = 30):
+        self.label, self.after, self.stream, self.width = label, after, stream, width
+        self._t0 = 0.0
+        self._next = 0.0
+        self._shown = False
+
+    def simulation_initialized(self, execution) -> None:
+        self._t0 = time.perf_counter()
+        self._next = self._t0 + self.after
+
+    def step_complete(self, execution) -> None:
+        if execution.step_index & 255:
+            return
+        now = time.perf_counter()
+        if now >= self._next:
+            self._next = now + 0.25
+            self._draw(execution, now)
+
+    def _draw(self, execution, now: float) -> None:
+        done = execution.progress
+        filled = int(self.width * done)
+        rate = (now - self._t0) / max(done, 1e-9)
+        eta = rate * (1.0 - done)
+        self.stream.write(f"\r{self.label} [{'#' * filled}{'.' * (self.width - filled)}] "
+                          f"{100 * done:5.1f}%  t = {execution.time:.3f} s  eta {eta:4.1f} s")
+        self.stream.flush()
+        self._shown = True
+
+    def simulation_ended(self, execution, error) -> None:
+        if self._shown:
+            self._draw(execution, time.perf_counter())
+            self.stream.write("\n")
+            self.stream.flush()

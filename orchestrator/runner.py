@@ -1,0 +1,121 @@
+"""Run one scenario through the master and keep what it recorded, even when it fails halfway."""
+from __future__ import annotations
+
+import csv
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Optional, Sequence
+
+import numpy as np
+
+from orchestrator.algorithms import algorithm_named
+from orchestrator.execution import Execution
+from orchestrator.observers import Observer, ProgressBar, TimeSeriesRecorder
+from orchestrator.scenario import CONTROLLER, FMU_OF, LOOP, PLANT, Scenario, ScenarioError
+from orchestrator.simulator import FmuError, Simulator
+
+
+@dataclass
+class RunResult:
+    """The recorded trajectories of one run and how it ended."""
+
+    scenario: Scenario
+    time: np.ndarray
+    columns: dict[str, np.ndarray]
+    parameters: dict[str, dict[str, float]]  # every parameter value in force, by simulator
+    completed: bool
+    error: Optional[str]
+    wall_time: float
+    steps: int
+
+    @property
+    def stopped_at(self) -> float:
+        return float(self.time[-1]) if len(self.time) else float("nan")
+
+    def __getitem__(self, name: str) -> np.ndarray:
+        return self.columns[name]
+
+    def vector(self, prefix: str) -> np.ndarray:
+        """(n, 2) array of prefix[1], prefix[2]."""
+        return np.column_stack([self.columns[f"{prefix}[1]"], self.columns[f"{prefix}[2]"]])
+
+    def write_csv(self, path: Path, extra: Optional[dict[str, np.ndarray]] = None) -> Path:
+        """One row per communication point; columns use the FMU contract's names."""
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        cols = {"t": self.time, **self.columns, **(extra or {})}
+        names = list(cols)
+        data = np.column_stack([np.asarray(cols[n], dtype=float) for n in names]) if len(self.time) else \
+            np.empty((0, len(names)))
+        with path.open("w", newline="") as fh:
+            fh.write(",".join(names) + "\n")
+            np.savetxt(fh, data, delimiter=",", fmt="%.12g")
+        return path
+
+
+def fmu_paths(fmu_dir: Path) -> dict[str, Path]:
+    return {who: Path(fmu_dir) / f"{name}.fmu" for who, name in FMU_OF.items()}
+
+
+def effective_parameters(sims: dict[str, Simulator], scenario: Scenario) -> dict[str, dict[str, float]]:
+    """Every parameter's value for the run: FMU start values overridden by the scenario.
+
+    Raises ScenarioError naming any parameter the FMU does not have.
+    """
+    out = {}
+    for who, values in scenario.parameters().items():
+        sim = sims[who]
+        params = {n: float(v.start) for n, v in sim.variables.items() if v.causality == "parameter"}
+        unknown = [n for n in values if n not in params]
+        if unknown:
+            raise ScenarioError(
+                f"{who} ({FMU_OF[who]}.fmu) has no parameter {', '.join(repr(u) for u in unknown)}; "
+                f"known: {', '.join(params)}"
+            )
+        params.update(values)
+        out[who] = params
+    return out
+
+
+def run_scenario(scenario: Scenario, fmu_dir: Path, progress: bool = False,
+                 observers: Sequence[Observer] = ()) -> RunResult:
+    """Couple ArmWall and ImpedanceController at a fixed step and record every output.
+
+    An FMU error after initialization ends the run early: the result keeps everything recorded
+    up to the last communication point and says at what time and why it stopped. Errors before
+    the first step (bad parameters) are raised.
+    """
+    paths = fmu_paths(fmu_dir)
+    sims = {who: Simulator(p, who) for who, p in paths.items()}
+    params = effective_parameters(sims, scenario)
+    ex = Execution(scenario.step, scenario.start, algorithm_named(scenario.algorithm))
+    recorder = TimeSeriesRecorder(block=min(1 << 16, ex.steps_to(scenario.stop) + 1))
+    ex.add_observer(recorder)
+    if progress:
+        ex.add_observer(ProgressBar(label=scenario.case))
+    for obs in observers:
+        ex.add_observer(obs)
+    error: Optional[str] = None
+    t0 = time.perf_counter()
+    with ex:
+        for who in (PLANT, CONTROLLER):
+            ex.add_simulator(sims[who])
+        for conn in LOOP:
+            ex.connect(*conn)
+        try:
+            ex.initialize(scenario.parameters(), stop_time=scenario.stop)
+        except FmuError as e:
+            raise ScenarioError(f"initialization failed: {e}") from None
+        try:
+            ex.run()
+        except FmuError as e:
+            error = f"stopped at t = {ex.time:.6g} s: {e}"
+    wall = time.perf_counter() - t0
+    columns = {}
+    for who in (PLANT, CONTROLLER):
+        data = recorder.series(who)
+        for i, name in enumerate(sims[who].output_names):
+            columns[name] = data[:, i].copy()
+    return RunResult(scenario, recorder.time.copy(), columns, params, error is None, error, wall,
+                     ex.step_index)

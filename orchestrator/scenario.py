@@ -1,0 +1,131 @@
+"""Scenarios: which case, which parameter overrides, which step, stop time and algorithm.
+
+The default scenario is NOTES 3's: its values are the FMUs' parameter defaults (one place,
+``fmus/armwall.py`` and ``fmus/impedance_controller.py``), so a scenario only records overrides.
+"""
+from __future__ import annotations
+
+import math
+import re
+import tomllib
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Mapping, Sequence
+
+PLANT, CONTROLLER = "plant", "controller"
+FMU_OF = {PLANT: "ArmWall", CONTROLLER: "ImpedanceController"}
+
+#: The paper's three cases (Section 5) and the non-passive IC baseline.
+CASES: dict[str, dict[str, float]] = {
+    "pic_exact": {"mode": 1, "mass_scale": 1.0},
+    "pic_mass1.8": {"mode": 1, "mass_scale": 1.8},
+    "rpic": {"mode": 2, "mass_scale": 1.0},
+    "ic": {"mode": 0, "mass_scale": 1.0},
+}
+CASE_LABELS = {
+    "pic_exact": "PIC, exact model",
+    "pic_mass1.8": "PIC, m_hat = 1.8 m",
+    "rpic": "RPIC",
+    "ic": "IC (alpha = 1)",
+}
+PAPER_CASES = ("pic_exact", "pic_mass1.8", "rpic")
+
+#: Connections of the closed loop: (source, output, target, input).
+LOOP = [(PLANT, f"{v}[{i}]", CONTROLLER, f"{v}[{i}]") for v in ("q", "qd", "fe") for i in (1, 2)] + [
+    (CONTROLLER, f"tau[{i}]", PLANT, f"tau[{i}]") for i in (1, 2)
+]
+
+
+class ScenarioError(ValueError):
+    """A scenario that cannot be run, with a message that says what to fix."""
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """One closed-loop run: case, overrides on the FMU defaults, timing and algorithm."""
+
+    case: str = "pic_exact"
+    plant: Mapping[str, float] = field(default_factory=dict)
+    controller: Mapping[str, float] = field(default_factory=dict)
+    step: float = 1e-3
+    stop: float = 8.0
+    start: float = 0.0
+    algorithm: str = "gauss-seidel"
+
+    def __post_init__(self) -> None:
+        if self.case not in CASES:
+            raise ScenarioError(f"unknown case {self.case!r}; choose one of {', '.join(CASES)}")
+        for name in ("step", "stop", "start"):
+            v = getattr(self, name)
+            if not isinstance(v, (int, float)) or not math.isfinite(v):
+                raise ScenarioError(f"{name} must be a finite number, got {v!r}")
+        if not self.step > 0.0:
+            raise ScenarioError(f"step must be positive, got {self.step!r}")
+        if not self.stop > self.start:
+            raise ScenarioError(f"stop ({self.stop!r}) must be after start ({self.start!r})")
+        if self.algorithm not in ("gauss-seidel", "jacobi"):
+            raise ScenarioError(f"unknown algorithm {self.algorithm!r}; choose gauss-seidel or jacobi")
+
+    def parameters(self) -> dict[str, dict[str, float]]:
+        """FMU parameters to set, by simulator: the case's, then the overrides."""
+        return {PLANT: dict(self.plant), CONTROLLER: {**CASES[self.case], **self.controller}}
+
+    def with_overrides(self, assignments: Mapping[str, Mapping[str, float]]) -> "Scenario":
+        return replace(
+            self,
+            plant={**self.plant, **assignments.get(PLANT, {})},
+            controller={**self.controller, **assignments.get(CONTROLLER, {})},
+        )
+
+
+_ASSIGNMENT = re.compile(r"^\s*(plant|controller)\.([A-Za-z_][A-Za-z0-9_]*(?:\[[0-9]+\])?)\s*=\s*(.+?)\s*$")
+
+
+def parse_assignment(text: str) -> tuple[str, str, float]:
+    """'controller.gamma=50' -> ('controller', 'gamma', 50.0)."""
+    m = _ASSIGNMENT.match(text)
+    if not m:
+        raise ScenarioError(
+            f"--set {text!r} is not of the form plant.NAME=VALUE or controller.NAME=VALUE "
+            f"(e.g. controller.gamma=50 or plant.wall_point[1]=0.57)"
+        )
+    who, name, raw = m.groups()
+    try:
+        value = float(raw)
+    except ValueError:
+        raise ScenarioError(f"--set {text!r}: {raw!r} is not a number") from None
+    return who, name, value
+
+
+def parse_assignments(texts: Sequence[str]) -> dict[str, dict[str, float]]:
+    out: dict[str, dict[str, float]] = {PLANT: {}, CONTROLLER: {}}
+    for t in texts:
+        who, name, value = parse_assignment(t)
+        out[who][name] = value
+    return out
+
+
+def load_toml(path: Path) -> Scenario:
+    """A scenario file: top-level case, step, stop, start, algorithm; tables [plant], [controller]."""
+    path = Path(path)
+    try:
+        data = tomllib.loads(path.read_text())
+    except FileNotFoundError:
+        raise ScenarioError(f"scenario file {str(path)!r} does not exist") from None
+    except tomllib.TOMLDecodeError as e:
+        raise ScenarioError(f"scenario file {str(path)!r} is not valid TOML: {e}") from None
+    known = {"case", "step", "stop", "start", "algorithm", PLANT, CONTROLLER}
+    extra = set(data) - known
+    if extra:
+        raise ScenarioError(f"scenario file {str(path)!r}: unknown key(s) {sorted(extra)}; known: {sorted(known)}")
+    tables = {}
+    for who in (PLANT, CONTROLLER):
+        table = data.get(who, {})
+        if not isinstance(table, dict):
+            raise ScenarioError(f"scenario file {str(path)!r}: [{who}] must be a table of NAME = number")
+        for k, v in table.items():
+            if isinstance(v, bool) or not isinstance(v, (int, float)):
+                raise ScenarioError(f"scenario file {str(path)!r}: {who}.{k} = {v!r} is not a number")
+        tables[who] = {k: float(v) for k, v in table.items()}
+    kwargs = {k: data[k] for k in ("case", "step", "stop", "start", "algorithm") if k in data}
+    return Scenario(plant=tables[PLANT], controller=tables[CONTROLLER], **kwargs)

@@ -1,0 +1,186 @@
+"""One FMU instance under the master: an fmpy FMU2Slave with fast, preallocated get/set.
+
+fmpy's FMU2Slave.getReal builds two ctypes arrays and a list per call; at a 1 ms step with
+six calls per step that is most of the master's overhead. Each Simulator therefore keeps one
+value-reference array and one value buffer for its outputs and one for its inputs, calls the
+raw fmi2 functions, and raises FmuError (with what the FMU logged) on a status above warning.
+"""
+from __future__ import annotations
+
+import ctypes
+import shutil
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Optional, Sequence
+
+from fmpy import extract, read_model_description
+from fmpy.fmi2 import (
+    FMU2Slave,
+    fmi2CallbackAllocateMemoryTYPE,
+    fmi2CallbackFreeMemoryTYPE,
+    fmi2CallbackFunctions,
+    fmi2CallbackLoggerTYPE,
+    fmi2Real,
+    fmi2ValueReference,
+)
+from fmpy.fmi1 import calloc, free
+
+STATUS_NAMES = ["OK", "Warning", "Discard", "Error", "Fatal", "Pending"]
+
+
+class FmuError(RuntimeError):
+    """An FMI call returned Discard, Error or Fatal; carries the FMU's own log messages."""
+
+    def __init__(self, instance: str, function: str, status: int, messages: Sequence[str]):
+        self.instance, self.function, self.status = instance, function, status
+        self.messages = list(messages)
+        detail = "; ".join(self.messages) if self.messages else "no message logged"
+        super().__init__(f"{instance}: {function} returned {STATUS_NAMES[status]}: {detail}")
+
+
+@dataclass(frozen=True)
+class VariableInfo:
+    """What the master needs of a model variable."""
+
+    name: str
+    value_reference: int
+    causality: str
+    type: str
+    start: Optional[str]
+
+
+def _make_callbacks(sink: list[tuple[int, str]]) -> fmi2CallbackFunctions:
+    """fmi2 callbacks whose logger appends (status, message) to ``sink``."""
+
+    def log(component, instance_name, status, category, message):
+        sink.append((int(status), message.decode("utf-8", "replace").replace("%%", "%")))
+
+    callbacks = fmi2CallbackFunctions()
+    # No fmpy.logging.addLoggerProxy here: it keeps one logger for the whole process, so with
+    # two FMUs every message would land in the last one's sink. The status shim hands over
+    # finished messages (format strings without arguments), so none is needed.
+    callbacks.logger = fmi2CallbackLoggerTYPE(log)
+    callbacks.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
+    callbacks.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
+    return callbacks
+
+
+class Simulator:
+    """An instantiated FMU. ``outputs`` holds the values of every output as last read."""
+
+    def __init__(self, fmu_path: Path, instance_name: str):
+        self.name = instance_name
+        self.fmu_path = Path(fmu_path)
+        if not self.fmu_path.is_file():
+            raise FileNotFoundError(f"{instance_name}: no FMU at {self.fmu_path}")
+        self.model_description = read_model_description(str(self.fmu_path))
+        self.variables = {
+            v.name: VariableInfo(v.name, v.valueReference, v.causality, v.type, v.start)
+            for v in self.model_description.modelVariables
+        }
+        self.log: list[tuple[int, str]] = []
+        self._callbacks = _make_callbacks(self.log)
+        self._unzip_dir = extract(str(self.fmu_path))
+        self._fmu: Optional[FMU2Slave] = None
+        self.output_names = [n for n, v in self.variables.items() if v.causality == "output" and v.type == "Real"]
+        self._out_vr, self.outputs = self._buffers(self.output_names)
+        self.input_names = [n for n, v in self.variables.items() if v.causality == "input" and v.type == "Real"]
+        self._in_vr, self.inputs = self._buffers(self.input_names)
+        for i, n in enumerate(self.input_names):
+            self.inputs[i] = float(self.variables[n].start or 0.0)
+        self.output_index = {n: i for i, n in enumerate(self.output_names)}
+        self.input_index = {n: i for i, n in enumerate(self.input_names)}
+
+    def _buffers(self, names: Sequence[str]):
+        vr = (fmi2ValueReference * len(names))(*[self.variables[n].value_reference for n in names])
+        return vr, (fmi2Real * len(names))()
+
+    # -- life cycle -------------------------------------------------------------------------
+    def instantiate(self, start_time: float, stop_time: Optional[float] = None) -> None:
+        md = self.model_description
+        fmu = FMU2Slave(guid=md.guid, unzipDirectory=self._unzip_dir,
+                        modelIdentifier=md.coSimulation.modelIdentifier, instanceName=self.name)
+        self._fmu = fmu
+        try:
+            fmu.instantiate(callbacks=self._callbacks, loggingOn=True)
+        except Exception as e:  # fmpy raises a bare Exception when fmi2Instantiate returns NULL
+            self._fmu = None
+            raise FmuError(self.name, "fmi2Instantiate", 3, self._drain() or [str(e)]) from None
+        c = fmu.component
+        f = fmu._functions
+        self._get_real = f["fmi2GetReal"]
+        self._set_real = f["fmi2SetReal"]
+        self._do_step = f["fmi2DoStep"]
+        self._c = c
+        self._call("fmi2SetupExperiment", lambda: fmu.setupExperiment(startTime=start_time, stopTime=stop_time))
+
+    def set_parameters(self, values: dict[str, float]) -> None:
+        """Set parameters (or inputs) by name; unknown names raise KeyError naming them."""
+        for name, value in values.items():
+            info = self.variables.get(name)
+            if info is None or info.causality not in ("parameter", "input"):
+                raise KeyError(f"{self.name} has no parameter {name!r}")
+            vr = [info.value_reference]
+            if info.type == "Integer":
+                if float(value) != int(value):
+                    raise ValueError(f"{self.name}.{name} must be an integer, got {value!r}")
+                self._call("fmi2SetInteger", lambda: self._fmu.setInteger(vr, [int(value)]))
+            else:
+                self._call("fmi2SetReal", lambda: self._fmu.setReal(vr, [float(value)]))
+
+    def enter_initialization_mode(self) -> None:
+        self._call("fmi2EnterInitializationMode", self._fmu.enterInitializationMode)
+
+    def exit_initialization_mode(self) -> None:
+        self._call("fmi2ExitInitializationMode", self._fmu.exitInitializationMode)
+
+    def close(self) -> None:
+        """Terminate and free the instance; safe to call on every path, errors included."""
+        fmu, self._fmu = self._fmu, None
+        if fmu is not None:
+            try:
+                fmu.terminate()
+            except Exception:  # noqa: BLE001 - a failed instance may refuse to terminate; free it anyway
+                pass
+            try:
+                fmu.freeInstance()
+            except Exception:  # noqa: BLE001
+                pass
+        if self._unzip_dir is not None:
+            shutil.rmtree(self._unzip_dir, ignore_errors=True)
+            self._unzip_dir = None
+
+    # -- the hot path -------------------------------------------------------------------------
+    def read_outputs(self) -> None:
+        """Refresh ``outputs`` with one fmi2GetReal of every Real output."""
+        s = self._get_real(self._c, self._out_vr, len(self.outputs), self.outputs)
+        if s > 1:
+            self._fail("fmi2GetReal", s)
+
+    def write_inputs(self) -> None:
+        """Send ``inputs`` with one fmi2SetReal of every Real input."""
+        s = self._set_real(self._c, self._in_vr, len(self.inputs), self.inputs)
+        if s > 1:
+            self._fail("fmi2SetReal", s)
+
+    def do_step(self, t: float, h: float) -> None:
+        s = self._do_step(self._c, t, h, 1)
+        if s > 1:
+            self._fail("fmi2DoStep", s, f" at t = {t!r} s")
+
+    # -- errors -------------------------------------------------------------------------------
+    def _drain(self) -> list[str]:
+        msgs = [m for st, m in self.log if st >= 1]
+        self.log.clear()
+        return msgs
+
+    def _fail(self, function: str, status: int, where: str = "") -> None:
+        raise FmuError(self.name, function + where, status, self._drain())
+
+    def _call(self, function: str, thunk) -> None:
+        from fmpy.fmi1 import FMICallException
+
+        try:
+            thunk()
+        except FMICallException as e:
+            self._fail(function, int(e.status))

@@ -1,0 +1,178 @@
+"""Advance the arm and wall over one communication step with the joint torque held (zero-order hold).
+
+Fixed-step RK4 substeps no longer than ``max_substep``. The wall force is only piecewise smooth:
+it jumps by de * d_dot at contact onset and has a kink at release. Stepping over those instants
+pollutes every energy figure (NOTES 3), so each substep is integrated with the contact mode held
+(the active Kelvin-Voigt law extended smoothly, or no force), and when the mode at the end of
+the substep disagrees with the state, the zero of the switching function min(d, ke d + de d_dot)
+is located with the Illinois method on the RK4 flow and the substep is restarted from there in
+the other mode.
+
+The state is (q1, q2, qd1, qd2, actuator_work, wall_work): the two work integrals ride along in
+the same RK4 stages, so KE(t) - KE(0) - actuator_work + wall_work is integration error only.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import cached_property
+from math import ceil, cos, sin
+
+from plant import arm, wall
+from plant.params import ArmParams, WallParams
+
+State = tuple[float, float, float, float, float, float]
+
+_MAX_SWITCHES_PER_SUBSTEP = 8
+_ROOT_ITERATIONS = 80
+
+
+@dataclass(frozen=True)
+class PlantModel:
+    """The arm and wall as the constants the right-hand side needs, computed once."""
+
+    arm: ArmParams
+    wall: WallParams
+
+    @cached_property
+    def coefficients(self) -> tuple[float, ...]:
+        p, w = self.arm, self.wall
+        a = p.m1 * p.l1 ** 2 + p.I1 + p.m2 * (p.L1 ** 2 + p.l2 ** 2) + p.I2
+        b = p.m2 * p.L1 * p.l2
+        d = p.m2 * p.l2 ** 2 + p.I2
+        return (a, b, d, p.L1, p.L2, w.ke, w.de, w.point[0], w.point[1], w.normal[0], w.normal[1])
+
+
+def derivatives(k: tuple[float, ...], y: State, contact: bool, tau1: float, tau2: float) -> State:
+    """d/dt of the plant state, Eq. (1) with the wall force of the held contact mode.
+
+    Written out in scalars because it runs forty times per 1 ms communication step; it is the
+    same physics as ``arm.forward_dynamics`` with ``wall.contact_force`` (a test holds them equal).
+    """
+    a, b, d, L1, L2, ke, de, px, py, nx, ny = k
+    q1, q2, w1, w2 = y[0], y[1], y[2], y[3]
+    s1, c1 = sin(q1), cos(q1)
+    s12, c12 = sin(q1 + q2), cos(q1 + q2)
+    s2, c2 = sin(q2), cos(q2)
+    j11 = -L1 * s1 - L2 * s12
+    j12 = -L2 * s12
+    j21 = L1 * c1 + L2 * c12
+    j22 = L2 * c12
+    if contact:
+        vx = j11 * w1 + j12 * w2
+        vy = j21 * w1 + j22 * w2
+        fn = ke * ((px - L1 * c1 - L2 * c12) * nx + (py - L1 * s1 - L2 * s12) * ny) - de * (vx * nx + vy * ny)
+        fx, fy = nx * fn, ny * fn
+        g1 = tau1 + j11 * fx + j21 * fy
+        g2 = tau2 + j12 * fx + j22 * fy
+        pw = -(vx * fx + vy * fy)
+    else:
+        g1, g2, pw = tau1, tau2, 0.0
+    h = -b * s2
+    r1 = g1 - h * (w2 * w1 + (w1 + w2) * w2)
+    r2 = g2 + h * w1 * w1
+    m11 = a + 2.0 * b * c2
+    m12 = d + b * c2
+    det = m11 * d - m12 * m12
+    return (w1, w2, (d * r1 - m12 * r2) / det, (m11 * r2 - m12 * r1) / det, tau1 * w1 + tau2 * w2, pw)
+
+
+def rk4_step(k: tuple[float, ...], y: State, dt: float, contact: bool, tau1: float, tau2: float) -> State:
+    """One classical RK4 step of length dt with the contact mode held."""
+    f = derivatives
+    k1 = f(k, y, contact, tau1, tau2)
+    hd = 0.5 * dt
+    y2 = (y[0] + hd * k1[0], y[1] + hd * k1[1], y[2] + hd * k1[2], y[3] + hd * k1[3], 0.0, 0.0)
+    k2 = f(k, y2, contact, tau1, tau2)
+    y3 = (y[0] + hd * k2[0], y[1] + hd * k2[1], y[2] + hd * k2[2], y[3] + hd * k2[3], 0.0, 0.0)
+    k3 = f(k, y3, contact, tau1, tau2)
+    y4 = (y[0] + dt * k3[0], y[1] + dt * k3[1], y[2] + dt * k3[2], y[3] + dt * k3[3], 0.0, 0.0)
+    k4 = f(k, y4, contact, tau1, tau2)
+    s = dt / 6.0
+    return (
+        y[0] + s * (k1[0] + 2.0 * (k2[0] + k3[0]) + k4[0]),
+        y[1] + s * (k1[1] + 2.0 * (k2[1] + k3[1]) + k4[1]),
+        y[2] + s * (k1[2] + 2.0 * (k2[2] + k3[2]) + k4[2]),
+        y[3] + s * (k1[3] + 2.0 * (k2[3] + k3[3]) + k4[3]),
+        y[4] + s * (k1[4] + 2.0 * (k2[4] + k3[4]) + k4[4]),
+        y[5] + s * (k1[5] + 2.0 * (k2[5] + k3[5]) + k4[5]),
+    )
+
+
+def task_state(model: PlantModel, y: State) -> tuple[arm.Vec2, arm.Vec2]:
+    """End-effector position and velocity of a plant state."""
+    p = model.arm
+    x = arm.forward_kinematics(p, y[0], y[1])
+    xdot = arm.mat_vec(arm.jacobian(p, y[0], y[1]), y[2], y[3])
+    return x, xdot
+
+
+def switching_value(model: PlantModel, y: State) -> float:
+    """The wall's switching function at a plant state (positive while the wall pushes)."""
+    x, xdot = task_state(model, y)
+    return wall.switching_function(model.wall, x, xdot)
+
+
+def _locate_switch(
+    model: PlantModel, k: tuple[float, ...], y: State, dt: float, contact: bool,
+    tau1: float, tau2: float, phi_a: float, phi_b: float,
+) -> float:
+    """Time in (0, dt] at which the switching function changes sign along the held-mode flow.
+
+    Illinois method; returns the end of the final bracket that lies on the new side, so the state
+    there is consistent with the mode that follows.
+    """
+    ta, tb = 0.0, dt
+    side = 0
+    for _ in range(_ROOT_ITERATIONS):
+        if tb - ta <= 1e-15 + 1e-13 * dt:
+            break
+        t = tb - phi_b * (tb - ta) / (phi_b - phi_a)
+        if not ta < t < tb:
+            t = 0.5 * (ta + tb)
+        phi = switching_value(model, rk4_step(k, y, t, contact, tau1, tau2))
+        if (phi > 0.0) == (phi_b > 0.0):
+            tb, phi_b = t, phi
+            if side == -1:
+                phi_a *= 0.5
+            side = -1
+        else:
+            ta, phi_a = t, phi
+            if side == 1:
+                phi_b *= 0.5
+            side = 1
+    return tb
+
+
+def advance(
+    model: PlantModel, y: State, contact: bool, tau1: float, tau2: float, h: float, max_substep: float
+) -> tuple[State, bool]:
+    """Integrate over a communication step of length h with tau held; returns (state, contact).
+
+    ``contact`` is the wall mode at the start; it is carried between calls, not re-derived from
+    the state, because right after a located switch the switching function is zero to round-off.
+    """
+    k = model.coefficients
+    n = max(1, ceil(h / max_substep - 1e-9))
+    dt = h / n
+    for _ in range(n):
+        rem = dt
+        for _ in range(_MAX_SWITCHES_PER_SUBSTEP):
+            y1 = rk4_step(k, y, rem, contact, tau1, tau2)
+            phi1 = switching_value(model, y1)
+            if (phi1 > 0.0) == contact:
+                y = y1
+                break
+            phi0 = switching_value(model, y)
+            if (phi0 > 0.0) == (phi1 > 0.0):
+                # No bracket: the switch is at the start of the substep (grazing or round-off).
+                y, contact = y1, phi1 > 0.0
+                break
+            t = _locate_switch(model, k, y, rem, contact, tau1, tau2, phi0, phi1)
+            y = rk4_step(k, y, t, contact, tau1, tau2)
+            contact = not contact
+            rem -= t
+            if rem <= 1e-15:
+                break
+        else:
+            y = rk4_step(k, y, rem, contact, tau1, tau2)
+    return y, contact
