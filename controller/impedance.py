@@ -5,11 +5,13 @@ with Md = md I, Dd = dd I, Kd = kd I. With the exact estimate it is Eq. (2).
 """
 from __future__ import annotations
 
+from typing import NamedTuple
+
 from plant import arm
 from plant.arm import Mat2, Vec2
 from plant.params import ArmParams
 
-#: |det J| / (L1 L2) = |sin q2| below this is treated as the singular stretched pose.
+#: |det J| / (L1 L2) = |sin q2| below this is treated as the singular stretched or folded pose.
 SINGULARITY_TOLERANCE = 1e-2
 
 
@@ -17,8 +19,26 @@ class SingularJacobianError(ValueError):
     """J(q) is too close to singular to invert (the arm is stretched or folded)."""
 
 
+class Kinematics(NamedTuple):
+    """What the control law needs of the measured motion, computed once per evaluation."""
+
+    q: Vec2
+    qd: Vec2
+    x: Vec2
+    xdot: Vec2
+    J: Mat2
+    Jdot: Mat2
+
+
+def kinematics(p: ArmParams, q: Vec2, qd: Vec2) -> Kinematics:
+    """x, xdot, J and Jdot of the model p at (q, qd)."""
+    j = arm.jacobian(p, q[0], q[1])
+    return Kinematics(q, qd, arm.forward_kinematics(p, q[0], q[1]), arm.mat_vec(j, qd[0], qd[1]), j,
+                      arm.jacobian_dot(p, q[0], q[1], qd[0], qd[1]))
+
+
 def scaled_model_estimate(est: ArmParams, q: Vec2, qd: Vec2) -> tuple[Mat2, Mat2]:
-    """(M_hat, C_hat) from the arm model with the estimated parameters (PIC, IC)."""
+    """(M_hat, C_hat) from the arm model with the estimated parameters (IC, PIC)."""
     return arm.mass_matrix(est, q[1]), arm.coriolis_matrix(est, q[1], qd[0], qd[1])
 
 
@@ -43,35 +63,28 @@ def check_regular(p: ArmParams, q2: float) -> None:
 
 
 def impedance_torque(
-    p: ArmParams, m_hat: Mat2, c_hat: Mat2, q: Vec2, qd: Vec2, fe: Vec2, x_d: Vec2,
+    p: ArmParams, m_hat: Mat2, c_hat: Mat2, kin: Kinematics, fe: Vec2, x_d: Vec2,
     md: float, dd: float, kd: float,
 ) -> Vec2:
-    """Eq. (14) for any estimate (M_hat, C_hat); p gives the kinematics (J, Jdot, x)."""
-    check_regular(p, q[1])
-    q1, q2 = q
-    qd1, qd2 = qd
-    j = arm.jacobian(p, q1, q2)
-    jd = arm.jacobian_dot(p, q1, q2, qd1, qd2)
-    x = arm.forward_kinematics(p, q1, q2)
-    xdot = arm.mat_vec(j, qd1, qd2)
-    jdqd = arm.mat_vec(jd, qd1, qd2)
+    """Eq. (14) for any estimate (M_hat, C_hat); ``kin`` is the motion under the model p."""
+    check_regular(p, kin.q[1])
+    x, xdot, qd = kin.x, kin.xdot, kin.qd
+    jdqd = arm.mat_vec(kin.Jdot, qd[0], qd[1])
     # task-space acceleration demanded by Eq. (3), minus the Jdot qd drift
     a1 = (-dd * xdot[0] - kd * (x[0] - x_d[0]) + fe[0]) / md - jdqd[0]
     a2 = (-dd * xdot[1] - kd * (x[1] - x_d[1]) + fe[1]) / md - jdqd[1]
-    u = arm.solve2(j, a1, a2)
+    u = arm.solve2(kin.J, a1, a2)
     mu = arm.mat_vec(m_hat, u[0], u[1])
-    cq = arm.mat_vec(c_hat, qd1, qd2)
-    jtf = arm.mat_t_vec(j, fe[0], fe[1])
+    cq = arm.mat_vec(c_hat, qd[0], qd[1])
+    jtf = arm.mat_t_vec(kin.J, fe[0], fe[1])
     return (mu[0] + cq[0] - jtf[0], mu[1] + cq[1] - jtf[1])
 
 
-def rpic_torque(p: ArmParams, q: Vec2, qd: Vec2, x_d: Vec2, dd: float, kd: float) -> Vec2:
+def rpic_torque(kin: Kinematics, x_d: Vec2, dd: float, kd: float) -> Vec2:
     """Eq. (20) corrected (NOTES 2.1): tau = -J^T (Dd xdot + Kd (x - x_d)).
 
     Eq. (14) with the RPIC estimate reduces to this exactly (the f_e terms cancel; the printed
     Eq. (20) keeps a spurious -J^T f_e). Needs no inverse of J, so it is regular everywhere.
     """
-    j = arm.jacobian(p, q[0], q[1])
-    x = arm.forward_kinematics(p, q[0], q[1])
-    xdot = arm.mat_vec(j, qd[0], qd[1])
-    return arm.mat_t_vec(j, -dd * xdot[0] - kd * (x[0] - x_d[0]), -dd * xdot[1] - kd * (x[1] - x_d[1]))
+    x, xdot = kin.x, kin.xdot
+    return arm.mat_t_vec(kin.J, -dd * xdot[0] - kd * (x[0] - x_d[0]), -dd * xdot[1] - kd * (x[1] - x_d[1]))

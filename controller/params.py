@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import cached_property
 from enum import IntEnum
 
 from plant.params import ArmParams, require_finite, require_positive
@@ -60,7 +61,7 @@ class ControllerParams:
         object.__setattr__(self, "c", c)
         object.__setattr__(self, "V", (require_finite("V[1]", self.V[0]), require_finite("V[2]", self.V[1])))
 
-    @property
+    @cached_property
     def estimate(self) -> ArmParams:
         """The arm model used by Eq. (14) in IC and PIC: m_hat = s m, I_hat = s I."""
         return self.model.scaled(self.mass_scale)

@@ -47,17 +47,34 @@ def build_fmus(out_dir: Path) -> dict[str, Path]:
     return built
 
 
-def fmus_are_current(out_dir: Path) -> bool:
-    """True when both FMUs exist in out_dir and are newer than every source file."""
-    paths = [Path(out_dir) / f"{n}.fmu" for n in SLAVES]
-    if not all(p.exists() for p in paths):
-        return False
-    oldest = min(p.stat().st_mtime for p in paths)
-    return all(f.stat().st_mtime <= oldest for f in source_files())
+def source_digest() -> str:
+    """A hash of everything that goes into the FMUs (sources and the pythonfmu version)."""
+    import hashlib
+
+    import pythonfmu
+
+    h = hashlib.sha256(pythonfmu.__version__.encode())
+    for f in source_files():
+        h.update(f.name.encode())
+        h.update(f.read_bytes())
+    return h.hexdigest()[:16]
 
 
-def ensure_fmus(out_dir: Path) -> dict[str, Path]:
-    """The FMUs in out_dir, built first when missing or older than the sources."""
-    if not fmus_are_current(out_dir):
+def default_fmu_dir() -> Path:
+    """Where commands keep the FMUs they build: $RPIC_FMU_DIR, or a per-source cache folder."""
+    import os
+
+    env = os.environ.get("RPIC_FMU_DIR")
+    if env:
+        return Path(env)
+    cache = Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache"))
+    return cache / "rpic" / f"fmus-{source_digest()}"
+
+
+def ensure_fmus(out_dir: Path | None = None) -> dict[str, Path]:
+    """The FMUs in out_dir (default: the cache for these sources), built when missing."""
+    out_dir = Path(out_dir) if out_dir is not None else default_fmu_dir()
+    paths = {n: out_dir / f"{n}.fmu" for n in SLAVES}
+    if not all(p.is_file() for p in paths.values()):
         return build_fmus(out_dir)
-    return {n: Path(out_dir) / f"{n}.fmu" for n in SLAVES}
+    return paths

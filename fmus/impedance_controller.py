@@ -18,7 +18,6 @@ from pythonfmu.default_experiment import DefaultExperiment
 from controller import centre, law
 from controller.impedance import SingularJacobianError
 from controller.params import ControllerParams
-from controller.valve import damping_power
 from plant import arm
 from plant.params import ArmParams
 
@@ -72,6 +71,7 @@ class ImpedanceController(Fmi2Slave):
         self.state = None  # (x_d[1], x_d[2], S) once initialization has ended
         self.out = None  # lazily computed [tau1, tau2, x_d1, x_d2, S, alpha, z, E]
         self.last_out = [0.0] * 8
+        self.x_held, self.P_held = (0.0, 0.0), 0.0  # x and xdot^T Dd xdot of the held inputs
 
         variables = [Var(n, "parameter", "1", d, start=s, integer=True, getter=(lambda n=n: self.ipar[n]),
                          setter=(lambda v, n=n: self.ipar.__setitem__(n, int(v))))
@@ -153,13 +153,12 @@ class ImpedanceController(Fmi2Slave):
         return (x[0], x[1], self.params.S0)
 
     def _evaluate(self) -> list[float]:
-        u, prm = self.u, self.params
+        u = self.u
         s = self._current_state()
-        q, qd, fe = (u[0], u[1]), (u[2], u[3]), (u[4], u[5])
-        tau = law.torque(prm, q, qd, fe, (s[0], s[1]))
-        x, xdot = law.task_motion(prm, q, qd)
-        a, z, e = law.monitors(prm, x, xdot, s)
-        return [tau[0], tau[1], s[0], s[1], s[2], a, z, e]
+        o = law.evaluate(self.params, (u[0], u[1]), (u[2], u[3]), (u[4], u[5]), s)
+        self.x_held = arm.forward_kinematics(self.params.model, u[0], u[1])
+        self.P_held = o.P
+        return [o.tau[0], o.tau[1], s[0], s[1], s[2], o.alpha, o.z, o.E]
 
     def _output(self, slot: int) -> float:
         out = self.out
@@ -190,8 +189,6 @@ class ImpedanceController(Fmi2Slave):
         if not (step_size > 0.0 and math.isfinite(step_size)):
             rpic_fmi.fail(self, f"ImpedanceController: communication step size must be positive, got {step_size!r}")
             return False
-        u, prm = self.u, self.params
-        x, xdot = law.task_motion(prm, (u[0], u[1]), (u[2], u[3]))
-        self.state = centre.advance(prm, x, damping_power(prm.dd, xdot), self._current_state(), step_size)
+        self.state = centre.advance(self.params, self.x_held, self.P_held, self._current_state(), step_size)
         self.out = None
         return True

@@ -1,7 +1,6 @@
 """Run one scenario through the master and keep what it recorded, even when it fails halfway."""
 from __future__ import annotations
 
-import csv
 import time
 from dataclasses import dataclass
 from pathlib import Path

@@ -7,7 +7,6 @@ raw fmi2 functions, and raises FmuError (with what the FMU logged) on a status a
 """
 from __future__ import annotations
 
-import ctypes
 import shutil
 from dataclasses import dataclass
 from pathlib import Path

@@ -98,6 +98,18 @@ def rk4_step(k: tuple[float, ...], y: State, dt: float, contact: bool, tau1: flo
     )
 
 
+def switching(k: tuple[float, ...], y: State) -> float:
+    """``wall.switching_function`` of a plant state, in scalars for the substep loop (a test
+    holds the two equal)."""
+    _, _, _, L1, L2, ke, de, px, py, nx, ny = k
+    q1, q12, w1, w2 = y[0], y[0] + y[1], y[2], y[3]
+    s1, c1, s12, c12 = sin(q1), cos(q1), sin(q12), cos(q12)
+    vx = (-L1 * s1 - L2 * s12) * w1 - L2 * s12 * w2
+    vy = (L1 * c1 + L2 * c12) * w1 + L2 * c12 * w2
+    d = (px - L1 * c1 - L2 * c12) * nx + (py - L1 * s1 - L2 * s12) * ny
+    return min(d, ke * d - de * (vx * nx + vy * ny))
+
+
 def task_state(model: PlantModel, y: State) -> tuple[arm.Vec2, arm.Vec2]:
     """End-effector position and velocity of a plant state."""
     p = model.arm
@@ -113,7 +125,7 @@ def switching_value(model: PlantModel, y: State) -> float:
 
 
 def _locate_switch(
-    model: PlantModel, k: tuple[float, ...], y: State, dt: float, contact: bool,
+    k: tuple[float, ...], y: State, dt: float, contact: bool,
     tau1: float, tau2: float, phi_a: float, phi_b: float,
 ) -> float:
     """Time in (0, dt] at which the switching function changes sign along the held-mode flow.
@@ -129,7 +141,7 @@ def _locate_switch(
         t = tb - phi_b * (tb - ta) / (phi_b - phi_a)
         if not ta < t < tb:
             t = 0.5 * (ta + tb)
-        phi = switching_value(model, rk4_step(k, y, t, contact, tau1, tau2))
+        phi = switching(k, rk4_step(k, y, t, contact, tau1, tau2))
         if (phi > 0.0) == (phi_b > 0.0):
             tb, phi_b = t, phi
             if side == -1:
@@ -158,16 +170,16 @@ def advance(
         rem = dt
         for _ in range(_MAX_SWITCHES_PER_SUBSTEP):
             y1 = rk4_step(k, y, rem, contact, tau1, tau2)
-            phi1 = switching_value(model, y1)
+            phi1 = switching(k, y1)
             if (phi1 > 0.0) == contact:
                 y = y1
                 break
-            phi0 = switching_value(model, y)
+            phi0 = switching(k, y)
             if (phi0 > 0.0) == (phi1 > 0.0):
                 # No bracket: the switch is at the start of the substep (grazing or round-off).
                 y, contact = y1, phi1 > 0.0
                 break
-            t = _locate_switch(model, k, y, rem, contact, tau1, tau2, phi0, phi1)
+            t = _locate_switch(k, y, rem, contact, tau1, tau2, phi0, phi1)
             y = rk4_step(k, y, t, contact, tau1, tau2)
             contact = not contact
             rem -= t

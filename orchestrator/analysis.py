@@ -1,0 +1,150 @@
+"""What a run means for passivity: E (Eq. 4), E (Eq. 17), f_m (Eq. 16), R(t), the margin of
+M - J^T Md J, and a verdict. Computed from the recorded truth with the true arm model of plant/.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+from controller.energy import robust_energy, task_energy
+from controller.impedance import rpic_model_estimate, scaled_model_estimate
+from controller.params import ControllerParams, Mode
+from orchestrator.runner import RunResult
+from plant import arm
+from plant.params import ArmParams
+
+#: R above this fraction of E0 + S0 counts as energy the loop generated, not round-off.
+R_TOLERANCE_FRACTION = 0.05
+
+
+def arm_params(values: dict[str, float]) -> ArmParams:
+    return ArmParams(*(values[k] for k in ("m1", "m2", "I1", "I2", "l1", "l2", "L1", "L2")))
+
+
+def controller_params(values: dict[str, float]) -> ControllerParams:
+    return ControllerParams(
+        mode=int(values["mode"]), valve=int(values["valve"]), mass_scale=values["mass_scale"],
+        model=arm_params(values), md=values["md"], dd=values["dd"], kd=values["kd"], S0=values["S0"],
+        gamma=values["gamma"], c=values["c"], V=(values["V[1]"], values["V[2]"]),
+    )
+
+
+def sym2_min_eig(a: arm.Mat2) -> float:
+    """Smallest eigenvalue of a symmetric 2x2 matrix."""
+    m, d = 0.5 * (a[0] + a[3]), 0.5 * (a[0] - a[3])
+    return m - math.hypot(d, 0.5 * (a[1] + a[2]))
+
+
+@dataclass
+class Series:
+    """Per communication point."""
+
+    E4: np.ndarray  # Eq. (4)
+    E17: np.ndarray  # Eq. (17)
+    E: np.ndarray  # the energy that fits the mode: Eq. (4) for IC and PIC, Eq. (17) for RPIC
+    R: np.ndarray  # E + S - (E0 + S0) + wall_work
+    f_m: np.ndarray  # (n, 2), Eq. (16)
+    margin: np.ndarray  # smallest eigenvalue of M - J^T Md J
+    fe_norm: np.ndarray
+
+    def columns(self) -> dict[str, np.ndarray]:
+        return {"E4": self.E4, "E17": self.E17, "R": self.R, "f_m[1]": self.f_m[:, 0],
+                "f_m[2]": self.f_m[:, 1], "min_eig_M_minus_JtMdJ": self.margin}
+
+
+@dataclass
+class Summary:
+    """The table row of one run."""
+
+    case: str
+    algorithm: str
+    step: float
+    completed: bool
+    stopped_at: float
+    error: str
+    first_contact: float
+    peak_fe: float
+    final_fe: float
+    E0_plus_S0: float
+    max_E: float
+    max_E4: float
+    max_E17: float
+    max_R: float
+    min_S: float
+    max_wall_work: float
+    min_margin: float
+    passive: bool
+
+    def as_dict(self) -> dict:
+        return asdict(self)
+
+
+def series(result: RunResult) -> Series:
+    """The analysis quantities at every recorded point."""
+    p = arm_params(result.parameters["plant"])
+    cp = controller_params(result.parameters["controller"])
+    q, qd = result.vector("q"), result.vector("qd")
+    x, xdot, x_d = result.vector("x"), result.vector("xdot"), result.vector("x_d")
+    fe, tau = result.vector("fe"), result.vector("tau")
+    ke = result["kinetic_energy"]
+    n = len(result.time)
+    e4, e17, margin = np.empty(n), np.empty(n), np.empty(n)
+    f_m = np.zeros((n, 2))
+    est = cp.estimate
+    for k in range(n):
+        qk, qdk = (q[k, 0], q[k, 1]), (qd[k, 0], qd[k, 1])
+        xk, xdk, xdk_d = (x[k, 0], x[k, 1]), (xdot[k, 0], xdot[k, 1]), (x_d[k, 0], x_d[k, 1])
+        e4[k] = task_energy(cp.md, cp.kd, xdk, xk, xdk_d)
+        e17[k] = robust_energy(ke[k], cp.kd, xk, xdk_d)
+        m_true = arm.mass_matrix(p, qk[1])
+        m_r, c_r = rpic_model_estimate(p, qk, qdk, cp.md)
+        margin[k] = sym2_min_eig(tuple(a - b for a, b in zip(m_true, m_r)))
+        if not all(map(math.isfinite, qk + qdk)):
+            f_m[k] = np.nan
+            continue
+        m_hat, c_hat = (m_r, c_r) if cp.mode == Mode.RPIC else scaled_model_estimate(est, qk, qdk)
+        c_true = arm.coriolis_matrix(p, qk[1], qdk[0], qdk[1])
+        # right-limit acceleration at t_k under the torque applied from t_k on
+        qdd = arm.forward_dynamics(p, qk, qdk, (tau[k, 0], tau[k, 1]), (fe[k, 0], fe[k, 1]))
+        mt = arm.mat_vec(tuple(a - b for a, b in zip(m_true, m_hat)), *qdd)
+        ct = arm.mat_vec(tuple(a - b for a, b in zip(c_true, c_hat)), *qdk)
+        det = m_hat[0] * m_hat[3] - m_hat[1] * m_hat[2]
+        if det == 0.0:
+            f_m[k] = np.nan
+            continue
+        u = arm.solve2(m_hat, mt[0] + ct[0], mt[1] + ct[1])
+        ju = arm.mat_vec(arm.jacobian(p, *qk), *u)
+        f_m[k] = (-cp.md * ju[0], -cp.md * ju[1])
+    e = e17 if cp.mode == Mode.RPIC else e4
+    S = result["S"]
+    R = e + S - (e[0] + S[0]) + result["wall_work"] if n else e
+    return Series(e4, e17, e, R, f_m, margin, np.hypot(fe[:, 0], fe[:, 1]))
+
+
+def passivity_verdict(max_R: float, min_S: float, bound: float, completed: bool) -> bool:
+    """Passive: the loop generated no energy beyond round-off (R <= 5 % of E0 + S0), the storage
+    stayed positive, and the run got to its end."""
+    return bool(completed and max_R <= R_TOLERANCE_FRACTION * bound and min_S > 0.0)
+
+
+def summarize(result: RunResult, s: Series | None = None) -> Summary:
+    s = s if s is not None else series(result)
+    t = result.time
+    touching = np.flatnonzero(s.fe_norm > 0.0)
+    bound = float(s.E[0] + result["S"][0]) if len(t) else float("nan")
+
+    def peak(a: np.ndarray, fn=np.nanmax) -> float:
+        return float(fn(a)) if len(a) and np.isfinite(a).any() else float("nan")
+
+    max_R, min_S = peak(s.R), peak(result["S"], np.nanmin)
+    return Summary(
+        case=result.scenario.case, algorithm=result.scenario.algorithm, step=result.scenario.step,
+        completed=result.completed, stopped_at=result.stopped_at, error=result.error or "",
+        first_contact=float(t[touching[0]]) if len(touching) else float("nan"),
+        peak_fe=peak(s.fe_norm), final_fe=float(s.fe_norm[-1]) if len(t) else float("nan"),
+        E0_plus_S0=bound, max_E=peak(s.E), max_E4=peak(s.E4), max_E17=peak(s.E17),
+        max_R=max_R, min_S=min_S, max_wall_work=peak(result["wall_work"]), min_margin=peak(s.margin, np.nanmin),
+        passive=passivity_verdict(max_R, min_S, bound, result.completed),
+    )
