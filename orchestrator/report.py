@@ -1,0 +1,52 @@
+"""The summary table of a set of runs, as text for the terminal and as CSV."""
+from __future__ import annotations
+
+import csv
+from pathlib import Path
+from typing import Sequence
+
+from orchestrator.analysis import Summary
+from orchestrator.scenario import CASE_LABELS
+
+HEADER = ["case", "first contact (s)", "peak |f_e| (N)", "final |f_e| (N)", "max E (J)", "E0+S0 (J)",
+          "max R (J)", "min S (J)", "passive", "end"]
+
+
+def _row(s: Summary) -> list[str]:
+    end = "completed" if s.completed else f"stopped at {s.stopped_at:.3f} s: {short_reason(s.error)}"
+    return [CASE_LABELS.get(s.case, s.case), f"{s.first_contact:.3f}", f"{s.peak_fe:.2f}", f"{s.final_fe:.3f}",
+            f"{s.max_E:.5f}", f"{s.E0_plus_S0:.5f}", f"{s.max_R:.2e}", f"{s.min_S:.2e}",
+            "yes" if s.passive else "NO", end]
+
+
+def short_reason(error: str) -> str:
+    """The FMU's own words, without the master's prefixes."""
+    reason = error.split(": ", 3)[-1] if error else ""
+    return reason.split(":")[-1].strip() if "near-singular" not in reason else "J(q) near-singular (stretched arm)"
+
+
+def table(summaries: Sequence[Summary]) -> str:
+    """A fixed-width text table."""
+    rows = [HEADER] + [_row(s) for s in summaries]
+    widths = [max(len(r[i]) for r in rows) for i in range(len(HEADER))]
+    lines = ["  ".join(c.ljust(w) for c, w in zip(r, widths)).rstrip() for r in rows]
+    lines.insert(1, "  ".join("-" * w for w in widths))
+    return "\n".join(lines)
+
+
+def markdown_table(summaries: Sequence[Summary]) -> str:
+    rows = [HEADER] + [_row(s) for s in summaries]
+    out = ["| " + " | ".join(rows[0]) + " |", "|" + "---|" * len(HEADER)]
+    out += ["| " + " | ".join(r) + " |" for r in rows[1:]]
+    return "\n".join(out)
+
+
+def write_summary_csv(summaries: Sequence[Summary], path: Path) -> Path:
+    path = Path(path)
+    with path.open("w", newline="") as fh:
+        fields = list(summaries[0].as_dict()) if summaries else []
+        w = csv.DictWriter(fh, fieldnames=fields)
+        w.writeheader()
+        for s in summaries:
+            w.writerow(s.as_dict())
+    return path
