@@ -26,7 +26,7 @@ class RunResult:
     completed: bool
     error: Optional[str]
     wall_time: float
-    steps: int
+    steps: int  # communication steps completed and recorded
 
     @property
     def stopped_at(self) -> float:
@@ -116,5 +116,6 @@ def run_scenario(scenario: Scenario, fmu_dir: Path, progress: bool = False,
         data = recorder.series(who)
         for i, name in enumerate(sims[who].output_names):
             columns[name] = data[:, i].copy()
-    return RunResult(scenario, recorder.time.copy(), columns, params, error is None, error, wall,
-                     ex.step_index)
+    # steps whose end point was settled and recorded (a failure may strike while settling one)
+    steps = max(0, recorder.rows - 1)
+    return RunResult(scenario, recorder.time.copy(), columns, params, error is None, error, wall, steps)

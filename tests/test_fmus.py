@@ -1,0 +1,232 @@
+"""The FMUs as artifacts: the contract's variables, ModelStructure, fmpy validate, reference
+results, self-containedness, and fmi2Error with a logged message for bad values."""
+import math
+import os
+import subprocess
+import sys
+import textwrap
+import xml.etree.ElementTree as ET
+import zipfile
+
+import numpy as np
+import pytest
+from fmpy.util import read_csv
+from fmpy.validation import validate_fmu
+
+from fmus import reference
+from orchestrator.simulator import FmuError, Simulator
+
+PLANT_PARAMETERS = ["m1", "m2", "I1", "I2", "l1", "l2", "L1", "L2", "ke", "de", "wall_point[1]", "wall_point[2]",
+                    "wall_normal[1]", "wall_normal[2]", "q0[1]", "q0[2]", "qd0[1]", "qd0[2]", "max_substep"]
+PLANT_OUTPUTS = ["q[1]", "q[2]", "qd[1]", "qd[2]", "fe[1]", "fe[2]", "x[1]", "x[2]", "xdot[1]", "xdot[2]",
+                 "qdd[1]", "qdd[2]", "kinetic_energy", "wall_work", "actuator_work"]
+CONTROLLER_PARAMETERS = ["mode", "valve", "mass_scale", "m1", "m2", "I1", "I2", "l1", "l2", "L1", "L2",
+                         "md", "dd", "kd", "S0", "gamma", "c", "V[1]", "V[2]"]
+CONTROLLER_INPUTS = ["q[1]", "q[2]", "qd[1]", "qd[2]", "fe[1]", "fe[2]"]
+CONTROLLER_OUTPUTS = ["tau[1]", "tau[2]", "x_d[1]", "x_d[2]", "S", "alpha", "z", "E"]
+PAPER_DEFAULTS = {"m1": 5, "m2": 5, "I1": 0.3125, "I2": 0.3125, "l1": 0.25, "l2": 0.25, "L1": 0.5, "L2": 0.5,
+                  "ke": 375, "de": 200, "md": 1, "dd": 10, "kd": 25, "S0": 0.02}
+
+
+def description(fmu):
+    with zipfile.ZipFile(fmu) as z:
+        return ET.fromstring(z.read("modelDescription.xml"))
+
+
+def variables(root):
+    return {sv.get("name"): (i, sv) for i, sv in enumerate(root.find("ModelVariables"), start=1)}
+
+
+@pytest.mark.parametrize("name", ["ArmWall", "ImpedanceController"])
+def test_fmpy_validate_finds_no_problem(fmu_dir, name):
+    fmu = fmu_dir / f"{name}.fmu"
+    assert validate_fmu(str(fmu)) == []
+    out = subprocess.run([sys.executable, "-m", "fmpy.command_line", "validate", str(fmu)],
+                         capture_output=True, text=True)
+    if out.returncode != 0 and "No module named" in out.stderr:  # older fmpy: the console script only
+        out = subprocess.run(["fmpy", "validate", str(fmu)], capture_output=True, text=True)
+    assert "No problems found" in out.stdout, out.stdout + out.stderr
+
+
+def check_contract(root, parameters, inputs, outputs):
+    vs = variables(root)
+    for n in parameters:
+        assert vs[n][1].get("causality") == "parameter", n
+    for n in inputs:
+        assert vs[n][1].get("causality") == "input", n
+    for n in outputs:
+        assert vs[n][1].get("causality") == "output", n
+    for n, (_, sv) in vs.items():
+        assert sv.get("description"), n
+        typ = sv[0]
+        if typ.tag == "Real" and n not in ("mass_scale", "wall_normal[1]", "wall_normal[2]", "alpha"):
+            assert typ.get("unit"), f"{n} has no unit"
+    assert set(vs) == set(parameters) | set(inputs) | set(outputs)
+    return vs
+
+
+def test_armwall_contract_and_model_structure(fmu_dir):
+    root = description(fmu_dir / "ArmWall.fmu")
+    vs = check_contract(root, PLANT_PARAMETERS, ["tau[1]", "tau[2]"], PLANT_OUTPUTS)
+    for n, v in PAPER_DEFAULTS.items():
+        if n in vs:
+            assert float(vs[n][1][0].get("start")) == v, n
+    ms = root.find("ModelStructure")
+    outs = ms.find("Outputs")
+    assert [int(u.get("index")) for u in outs] == [vs[n][0] for n in PLANT_OUTPUTS]
+    assert all(u.get("dependencies") == "" for u in outs)  # no direct feedthrough
+    init = ms.find("InitialUnknowns")
+    assert [int(u.get("index")) for u in init] == [vs[n][0] for n in PLANT_OUTPUTS]
+    tau_idx = {str(vs["tau[1]"][0]), str(vs["tau[2]"][0])}
+    for u in init:
+        deps = set(u.get("dependencies").split())
+        is_qdd = int(u.get("index")) in (vs["qdd[1]"][0], vs["qdd[2]"][0])
+        assert (tau_idx <= deps) == is_qdd
+
+
+def test_controller_contract_and_model_structure(fmu_dir):
+    root = description(fmu_dir / "ImpedanceController.fmu")
+    vs = check_contract(root, CONTROLLER_PARAMETERS, CONTROLLER_INPUTS, CONTROLLER_OUTPUTS)
+    assert vs["mode"][1][0].tag == "Integer" and vs["valve"][1][0].tag == "Integer"
+    for n, v in PAPER_DEFAULTS.items():
+        if n in vs:
+            assert float(vs[n][1][0].get("start")) == v, n
+    # inputs start at a regular pose: a master that reads tau before setting q must not hit J singular
+    assert float(vs["q[2]"][1][0].get("start")) == pytest.approx(math.pi / 2)
+    deps = {vs_name: u.get("dependencies") for u in root.find("ModelStructure").find("Outputs")
+            for vs_name, (i, _) in vs.items() if i == int(u.get("index"))}
+    feed = " ".join(str(vs[n][0]) for n in CONTROLLER_INPUTS)
+    assert deps["tau[1]"] == feed and deps["tau[2]"] == feed
+    assert deps["S"] == "" and deps["x_d[1]"] == ""
+
+
+@pytest.mark.parametrize("model", reference.MODELS)
+def test_fresh_standalone_run_matches_the_shipped_reference(fmu_dir, model):
+    fresh = reference.simulate(fmu_dir / f"{model}.fmu", model)
+    ref = read_csv(str(reference.reference_csv(model)))
+    assert fresh.dtype.names == ref.dtype.names and len(fresh) == len(ref)
+    for n in ref.dtype.names:
+        scale = max(1.0, float(np.abs(ref[n]).max()))
+        assert np.abs(fresh[n] - ref[n]).max() <= 1e-9 * scale, n
+    if model == "ArmWall":  # the reference exercises contact onset and release
+        fe = np.hypot(ref["fe[1]"], ref["fe[2]"])
+        assert (fe > 0).any() and fe[-1] == 0.0
+
+
+def open_sim(fmu_dir, name, params=None):
+    sim = Simulator(fmu_dir / f"{name}.fmu", name)
+    sim.instantiate(0.0)
+    sim.set_parameters(params or {})
+    return sim
+
+
+@pytest.mark.parametrize("value", [float("nan"), float("inf"), -float("inf")])
+@pytest.mark.parametrize("name,inp", [("ArmWall", "tau[2]"), ("ImpedanceController", "qd[1]"),
+                                      ("ImpedanceController", "fe[2]")])
+def test_non_finite_input_is_fmi2error_naming_it(fmu_dir, name, inp, value):
+    sim = open_sim(fmu_dir, name)
+    try:
+        sim.enter_initialization_mode()
+        sim.exit_initialization_mode()
+        sim.inputs[sim.input_index[inp]] = value
+        with pytest.raises(FmuError) as e:
+            sim.write_inputs()
+        assert e.value.status == 3 and inp in str(e.value)
+        with pytest.raises(FmuError) as e:  # and the instance refuses to go on
+            sim.do_step(0.0, 1e-3)
+        assert e.value.status == 3
+    finally:
+        sim.close()
+
+
+@pytest.mark.parametrize("name,params,word", [
+    ("ArmWall", {"m1": -5.0}, "m1"),
+    ("ArmWall", {"L2": 0.0}, "L2"),
+    ("ArmWall", {"wall_normal[1]": 0.0, "wall_normal[2]": 0.0}, "wall_normal"),
+    ("ArmWall", {"max_substep": 0.0}, "max_substep"),
+    ("ImpedanceController", {"c": 0.5}, "c must be at least 0.5569"),
+    ("ImpedanceController", {"kd": -1.0}, "kd"),
+    ("ImpedanceController", {"mode": 7}, "mode"),
+    ("ImpedanceController", {"I2": 0.0}, "I2"),
+])
+def test_bad_parameter_is_fmi2error_at_initialization(fmu_dir, name, params, word):
+    sim = open_sim(fmu_dir, name, params)
+    try:
+        with pytest.raises(FmuError) as e:
+            sim.enter_initialization_mode()
+            sim.exit_initialization_mode()
+        assert e.value.status == 3 and word in str(e.value)
+    finally:
+        sim.close()
+
+
+def test_controller_getters_never_raise_at_a_singular_pose(fmu_dir):
+    """Reading tau at the stretched pose gives an fmi2Error with a message, not a crash."""
+    sim = open_sim(fmu_dir, "ImpedanceController")
+    try:
+        sim.enter_initialization_mode()
+        sim.exit_initialization_mode()
+        sim.inputs[sim.input_index["q[2]"]] = 0.0
+        sim.write_inputs()
+        with pytest.raises(FmuError) as e:
+            sim.read_outputs()
+        assert e.value.status == 3 and "near-singular" in str(e.value)
+        assert all(map(math.isfinite, sim.outputs))
+    finally:
+        sim.close()
+
+
+BLOCKER = """
+import importlib.abc, importlib.machinery, sys
+PROJECT = {"plant", "controller", "fmus", "orchestrator", "rpic_fmi"}
+class OnlyFromFmu(importlib.abc.MetaPathFinder):
+    # the project's packages may come from an FMU's resources folder and from nowhere else
+    def find_spec(self, name, path=None, target=None):
+        if name.split(".")[0] not in PROJECT or path is not None:
+            return None
+        roots = [p for p in sys.path if p.endswith("resources")]
+        spec = importlib.machinery.PathFinder.find_spec(name, roots)
+        if spec is None:
+            raise ImportError(f"{name} is not inside the FMU")
+        return spec
+sys.meta_path.insert(0, OnlyFromFmu())
+"""
+
+
+def test_fmus_are_self_contained(fmu_dir, tmp_path):
+    """Run the closed loop with plain fmpy in a process where the project is not importable."""
+    script = tmp_path / "standalone.py"
+    script.write_text(BLOCKER + textwrap.dedent(f"""
+        from fmpy import read_model_description, extract
+        from fmpy.fmi2 import FMU2Slave
+        try:
+            import plant
+            raise SystemExit("the project leaked into the process")
+        except ImportError:
+            pass
+        def load(name):
+            path = r"{fmu_dir}/" + name + ".fmu"
+            md = read_model_description(path)
+            f = FMU2Slave(guid=md.guid, unzipDirectory=extract(path),
+                          modelIdentifier=md.coSimulation.modelIdentifier, instanceName=name)
+            f.instantiate(); f.setupExperiment(startTime=0.0); f.enterInitializationMode()
+            return f, {{v.name: v.valueReference for v in md.modelVariables}}
+        p, pv = load("ArmWall"); c, cv = load("ImpedanceController")
+        meas = ["q[1]", "q[2]", "qd[1]", "qd[2]", "fe[1]", "fe[2]"]
+        c.setReal([cv[n] for n in meas], p.getReal([pv[n] for n in meas]))
+        p.exitInitializationMode(); c.exitInitializationMode()
+        for k in range(1000):
+            c.setReal([cv[n] for n in meas], p.getReal([pv[n] for n in meas]))
+            p.setReal([pv["tau[1]"], pv["tau[2]"]], c.getReal([cv["tau[1]"], cv["tau[2]"]]))
+            p.doStep(k * 1e-3, 1e-3); c.doStep(k * 1e-3, 1e-3)
+        print(p.getReal([pv["x[1]"]])[0], c.getReal([cv["S"]])[0])
+        import plant
+        assert "resources" in plant.__file__, plant.__file__
+        p.terminate(); c.terminate()
+    """))
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
+    out = subprocess.run([sys.executable, "-I", str(script)], capture_output=True, text=True, env=env,
+                         cwd=tmp_path, timeout=120)
+    assert out.returncode == 0, out.stdout + out.stderr
+    x1, S = map(float, out.stdout.split()[-2:])
+    assert 0.5 < x1 < 0.56 and 0.0 < S < 0.02
