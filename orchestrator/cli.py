@@ -16,6 +16,13 @@ EXIT_BAD_INPUT = 2
 EXIT_RUN_STOPPED = 3
 
 
+class OneLineParser(argparse.ArgumentParser):
+    """argparse that reports a usage error in one line (what to fix), not the whole usage."""
+
+    def error(self, message: str):
+        self.exit(EXIT_BAD_INPUT, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
 def _fmu_dir(args: argparse.Namespace) -> Path:
     from fmus.build import ensure_fmus
 
@@ -85,8 +92,8 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="rpic", description=__doc__.splitlines()[0])
-    sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    p = OneLineParser(prog="rpic", description=__doc__.splitlines()[0])
+    sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND", parser_class=OneLineParser)
 
     b = sub.add_parser("build-fmus", help="write ArmWall.fmu and ImpedanceController.fmu")
     b.add_argument("--out", default="fmus-build", help="folder for the FMUs (default: %(default)s)")

@@ -1,0 +1,97 @@
+"""The command line: every bad input ends in one line on stderr and a non-zero exit; a run that
+stops halfway keeps its CSV and says when and why."""
+import csv
+
+import pytest
+
+from orchestrator.cli import EXIT_BAD_INPUT, EXIT_RUN_STOPPED, main
+
+
+@pytest.fixture(autouse=True)
+def fmus_here(fmu_dir, monkeypatch):
+    monkeypatch.setenv("RPIC_FMU_DIR", str(fmu_dir))
+
+
+def one_line_error(capsys, code, expected_code, *words):
+    err = capsys.readouterr().err.strip()
+    assert code == expected_code
+    assert len(err.splitlines()) == 1, err
+    for w in words:
+        assert w in err, err
+    return err
+
+
+@pytest.mark.parametrize("argv,words", [
+    (["--step", "0"], ["--step", "'0'"]),
+    (["--step", "-1e-3"], ["--step"]),
+    (["--stop", "0"], ["--stop"]),
+    (["--stop", "nan"], ["--stop"]),
+    (["--set", "controller.gama=50"], ["'gama'", "controller"]),
+    (["--set", "plant.wall_point[3]=1"], ["'wall_point[3]'"]),
+    (["--set", "gamma=50"], ["plant.NAME=VALUE"]),
+    (["--set", "controller.gamma=fast"], ["'fast'"]),
+    (["--set", "plant.m1=-5"], ["m1", "-5"]),
+    (["--set", "plant.l2=0"], ["l2"]),
+    (["--set", "plant.wall_normal[1]=0"], ["wall_normal"]),
+    (["--set", "controller.c=0.5"], ["c must be at least 0.5569"]),
+    (["--set", "controller.kd=0"], ["kd"]),
+])
+def test_bad_run_input_is_one_line_and_non_zero(capsys, tmp_path, argv, words):
+    try:
+        code = main(["run", "--out", str(tmp_path), "--stop", "0.01", *argv])
+    except SystemExit as e:  # argparse's own refusals
+        code = e.code
+    one_line_error(capsys, code, EXIT_BAD_INPUT, *words)
+    assert not list(tmp_path.glob("*.csv"))
+
+
+def test_malformed_and_missing_scenario_files(capsys, tmp_path):
+    bad = tmp_path / "bad.toml"
+    bad.write_text("step = 1e-3\n[controller\ngamma = 5\n")
+    one_line_error(capsys, main(["run", "--scenario", str(bad)]), EXIT_BAD_INPUT, "not valid TOML")
+    one_line_error(capsys, main(["run", "--scenario", str(tmp_path / "none.toml")]), EXIT_BAD_INPUT,
+                   "does not exist")
+    typo = tmp_path / "typo.toml"
+    typo.write_text("stpo = 1\n")
+    one_line_error(capsys, main(["run", "--scenario", str(typo)]), EXIT_BAD_INPUT, "stpo")
+    backwards = tmp_path / "backwards.toml"
+    backwards.write_text("start = 2.0\nstop = 1.0\n")
+    one_line_error(capsys, main(["run", "--scenario", str(backwards)]), EXIT_BAD_INPUT, "after start")
+
+
+def test_scenario_file_and_set_run_the_case_asked_for(capsys, tmp_path):
+    sc = tmp_path / "s.toml"
+    sc.write_text('case = "rpic"\nstep = 2e-3\nstop = 0.2\nalgorithm = "jacobi"\n'
+                  '[plant]\n"wall_point[1]" = 0.57\n[controller]\ngamma = 20\n')
+    code = main(["run", "--scenario", str(sc), "--set", "controller.gamma=30", "--out", str(tmp_path)])
+    assert code == 0
+    with open(tmp_path / "rpic.csv") as fh:
+        rows = list(csv.DictReader(fh))
+    assert len(rows) == 101 and float(rows[-1]["t"]) == pytest.approx(0.2)
+    assert "RPIC" in capsys.readouterr().out
+
+
+def test_ic_run_that_stops_halfway_keeps_its_csv(capsys, tmp_path):
+    code = main(["run", "--case", "ic", "--out", str(tmp_path)])
+    err = one_line_error(capsys, code, EXIT_RUN_STOPPED, "stopped at t =", "near-singular", "CSV keeps")
+    with open(tmp_path / "ic.csv") as fh:
+        rows = list(csv.DictReader(fh))
+    assert len(rows) > 1000 and 1.0 < float(rows[-1]["t"]) < 8.0
+    assert f"{float(rows[-1]['t']):.4g}"[:3] in err
+
+
+def test_build_fmus_writes_both(capsys, tmp_path):
+    assert main(["build-fmus", "--out", str(tmp_path)]) == 0
+    assert {p.name for p in tmp_path.glob("*.fmu")} == {"ArmWall.fmu", "ImpedanceController.fmu"}
+
+
+def test_reproduce_writes_csvs_figures_and_table(capsys, tmp_path):
+    code = main(["reproduce", "--out", str(tmp_path), "--stop", "1.0"])
+    out = capsys.readouterr().out
+    assert code == 0
+    for case in ("pic_exact", "pic_mass1.8", "rpic", "ic"):
+        assert (tmp_path / f"{case}.csv").stat().st_size > 0
+        assert (tmp_path / f"{case}.png").stat().st_size > 10000
+    assert (tmp_path / "overlay.png").exists() and (tmp_path / "summary.md").exists()
+    for label in ("PIC, exact model", "PIC, m_hat = 1.8 m", "RPIC", "IC (alpha = 1)", "max R (J)"):
+        assert label in out
