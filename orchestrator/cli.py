@@ -118,6 +118,10 @@ def build_parser() -> argparse.ArgumentParser:
     common(rep, "results/reproduce")
     rep.add_argument("--workers", type=int, default=None, help="worker processes (default: one per core)")
     rep.set_defaults(func=cmd_reproduce)
+
+    from orchestrator.ssp_cli import register as register_ssp  # export-ssp, run --ssp
+
+    register_ssp(sub)
     return p
 
 
