@@ -67,7 +67,7 @@ class ArmWall(Fmi2Slave):
         super().__init__(**kwargs)
         self._rpic_error = None
         self.par = {name: start for name, start, _, _ in PARAMETERS}
-        self.tau = [0.0, 0.0]
+        self.u = [0.0, 0.0]  # tau[1], tau[2]
         self.model = None
         self.y = None
         self.contact = False
@@ -79,22 +79,18 @@ class ArmWall(Fmi2Slave):
                 getter=(lambda n=name: self.par[n]), setter=(lambda v, n=name: self._set_par(n, v)))
             for name, start, unit, desc in PARAMETERS
         ]
-        variables += [
-            Var(n, "input", "N.m", f"joint torque {i + 1}", start=0.0,
-                getter=(lambda i=i: self.tau[i]), setter=(lambda v, i=i, n=n: self._set_tau(i, n, v)))
-            for i, n in enumerate(vector("tau"))
-        ]
+        variables += [Var(n, "input", "N.m", f"joint torque {i + 1}", start=0.0, slot=i)
+                      for i, n in enumerate(vector("tau"))]
         params = [name for name, _, _, _ in PARAMETERS]
         slot = 0
         for prefix, unit, desc in OUTPUTS:
             for i, n in enumerate(vector(prefix)):
                 init_deps = params + (vector("tau") if prefix == "qdd" else [])
-                variables.append(Var(n, "output", unit, f"{desc}, component {i + 1}",
-                                     getter=(lambda s=slot: self.out[s]), initial_depends_on=init_deps))
+                variables.append(Var(n, "output", unit, f"{desc}, component {i + 1}", slot=slot,
+                                     initial_depends_on=init_deps))
                 slot += 1
         for n, unit, desc in SCALAR_OUTPUTS:
-            variables.append(Var(n, "output", unit, desc, getter=(lambda s=slot: self.out[s]),
-                                 initial_depends_on=params))
+            variables.append(Var(n, "output", unit, desc, slot=slot, initial_depends_on=params))
             slot += 1
         rpic_fmi.register(self, variables)
         self._start()
@@ -109,9 +105,11 @@ class ArmWall(Fmi2Slave):
         if rpic_fmi.checked(self, name, value) is not None:
             self.par[name] = value
 
-    def _set_tau(self, i: int, name: str, value: float) -> None:
-        if rpic_fmi.checked(self, name, value) is not None:
-            self.tau[i] = value
+    def outputs_now(self) -> list[float]:
+        return self.out
+
+    def inputs_changed(self) -> None:
+        pass  # tau only acts in the next fmi2DoStep: no output depends on it directly
 
     def _start(self) -> bool:
         """Build the model from the parameters and put the arm at (q0, qd0); False on bad values."""
@@ -139,7 +137,7 @@ class ArmWall(Fmi2Slave):
     def exit_initialization_mode(self):
         # parameters are final now; the torque set during initialization is the first one held
         if self._start():
-            self.tau_held = (self.tau[0], self.tau[1])
+            self.tau_held = (self.u[0], self.u[1])
             self._update_outputs()
 
     def _update_outputs(self) -> None:
@@ -160,11 +158,12 @@ class ArmWall(Fmi2Slave):
         if not (step_size > 0.0 and math.isfinite(step_size)):
             rpic_fmi.fail(self, f"ArmWall: communication step size must be positive, got {step_size!r}")
             return False
-        self.tau_held = (self.tau[0], self.tau[1])
+        self.tau_held = (self.u[0], self.u[1])
         try:
-            y, contact = integrator.advance(self.model, self.y, self.contact, self.tau[0], self.tau[1],
+            y, contact = integrator.advance(self.model, self.y, self.contact, self.u[0], self.u[1],
                                             step_size, self.par["max_substep"])
-            finite = all(math.isfinite(v) for v in y)
+            total = y[0] + y[1] + y[2] + y[3] + y[4] + y[5]
+            finite = total - total == 0.0  # false when any entry is NaN or infinite
         except (ArithmeticError, ValueError) as e:  # overflow of a runaway state
             finite, y = False, str(e)
         if not finite:

@@ -82,9 +82,7 @@ class ImpedanceController(Fmi2Slave):
         slot = 0
         for prefix, unit, desc, start in INPUTS:
             for i, n in enumerate(vector(prefix)):
-                variables.append(Var(n, "input", unit, f"{desc}, component {i + 1}", start=start[i],
-                                     getter=(lambda s=slot: self.u[s]),
-                                     setter=(lambda v, s=slot, n=n: self._set_input(s, n, v))))
+                variables.append(Var(n, "input", unit, f"{desc}, component {i + 1}", start=start[i], slot=slot))
                 slot += 1
         q, qd, fe = vector("q"), vector("qd"), vector("fe")
         params = [n for n, _, _ in INTEGER_PARAMETERS] + [n for n, _, _, _ in REAL_PARAMETERS]
@@ -100,8 +98,7 @@ class ImpedanceController(Fmi2Slave):
         ]
         for slot, (n, unit, desc, deps) in enumerate(outputs):
             init_deps = params + (q if n.startswith("x_d") else list(deps))
-            variables.append(Var(n, "output", unit, desc, getter=(lambda s=slot: self._output(s)),
-                                 depends_on=deps, initial_depends_on=init_deps))
+            variables.append(Var(n, "output", unit, desc, slot=slot, depends_on=deps, initial_depends_on=init_deps))
         rpic_fmi.register(self, variables)
         self._configure()
 
@@ -116,10 +113,12 @@ class ImpedanceController(Fmi2Slave):
             self.par[name] = value
             self.out = None
 
-    def _set_input(self, slot: int, name: str, value: float) -> None:
-        if rpic_fmi.checked(self, name, value) is not None:
-            self.u[slot] = value
-            self.out = None
+    def inputs_changed(self) -> None:
+        self.out = None  # tau, alpha, z and E depend directly on the inputs
+
+    def outputs_now(self) -> list[float]:
+        """The outputs for the current inputs and state, computed on first demand."""
+        return self.out if self.out is not None else self._refresh()
 
     def _configure(self) -> bool:
         p = self.par
@@ -159,12 +158,6 @@ class ImpedanceController(Fmi2Slave):
         self.x_held = arm.forward_kinematics(self.params.model, u[0], u[1])
         self.P_held = o.P
         return [o.tau[0], o.tau[1], s[0], s[1], s[2], o.alpha, o.z, o.E]
-
-    def _output(self, slot: int) -> float:
-        out = self.out
-        if out is None:
-            out = self._refresh()
-        return out[slot]
 
     def _refresh(self) -> list[float]:
         """Compute the outputs; on failure log it and serve the last good values (never raise)."""

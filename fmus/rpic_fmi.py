@@ -51,14 +51,26 @@ class Var:
     depends_on: Sequence[str] = field(default_factory=tuple)
     #: outputs: names it depends on during initialization (ModelStructure/InitialUnknowns)
     initial_depends_on: Sequence[str] = field(default_factory=tuple)
+    #: inputs: index into ``slave.u``; outputs: index into ``slave.outputs_now()`` (fast path)
+    slot: Optional[int] = None
 
 
 def register(slave, variables: Sequence[Var]) -> None:
-    """Register the variables with pythonfmu and build the tables that ``get_real`` etc. use."""
+    """Register the variables with pythonfmu and build the tables that ``get_real`` etc. use.
+
+    Inputs and outputs with a ``slot`` live in ``slave.u`` and ``slave.outputs_now()``; the
+    slave calls ``inputs_changed()`` after a set, so get/set avoid a Python call per value.
+    """
     slave._rpic_vars = list(variables)
     for v in variables:
         kind = Integer if v.integer else Real
-        kwargs = dict(description=v.description, getter=v.getter, setter=v.setter)
+        getter, setter = v.getter, v.setter
+        if v.slot is not None and v.causality == "input":
+            getter = getter or (lambda j=v.slot: slave.u[j])
+            setter = setter or (lambda x, vr=len(slave.vars): set_real(slave, (vr,), (x,)))
+        elif v.slot is not None:
+            getter = getter or (lambda j=v.slot: slave.outputs_now()[j])
+        kwargs = dict(description=v.description, getter=getter, setter=setter)
         if v.causality == "parameter":
             kwargs.update(causality=Fmi2Causality.parameter, variability=Fmi2Variability.fixed,
                           initial=Fmi2Initial.exact, start=v.start)
@@ -70,19 +82,32 @@ def register(slave, variables: Sequence[Var]) -> None:
     pv = list(slave.vars.values())
     slave._real_get = [None if isinstance(x, Integer) else x.getter for x in pv]
     slave._real_set = [None if isinstance(x, Integer) else x.setter for x in pv]
+    slave._in_slot = [v.slot if v.slot is not None and v.causality == "input" else -1 for v in variables]
+    slave._out_slot = [v.slot if v.slot is not None and v.causality == "output" else -1 for v in variables]
 
 
 def get_real(slave, vrs: Sequence[int]) -> list[float]:
-    """Fast replacement of Fmi2Slave.get_real: one table look-up per value reference."""
-    g = slave._real_get
-    return [g[i]() for i in vrs]
+    """Fast replacement of Fmi2Slave.get_real: outputs by slot, the rest through their getters."""
+    slots, g = slave._out_slot, slave._real_get
+    out = slave.outputs_now()
+    return [out[j] if j >= 0 else g[i]() for i, j in zip(vrs, map(slots.__getitem__, vrs))]
 
 
 def set_real(slave, vrs: Sequence[int], values: Sequence[float]) -> None:
-    """Fast replacement of Fmi2Slave.set_real."""
-    s = slave._real_set
+    """Fast replacement of Fmi2Slave.set_real; a non-finite input is refused and logged."""
+    slots, s, u = slave._in_slot, slave._real_set, slave.u
+    changed = False
     for i, v in zip(vrs, values):
-        s[i](v)
+        j = slots[i]
+        if j < 0:
+            s[i](v)
+        elif v - v == 0.0:  # false for NaN and +-inf
+            u[j] = v
+            changed = True
+        else:
+            fail(slave, f"{slave._rpic_vars[i].name} = {v!r} is not finite")
+    if changed:
+        slave.inputs_changed()
 
 
 def checked(slave, name: str, value: float) -> Optional[float]:

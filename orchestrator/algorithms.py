@@ -12,16 +12,39 @@ if TYPE_CHECKING:
 
 
 class Algorithm:
-    """Settle the values at the current communication point, then step every simulator."""
+    """Settle the values at the current communication point, then step every simulator.
+
+    An algorithm turns the execution's simulators and connections into a plan, a flat list of
+    calls (read outputs, pull and write inputs), made once and replayed at every point.
+    """
 
     name = "abstract"
 
-    def exchange(self, ex: "Execution") -> None:
+    def __init__(self) -> None:
+        self._plan: list = []
+        self._planned_for: tuple = ()
+
+    def plan(self, ex: "Execution") -> list:
         raise NotImplementedError
+
+    def exchange(self, ex: "Execution") -> None:
+        key = (id(ex), len(ex.simulators), len(ex.connections))
+        if key != self._planned_for:
+            self._plan, self._planned_for = self.plan(ex), key
+        for call in self._plan:
+            call()
 
     def step(self, ex: "Execution", t: float, h: float) -> None:
         for sim in ex.simulators:
             sim.do_step(t, h)
+
+
+def _send(ex: "Execution", sim):
+    def send() -> None:
+        ex.pull_inputs(sim)
+        sim.write_inputs()
+
+    return send
 
 
 class GaussSeidel(Algorithm):
@@ -31,20 +54,17 @@ class GaussSeidel(Algorithm):
 
     name = "gauss-seidel"
 
-    def exchange(self, ex: "Execution") -> None:
-        late = []
-        seen: set[str] = set()
+    def plan(self, ex: "Execution") -> list:
+        calls, late, seen = [], [], set()
         for sim in ex.simulators:
             if ex.sources[sim.name] <= seen:
-                ex.pull_inputs(sim)
-                sim.write_inputs()
+                if ex.sources[sim.name]:
+                    calls.append(_send(ex, sim))
             else:
                 late.append(sim)
-            sim.read_outputs()
+            calls.append(sim.read_outputs)
             seen.add(sim.name)
-        for sim in late:
-            ex.pull_inputs(sim)
-            sim.write_inputs()
+        return calls + [_send(ex, sim) for sim in late]
 
 
 class Jacobi(Algorithm):
@@ -53,13 +73,9 @@ class Jacobi(Algorithm):
 
     name = "jacobi"
 
-    def exchange(self, ex: "Execution") -> None:
-        for sim in ex.simulators:
-            sim.read_outputs()
-        for sim in ex.simulators:
-            if ex.sources[sim.name]:
-                ex.pull_inputs(sim)
-                sim.write_inputs()
+    def plan(self, ex: "Execution") -> list:
+        return [sim.read_outputs for sim in ex.simulators] + [
+            _send(ex, sim) for sim in ex.simulators if ex.sources[sim.name]]
 
 
 ALGORITHMS: dict[str, type[Algorithm]] = {a.name: a for a in (GaussSeidel, Jacobi)}

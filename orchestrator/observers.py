@@ -7,6 +7,7 @@ watching costs no FMI call.
 """
 from __future__ import annotations
 
+import ctypes
 import sys
 import time
 from typing import TYPE_CHECKING, Optional, TextIO
@@ -40,30 +41,40 @@ class Observer:
 class TimeSeriesRecorder(Observer):
     """Records every output of every simulator at every communication point, in memory.
 
-    Rows are preallocated in blocks so a run that stops halfway keeps everything it recorded.
+    Rows are preallocated in blocks (a run that stops halfway keeps everything it recorded) and
+    filled with one memmove per simulator from its output buffer: no FMI call, no Python loop.
     """
 
     def __init__(self, block: int = 8192):
         self._block = block
-        self._views: dict[str, np.ndarray] = {}
+        self._sources: dict[str, ctypes.Array] = {}
         self._data: dict[str, np.ndarray] = {}
         self._time = np.empty(block)
+        self._rows_alloc = block
+        self._copies: list[tuple[int, int, int]] = []  # (row 0 address, row bytes, source address)
         self.rows = 0
 
     def simulator_added(self, execution, simulator) -> None:
-        self._views[simulator.name] = np.frombuffer(simulator.outputs, dtype=np.float64)
-        self._data[simulator.name] = np.empty((self._block, len(simulator.output_names)))
+        self._sources[simulator.name] = simulator.outputs
+        self._data[simulator.name] = np.empty((self._rows_alloc, len(simulator.output_names)))
+        self._plan()
+
+    def _plan(self) -> None:
+        self._copies = [(d.ctypes.data, d.strides[0], ctypes.addressof(self._sources[n]))
+                        for n, d in self._data.items()]
 
     def _record(self, execution) -> None:
         k = self.rows
-        if k == self._time.shape[0]:
+        if k == self._rows_alloc:
             grow = max(self._block, k)
             self._time = np.concatenate([self._time, np.empty(grow)])
             for n, d in self._data.items():
                 self._data[n] = np.concatenate([d, np.empty((grow, d.shape[1]))])
+            self._rows_alloc += grow
+            self._plan()
         self._time[k] = execution.time
-        for n, v in self._views.items():
-            self._data[n][k] = v
+        for base, stride, src in self._copies:
+            ctypes.memmove(base + k * stride, src, stride)
         self.rows = k + 1
 
     simulation_initialized = _record

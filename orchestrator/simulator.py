@@ -7,6 +7,7 @@ raw fmi2 functions, and raises FmuError (with what the FMU logged) on a status a
 """
 from __future__ import annotations
 
+import ctypes
 import shutil
 from dataclasses import dataclass
 from pathlib import Path
@@ -25,6 +26,15 @@ from fmpy.fmi2 import (
 from fmpy.fmi1 import calloc, free
 
 STATUS_NAMES = ["OK", "Warning", "Discard", "Error", "Fatal", "Pending"]
+
+# fmi2GetReal / fmi2SetReal (component, vr[], n, values[]) and fmi2DoStep (component, t, h, flag)
+_VALUES_CALL = ctypes.PYFUNCTYPE(ctypes.c_int, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_size_t, ctypes.c_void_p)
+_STEP_CALL = ctypes.PYFUNCTYPE(ctypes.c_int, ctypes.c_void_p, ctypes.c_double, ctypes.c_double, ctypes.c_int)
+
+
+def _hold_gil(prototype, function):
+    """The same C function, called without releasing the GIL."""
+    return prototype(ctypes.cast(function, ctypes.c_void_p).value)
 
 
 class FmuError(RuntimeError):
@@ -105,12 +115,13 @@ class Simulator:
         except Exception as e:  # fmpy raises a bare Exception when fmi2Instantiate returns NULL
             self._fmu = None
             raise FmuError(self.name, "fmi2Instantiate", 3, self._drain() or [str(e)]) from None
-        c = fmu.component
+        self._c = fmu.component
         f = fmu._functions
-        self._get_real = f["fmi2GetReal"]
-        self._set_real = f["fmi2SetReal"]
-        self._do_step = f["fmi2DoStep"]
-        self._c = c
+        # The hot calls go through prototypes that keep the GIL: pythonfmu takes it right back
+        # anyway (PyGILState_Ensure), so releasing it costs a round trip and buys nothing.
+        self._get_real = _hold_gil(_VALUES_CALL, f["fmi2GetReal"])
+        self._set_real = _hold_gil(_VALUES_CALL, f["fmi2SetReal"])
+        self._do_step = _hold_gil(_STEP_CALL, f["fmi2DoStep"])
         self._call("fmi2SetupExperiment", lambda: fmu.setupExperiment(startTime=start_time, stopTime=stop_time))
 
     def set_parameters(self, values: dict[str, float]) -> None:

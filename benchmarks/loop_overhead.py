@@ -1,0 +1,97 @@
+"""Cost of co-simulation: the default PIC case at h = 1 ms for 10 s through the FMUs and the
+master, beside the same loop calling plant/ and controller/ directly, in one run.
+
+    python benchmarks/loop_overhead.py [--repeats 5]
+
+Prints medians over alternating repeats: wall time of each loop, time per communication step
+split into plant, controller and master-plus-FMI overhead, and the ratios against the targets
+(co-simulation <= 1.5x the direct loop, overhead < 15 us/step, one 10 s run < 1 s).
+"""
+from __future__ import annotations
+
+import argparse
+import math
+import statistics
+import time
+from pathlib import Path
+
+from controller import centre, law
+from controller.params import ControllerParams
+from fmus.build import ensure_fmus
+from orchestrator.runner import run_scenario
+from orchestrator.scenario import Scenario
+from plant import arm, integrator, wall
+from plant.params import ArmParams, WallParams
+
+H, STOP = 1e-3, 10.0
+
+
+def direct_loop() -> tuple[float, float, float]:
+    """The same work as the two FMUs do per step, without FMI: (total, plant, controller) in s."""
+    model = integrator.PlantModel(ArmParams(), WallParams())
+    k = model.coefficients
+    cp = ControllerParams()
+    y, contact = (0.0, math.pi / 2, 0.0, 0.0, 0.0, 0.0), False
+    x0 = arm.forward_kinematics(cp.model, y[0], y[1])
+    s = (x0[0], x0[1], cp.S0)
+    tau = (0.0, 0.0)
+    t_plant = t_ctrl = 0.0
+    clock = time.perf_counter
+    n = round(STOP / H)
+    start = clock()
+    for _ in range(n):
+        a = clock()
+        # plant outputs at t_k, as ArmWall computes them after each step
+        x, xdot = integrator.task_state(model, y)
+        fn = max(0.0, wall.normal_force(model.wall, x, xdot)) if contact else 0.0
+        fe = (model.wall.normal[0] * fn, model.wall.normal[1] * fn)
+        integrator.derivatives(k, y, contact, tau[0], tau[1])
+        arm.kinetic_energy(model.arm, y[1], y[2], y[3])
+        b = clock()
+        o = law.evaluate(cp, (y[0], y[1]), (y[2], y[3]), fe, s)
+        tau = o.tau
+        xm = arm.forward_kinematics(cp.model, y[0], y[1])
+        s = centre.advance(cp, xm, o.P, s, H)
+        c = clock()
+        y, contact = integrator.advance(model, y, contact, tau[0], tau[1], H, 2.5e-4)
+        d = clock()
+        t_plant += (b - a) + (d - c)
+        t_ctrl += c - b
+    return clock() - start, t_plant, t_ctrl
+
+
+def cosim_loop(fmu_dir: Path) -> float:
+    r = run_scenario(Scenario(case="pic_exact", stop=STOP, step=H), fmu_dir)
+    assert r.completed and r.steps == round(STOP / H)
+    return r.wall_time
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--repeats", type=int, default=5)
+    args = ap.parse_args()
+    fmu_dir = next(iter(ensure_fmus().values())).parent
+    cosim, direct, plant, ctrl = [], [], [], []
+    for _ in range(args.repeats):  # alternate, so both see the same machine noise
+        cosim.append(cosim_loop(fmu_dir))
+        t, p, c = direct_loop()
+        direct.append(t)
+        plant.append(p)
+        ctrl.append(c)
+    n = round(STOP / H)
+    med = statistics.median
+    us = 1e6 / n
+    overhead = med(cosim) - med(plant) - med(ctrl)
+    print(f"default PIC case, h = {H} s, {STOP} s ({n} steps), median of {args.repeats} alternating runs")
+    print(f"  co-simulation (2 FMUs + master): {med(cosim):.3f} s  = {med(cosim) * us:6.1f} us/step")
+    print(f"  direct loop (plant/ + controller/): {med(direct):.3f} s  = {med(direct) * us:6.1f} us/step")
+    print(f"    plant       {med(plant) * us:6.1f} us/step")
+    print(f"    controller  {med(ctrl) * us:6.1f} us/step")
+    print(f"    master + FMI overhead {overhead * us:6.1f} us/step (co-simulation minus plant and controller)")
+    print(f"  ratio co-simulation / direct: {med(cosim) / med(direct):.2f}  (target <= 1.5)")
+    print(f"  overhead: {overhead * us:.1f} us/step  (target < 15)")
+    print(f"  one 10 s run: {med(cosim):.3f} s  (target < 1 s)")
+
+
+if __name__ == "__main__":
+    main()
