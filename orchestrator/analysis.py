@@ -148,3 +148,20 @@ def summarize(result: RunResult, s: Series | None = None) -> Summary:
         max_R=max_R, min_S=min_S, max_wall_work=peak(result["wall_work"]), min_margin=peak(s.margin, np.nanmin),
         passive=passivity_verdict(max_R, min_S, bound, result.completed),
     )
+
+
+def coupling_energy(result: RunResult) -> np.ndarray:
+    """The energy the coupling itself injects up to each communication point (NOTES 4).
+
+    The plant integrates tau . qd continuously over a step (actuator_work) while the controller
+    only sees the samples: its own account is sum_j tau_j . qd_j (t_{j+1} - t_j), with tau_j the
+    torque held over [t_j, t_{j+1}) (as recorded) and qd_j the sample it was computed from.
+    Positive: the zero-order hold delivered more energy than the controller believes it did.
+    """
+    t = result.time
+    if len(t) == 0:
+        return np.empty(0)
+    power = np.einsum("ij,ij->i", result.vector("tau"), result.vector("qd"))
+    sampled = np.concatenate([[0.0], np.cumsum(power[:-1] * np.diff(t))])
+    work = result["actuator_work"]
+    return work - work[0] - sampled
