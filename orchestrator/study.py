@@ -1,0 +1,309 @@
+"""A step-size study: which steps, cases, algorithms and parameter axes, and the runs they make.
+
+A study is a grid: every communication step x every case x every algorithm x every combination
+of the extra parameter axes (``controller.gamma=20,50,100``). Each (case, algorithm, combination)
+is a *group*: its runs differ only in the step, and one reference run at a finer step (default:
+a quarter of the smallest) is the truth that the group's errors are measured against.
+
+Everything is validated here, before any run starts: a bad study names the bad value.
+"""
+from __future__ import annotations
+
+import itertools
+import math
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Iterable, Mapping, Optional, Sequence
+
+from orchestrator.scenario import (
+    CASES,
+    CONTROLLER,
+    FMU_OF,
+    PLANT,
+    Scenario,
+    ScenarioError,
+    parse_assignment,
+)
+
+ALGORITHMS = ("gauss-seidel", "jacobi")
+#: The default grid: 13 steps log-spaced from 1e-4 s to 2e-2 s (3 significant digits).
+DEFAULT_STEP_RANGE = (1e-4, 2e-2, 13)
+#: The reference run's step is the smallest step divided by this.
+REFERENCE_DIVISOR = 4
+#: Bisection rounds of ``--refine`` when no number is given.
+DEFAULT_REFINE_ROUNDS = 4
+
+ROLE_GRID, ROLE_REFERENCE, ROLE_REFINE = "grid", "reference", "refine"
+
+
+class StudyError(ScenarioError):
+    """A study that cannot be run, with a message that names the bad value."""
+
+
+def round_sig(x: float, digits: int = 3) -> float:
+    """x rounded to ``digits`` significant digits (steps that read well and hash stably)."""
+    return float(f"{x:.{digits - 1}e}")
+
+
+def log_steps(lo: float, hi: float, count: int) -> tuple[float, ...]:
+    """``count`` steps log-spaced from lo to hi inclusive, rounded to 3 significant digits."""
+    if not (math.isfinite(lo) and math.isfinite(hi) and 0.0 < lo < hi):
+        raise StudyError(f"log-spaced steps need 0 < min < max, got min={lo!r}, max={hi!r}")
+    if count < 2:
+        raise StudyError(f"log-spaced steps need a count of at least 2, got {count!r}")
+    r = (hi / lo) ** (1.0 / (count - 1))
+    return tuple(round_sig(lo * r**i) for i in range(count))
+
+
+def parse_steps(text: str) -> tuple[float, ...]:
+    """'1e-4,2e-4,5e-4' (a list) or '1e-4:2e-2:13' (min:max:count, log-spaced)."""
+    text = text.strip()
+    if not text:
+        raise StudyError("--steps is empty; give a list (1e-4,2e-4,5e-4) or min:max:count (1e-4:2e-2:13)")
+    if ":" in text:
+        parts = text.split(":")
+        if len(parts) != 3:
+            raise StudyError(f"--steps {text!r}: expected min:max:count, e.g. 1e-4:2e-2:13")
+        try:
+            lo, hi, n = float(parts[0]), float(parts[1]), int(parts[2])
+        except ValueError:
+            raise StudyError(f"--steps {text!r}: expected min:max:count with numbers, e.g. 1e-4:2e-2:13") from None
+        return log_steps(lo, hi, n)
+    return tuple(_number(p, "--steps") for p in text.split(","))
+
+
+def _number(text: str, what: str) -> float:
+    try:
+        return float(text.strip())
+    except ValueError:
+        raise StudyError(f"{what}: {text.strip()!r} is not a number") from None
+
+
+def parse_axis(text: str) -> tuple[str, tuple[float, ...]]:
+    """'controller.gamma=20,50,100' -> ('controller.gamma', (20.0, 50.0, 100.0))."""
+    name, sep, values = text.partition("=")
+    if not sep:
+        raise StudyError(f"--grid {text!r} is not of the form plant.NAME=V1,V2 or controller.NAME=V1,V2")
+    who, pname, _ = parse_assignment(f"{name.strip()}=0")  # checks the NAME form
+    if not values.strip():
+        raise StudyError(f"--grid {text!r}: the axis {who}.{pname} has no values (empty grid)")
+    return f"{who}.{pname}", tuple(_number(v, f"--grid {who}.{pname}") for v in values.split(","))
+
+
+def parse_list(text: str, what: str) -> tuple[str, ...]:
+    items = tuple(s.strip() for s in text.split(",") if s.strip())
+    if not items:
+        raise StudyError(f"{what} is empty")
+    return items
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    """One run of a study: its scenario, why it is run and which group it belongs to."""
+
+    scenario: Scenario
+    role: str
+    axes: tuple[tuple[str, float], ...]  # the extra axes' values of its group
+
+    @property
+    def group(self) -> tuple:
+        return group_of(self.scenario.case, self.scenario.algorithm, self.axes)
+
+
+def group_of(case: str, algorithm: str, axes: Iterable[tuple[str, float]]) -> tuple:
+    return (case, algorithm, tuple(axes))
+
+
+@dataclass(frozen=True)
+class Study:
+    """The grid of a step-size study, validated on construction."""
+
+    steps: tuple[float, ...] = field(default_factory=lambda: log_steps(*DEFAULT_STEP_RANGE))
+    cases: tuple[str, ...] = tuple(CASES)
+    algorithms: tuple[str, ...] = ALGORITHMS
+    grid: tuple[tuple[str, tuple[float, ...]], ...] = ()
+    base: Scenario = field(default_factory=Scenario)  # plant/controller overrides, stop, start
+    reference_step: Optional[float] = None  # default: min(steps) / REFERENCE_DIVISOR
+    refine: int = 0  # bisection rounds for the largest passive step
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "steps", tuple(float(h) for h in self.steps))
+        object.__setattr__(self, "grid", tuple((n, tuple(float(v) for v in vs)) for n, vs in self.grid))
+        validate_steps(self.steps, self.base.stop - self.base.start)
+        _check_members(self.cases, CASES, "case")
+        _check_members(self.algorithms, ALGORITHMS, "algorithm")
+        seen = set()
+        for name, values in self.grid:
+            who, _, pname = name.partition(".")
+            if who not in FMU_OF or not pname:
+                raise StudyError(f"grid axis {name!r} must be plant.NAME or controller.NAME")
+            if name in seen:
+                raise StudyError(f"grid axis {name!r} is given twice")
+            seen.add(name)
+            if not values:
+                raise StudyError(f"grid axis {name!r} has no values (empty grid)")
+            bad = [v for v in values if not math.isfinite(v)]
+            if bad:
+                raise StudyError(f"grid axis {name!r}: {bad[0]!r} is not a finite number")
+            if len(set(values)) != len(values):
+                raise StudyError(f"grid axis {name!r} repeats a value: {list(values)}")
+        ref = self.ref_step
+        if not (math.isfinite(ref) and 0.0 < ref < self.steps[0]):
+            raise StudyError(f"reference step {ref!r} must be positive and below the smallest step {self.steps[0]!r}")
+        if isinstance(self.refine, bool) or not isinstance(self.refine, int) or self.refine < 0:
+            raise StudyError(f"refine must be a whole number of bisection rounds >= 0, got {self.refine!r}")
+
+    @property
+    def ref_step(self) -> float:
+        return float(self.reference_step) if self.reference_step is not None else self.steps[0] / REFERENCE_DIVISOR
+
+    def combinations(self) -> list[tuple[tuple[str, float], ...]]:
+        """Every combination of the extra axes (one empty combination when there are none)."""
+        names = [n for n, _ in self.grid]
+        return [tuple(zip(names, vals)) for vals in itertools.product(*(v for _, v in self.grid))]
+
+    def scenario(self, case: str, algorithm: str, step: float, axes: Sequence[tuple[str, float]]) -> Scenario:
+        over: dict[str, dict[str, float]] = {PLANT: dict(self.base.plant), CONTROLLER: dict(self.base.controller)}
+        for name, value in axes:
+            who, _, pname = name.partition(".")
+            over[who][pname] = value
+        return Scenario(case=case, plant=over[PLANT], controller=over[CONTROLLER], step=step,
+                        stop=self.base.stop, start=self.base.start, algorithm=algorithm)
+
+    def groups(self) -> list[tuple]:
+        return [group_of(c, a, ax) for c in self.cases for a in self.algorithms for ax in self.combinations()]
+
+    def reference(self, group: tuple) -> RunSpec:
+        case, algorithm, axes = group
+        return RunSpec(self.scenario(case, algorithm, self.ref_step, axes), ROLE_REFERENCE, axes)
+
+    def runs(self) -> list[RunSpec]:
+        """The grid runs and one reference run per group."""
+        out = []
+        for group in self.groups():
+            case, algorithm, axes = group
+            out.append(self.reference(group))
+            out += [RunSpec(self.scenario(case, algorithm, h, axes), ROLE_GRID, axes) for h in self.steps]
+        return out
+
+    def parameter_names(self) -> dict[str, set[str]]:
+        """Every FMU parameter name the study sets, by simulator (for checking against the FMUs)."""
+        names = {PLANT: set(self.base.plant), CONTROLLER: set(self.base.controller) | set(CASES[self.cases[0]])}
+        for name, _ in self.grid:
+            who, _, pname = name.partition(".")
+            names[who].add(pname)
+        return names
+
+
+def validate_steps(steps: Sequence[float], span: float) -> None:
+    """Steps must be finite, positive, strictly increasing and shorter than the run."""
+    if not steps:
+        raise StudyError("the step list is empty (empty grid)")
+    for h in steps:
+        if not math.isfinite(h) or h <= 0.0:
+            raise StudyError(f"every step must be a finite positive number of seconds, got {h!r} in {list(steps)}")
+    for a, b in zip(steps, steps[1:]):
+        if not b > a:
+            raise StudyError(f"steps must be sorted in strictly increasing order: {b!r} follows {a!r} in {list(steps)}")
+    if steps[-1] >= span:
+        raise StudyError(f"the largest step {steps[-1]!r} s is not shorter than the run ({span!r} s)")
+
+
+def _check_members(items: Sequence[str], known: Iterable[str], what: str) -> None:
+    known = list(known)
+    if not items:
+        raise StudyError(f"no {what} given (empty grid)")
+    for it in items:
+        if it not in known:
+            raise StudyError(f"unknown {what} {it!r}; choose from {', '.join(known)}")
+    if len(set(items)) != len(items):
+        raise StudyError(f"a {what} is given twice: {list(items)}")
+
+
+def check_parameters(study: Study, fmu_paths: Mapping[str, Path]) -> None:
+    """Raise StudyError naming any parameter that the FMUs do not have (reads the model
+    descriptions only, so it costs no run)."""
+    from fmpy import read_model_description
+
+    for who, names in study.parameter_names().items():
+        md = read_model_description(str(fmu_paths[who]))
+        known = [v.name for v in md.modelVariables if v.causality == "parameter"]
+        unknown = sorted(n for n in names if n not in known)
+        if unknown:
+            raise StudyError(f"{who} ({FMU_OF[who]}.fmu) has no parameter {', '.join(map(repr, unknown))}; "
+                             f"known: {', '.join(known)}")
+
+
+# -- the study file -----------------------------------------------------------------------------
+STUDY_KEYS = {"steps", "cases", "algorithms", "grid", "stop", "start", "reference_step", "refine", PLANT, CONTROLLER}
+
+
+def load_study(path: Path) -> dict:
+    """Read a TOML study file into keyword arguments of :class:`Study` (validated when the
+    Study is made). Keys: steps (a list, or {min, max, count}), cases, algorithms, stop, start,
+    reference_step, refine, [grid] (NAME = [values]), [plant] and [controller] (base overrides).
+    """
+    path = Path(path)
+    try:
+        data = tomllib.loads(path.read_text())
+    except FileNotFoundError:
+        raise StudyError(f"study file {str(path)!r} does not exist") from None
+    except tomllib.TOMLDecodeError as e:
+        raise StudyError(f"study file {str(path)!r} is not valid TOML: {e}") from None
+    where = f"study file {str(path)!r}"
+    extra = set(data) - STUDY_KEYS
+    if extra:
+        raise StudyError(f"{where}: unknown key(s) {sorted(extra)}; known: {sorted(STUDY_KEYS)}")
+    out: dict = {}
+    if "steps" in data:
+        s = data["steps"]
+        if isinstance(s, dict):
+            missing = {"min", "max", "count"} - set(s)
+            if missing:
+                raise StudyError(f"{where}: steps = {{min, max, count}} lacks {sorted(missing)}")
+            out["steps"] = log_steps(_num(s["min"], where, "steps.min"), _num(s["max"], where, "steps.max"),
+                                     int(_num(s["count"], where, "steps.count")))
+        elif isinstance(s, list):
+            out["steps"] = tuple(_num(v, where, "steps") for v in s)
+        else:
+            raise StudyError(f"{where}: steps must be a list of seconds or {{min, max, count}}, got {s!r}")
+    for key in ("cases", "algorithms"):
+        if key in data:
+            v = data[key]
+            if not isinstance(v, list) or not all(isinstance(x, str) for x in v):
+                raise StudyError(f"{where}: {key} must be a list of names, got {v!r}")
+            out[key] = tuple(v)
+    grid = data.get("grid", {})
+    if not isinstance(grid, dict):
+        raise StudyError(f"{where}: [grid] must be a table of \"plant.NAME\" = [values]")
+    axes = []
+    for name, values in grid.items():
+        if not isinstance(values, list):
+            values = [values]
+        axes.append((name, tuple(_num(v, where, f"grid {name}") for v in values)))
+    out["grid"] = tuple(axes)
+    base = {}
+    for who in (PLANT, CONTROLLER):
+        table = data.get(who, {})
+        if not isinstance(table, dict):
+            raise StudyError(f"{where}: [{who}] must be a table of NAME = number")
+        base[who] = {k: _num(v, where, f"{who}.{k}") for k, v in table.items()}
+    timing = {k: _num(data[k], where, k) for k in ("stop", "start") if k in data}
+    out["base"] = Scenario(plant=base[PLANT], controller=base[CONTROLLER], **timing)
+    if "reference_step" in data:
+        out["reference_step"] = _num(data["reference_step"], where, "reference_step")
+    if "refine" in data:
+        r = data["refine"]
+        if isinstance(r, bool):
+            r = DEFAULT_REFINE_ROUNDS if r else 0
+        if not isinstance(r, int):
+            raise StudyError(f"{where}: refine must be true/false or a number of rounds, got {r!r}")
+        out["refine"] = r
+    return out
+
+
+def _num(v: object, where: str, what: str) -> float:
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        raise StudyError(f"{where}: {what} = {v!r} is not a number")
+    return float(v)
