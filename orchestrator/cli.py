@@ -122,6 +122,9 @@ def build_parser() -> argparse.ArgumentParser:
     from orchestrator.ssp_cli import register as register_ssp  # export-ssp, run --ssp
 
     register_ssp(sub)
+    from orchestrator.sweep_cli import register as register_sweep  # sweep
+
+    register_sweep(sub)
     return p
 
 

@@ -1,0 +1,131 @@
+"""``rpic sweep``: a step-size study on Dask (a local cluster, or an existing one)."""
+from __future__ import annotations
+
+import argparse
+import sys
+from dataclasses import replace
+from pathlib import Path
+
+from orchestrator.scenario import Scenario, parse_assignments
+from orchestrator.study import DEFAULT_REFINE_ROUNDS, Study, check_parameters, load_study, parse_axis, \
+    parse_list, parse_steps
+
+EXIT_BAD_INPUT = 2
+
+
+def study_from(args: argparse.Namespace) -> Study:
+    """The study file (if any), then the command line's options on top of it."""
+    kw = load_study(Path(args.study)) if args.study else {}
+    base: Scenario = kw.pop("base", Scenario())
+    if args.stop is not None:
+        base = replace(base, stop=args.stop)
+    base = base.with_overrides(parse_assignments(args.set or []))
+    if args.steps is not None:
+        kw["steps"] = parse_steps(args.steps)
+    if args.cases is not None:
+        kw["cases"] = parse_list(args.cases, "--cases")
+    if args.algorithms is not None:
+        kw["algorithms"] = parse_list(args.algorithms, "--algorithms")
+    if args.grid:
+        axes = dict(kw.get("grid", ()))
+        axes.update(parse_axis(a) for a in args.grid)
+        kw["grid"] = tuple(axes.items())
+    if args.reference_step is not None:
+        kw["reference_step"] = args.reference_step
+    if args.refine is not None:
+        kw["refine"] = args.refine
+    return Study(base=base, **kw)
+
+
+def cmd_sweep(args: argparse.Namespace) -> int:
+    from orchestrator.cli import _fmu_dir
+    from orchestrator.runner import fmu_paths
+    from orchestrator.sweep import DaskExecutor, InProcessExecutor, SweepError, dask_client
+    from orchestrator.sweep_pipeline import run_study
+    from orchestrator.sweep_report import summary_text
+
+    study = study_from(args)  # every bad value is refused here, before any run
+    fmu_dir = _fmu_dir(args)
+    check_parameters(study, fmu_paths(fmu_dir))
+    out = Path(args.out)
+    try:
+        if args.in_process:
+            outcome = run_study(study, fmu_dir, out, InProcessExecutor())
+        else:
+            with dask_client(args.scheduler, args.workers, timeout=args.connect_timeout) as client:
+                print(f"rpic sweep: Dask scheduler {client.scheduler.address}, "
+                      f"{len(client.scheduler_info()['workers'])} worker(s)", file=sys.stderr)
+                outcome = run_study(study, fmu_dir, out, DaskExecutor(client))
+    except SweepError as e:
+        print(f"rpic: error: {e}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    print(summary_text(outcome))
+    print(f"\n{len(outcome.rows)} runs ({outcome.computed} computed now, {len(outcome.rows) - outcome.computed} "
+          f"from {out / 'runs'}); wrote {', '.join(sorted(outcome.outputs))} to {out}")
+    return 0
+
+
+def _positive_float(name: str):
+    def parse(text: str) -> float:
+        try:
+            v = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{name} must be a number, got {text!r}") from None
+        if not (v > 0.0 and v != float("inf")):
+            raise argparse.ArgumentTypeError(f"{name} must be a finite positive number, got {text!r}")
+        return v
+
+    return parse
+
+
+def _rounds(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--refine takes a whole number of bisection rounds, got {text!r}") from None
+    if v < 0:
+        raise argparse.ArgumentTypeError(f"--refine takes a number of rounds >= 0, got {text!r}")
+    return v
+
+
+def _workers(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        v = 0
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"--workers must be a positive whole number, got {text!r}")
+    return v
+
+
+def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
+    """Add ``sweep`` to the ``rpic`` command line."""
+    s = subparsers.add_parser(
+        "sweep", help="step-size study: steps x cases x algorithms x parameter axes, on Dask",
+        description="Run a step-size study on Dask: every step x case x algorithm x --grid combination, "
+                    "with a reference run per group; rerunning the same study computes only what is missing.")
+    s.add_argument("--study", metavar="FILE.toml", help="study file (steps, cases, algorithms, stop, [grid], "
+                                                       "[plant], [controller]); options below override it")
+    s.add_argument("--steps", metavar="H1,H2,...|MIN:MAX:N",
+                   help="communication steps in s, ascending, or MIN:MAX:N log-spaced (default 1e-4:2e-2:13)")
+    s.add_argument("--cases", metavar="A,B", help="cases (default: pic_exact,pic_mass1.8,rpic,ic)")
+    s.add_argument("--algorithms", metavar="A,B", help="coupling orders (default: gauss-seidel,jacobi)")
+    s.add_argument("--grid", action="append", metavar="WHO.NAME=V1,V2",
+                   help="a further axis over an FMU parameter, e.g. controller.gamma=20,50,100 (repeatable)")
+    s.add_argument("--set", action="append", metavar="WHO.NAME=VALUE", help="override an FMU parameter in every run")
+    s.add_argument("--stop", type=_positive_float("--stop"), help="stop time in s (default 8)")
+    s.add_argument("--reference-step", type=_positive_float("--reference-step"),
+                   help="step of each group's reference run (default: the smallest step / 4)")
+    s.add_argument("--refine", type=_rounds, nargs="?", const=DEFAULT_REFINE_ROUNDS, default=None, metavar="ROUNDS",
+                   help=f"bisect the largest passive step between the grid steps that bracket it "
+                        f"(default {DEFAULT_REFINE_ROUNDS} rounds)")
+    s.add_argument("--scheduler", metavar="tcp://HOST:PORT", help="use this existing Dask cluster")
+    s.add_argument("--workers", type=_workers, help="local cluster: worker processes (default: one per core)")
+    s.add_argument("--connect-timeout", type=_positive_float("--connect-timeout"), default=10.0,
+                   help="seconds to wait for --scheduler to answer (default %(default)s)")
+    s.add_argument("--in-process", action="store_true", help="no Dask: run serially in this process")
+    s.add_argument("--out", default="results/sweep", help="output folder (default: %(default)s); runs are kept "
+                                                          "in OUT/runs and reused by a rerun")
+    s.add_argument("--fmu-dir", help="use or build the FMUs in this folder (default: a cache per source version)")
+    s.set_defaults(func=cmd_sweep)
+    return s
