@@ -45,7 +45,9 @@ def _panels(axes, result: RunResult, s: Series, summary: Summary, colour: str, l
 
 def _style(axes, stop: float, bound: float) -> None:
     axes[0].set_ylabel("|f_e| (N)")
-    axes[0].set_ylim(0.0, 20.0)
+    # linear up to 1 N, logarithmic above: the bound and the impact peaks both stay readable
+    axes[0].set_yscale("symlog", linthresh=1.0, linscale=1.5)
+    axes[0].set_ylim(0.0, 200.0)
     axes[1].set_ylabel("E (J)")
     axes[1].set_ylim(0.0, 1.6 * bound)
     axes[2].set_ylabel("f_m (N)")

@@ -35,7 +35,7 @@ def table(summaries: Sequence[Summary]) -> str:
 
 
 def markdown_table(summaries: Sequence[Summary]) -> str:
-    rows = [HEADER] + [_row(s) for s in summaries]
+    rows = [[c.replace("|", "\\|") for c in r] for r in [HEADER] + [_row(s) for s in summaries]]
     out = ["| " + " | ".join(rows[0]) + " |", "|" + "---|" * len(HEADER)]
     out += ["| " + " | ".join(r) + " |" for r in rows[1:]]
     return "\n".join(out)
