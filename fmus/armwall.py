@@ -10,8 +10,8 @@ from __future__ import annotations
 import math
 
 import rpic_fmi
+from rpic_fmi import ContractSlave as Fmi2Slave  # the name pythonfmu's binary looks for
 from rpic_fmi import Var, vector
-from pythonfmu import Fmi2Slave
 from pythonfmu.default_experiment import DefaultExperiment
 
 from plant import arm, integrator, wall
@@ -94,16 +94,6 @@ class ArmWall(Fmi2Slave):
             slot += 1
         rpic_fmi.register(self, variables)
         self._start()
-
-    get_real = rpic_fmi.get_real
-    set_real = rpic_fmi.set_real
-
-    def to_xml(self, model_options=dict()):
-        return rpic_fmi.model_description(self, super().to_xml(model_options))
-
-    def _set_par(self, name: str, value: float) -> None:
-        if rpic_fmi.checked(self, name, value) is not None:
-            self.par[name] = value
 
     def outputs_now(self) -> list[float]:
         return self.out

@@ -11,8 +11,8 @@ from __future__ import annotations
 import math
 
 import rpic_fmi
+from rpic_fmi import ContractSlave as Fmi2Slave  # the name pythonfmu's binary looks for
 from rpic_fmi import Var, vector
-from pythonfmu import Fmi2Slave
 from pythonfmu.default_experiment import DefaultExperiment
 
 from controller import centre, law
@@ -101,17 +101,6 @@ class ImpedanceController(Fmi2Slave):
             variables.append(Var(n, "output", unit, desc, slot=slot, depends_on=deps, initial_depends_on=init_deps))
         rpic_fmi.register(self, variables)
         self._configure()
-
-    get_real = rpic_fmi.get_real
-    set_real = rpic_fmi.set_real
-
-    def to_xml(self, model_options=dict()):
-        return rpic_fmi.model_description(self, super().to_xml(model_options))
-
-    def _set_par(self, name: str, value: float) -> None:
-        if rpic_fmi.checked(self, name, value) is not None:
-            self.par[name] = value
-            self.out = None
 
     def inputs_changed(self) -> None:
         self.out = None  # tau, alpha, z and E depend directly on the inputs

@@ -10,7 +10,7 @@ from dataclasses import dataclass, field
 from typing import Callable, Optional, Sequence
 from xml.etree.ElementTree import Element, SubElement
 
-from pythonfmu import Fmi2Causality, Fmi2Variability, Integer, Real
+from pythonfmu import Fmi2Causality, Fmi2Slave, Fmi2Variability, Integer, Real
 from pythonfmu.enums import Fmi2Initial, Fmi2Status
 
 # SI exponents (kg, m, s) of every unit the contract uses, for <UnitDefinitions>.
@@ -180,3 +180,24 @@ def model_description(slave, root: Element) -> Element:
 def vector(prefix: str, n: int = 2) -> list[str]:
     """Structured names prefix[1] .. prefix[n]."""
     return [f"{prefix}[{i}]" for i in range(1, n + 1)]
+
+
+class ContractSlave(Fmi2Slave):
+    """What both slaves do alike: fast get/set by slot, the full model description, checked
+    parameters. A slave script imports it *as* ``Fmi2Slave``: pythonfmu's binary finds the
+    model class with the regex ``class X(Fmi2Slave):``, so the base must carry that name there.
+
+    Subclasses provide ``par`` (parameter values), ``u`` (inputs), ``outputs_now()`` and
+    ``inputs_changed()`` (called after any input or parameter is set).
+    """
+
+    get_real = get_real
+    set_real = set_real
+
+    def to_xml(self, model_options=dict()):
+        return model_description(self, super().to_xml(model_options))
+
+    def _set_par(self, name: str, value: float) -> None:
+        if checked(self, name, value) is not None:
+            self.par[name] = value
+            self.inputs_changed()

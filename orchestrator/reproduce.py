@@ -3,7 +3,8 @@ table. Cases run in parallel worker processes (one per core) since each is indep
 from __future__ import annotations
 
 import os
-from concurrent.futures import ProcessPoolExecutor
+import sys
+from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Sequence
@@ -40,12 +41,22 @@ def reproduce(out_dir: Path, fmu_dir: Path, base: Scenario = Scenario(),
     scenarios = [Scenario(case=c, plant=base.plant, controller=base.controller, step=base.step,
                           stop=base.stop, start=base.start, algorithm=base.algorithm) for c in cases]
     workers = workers or min(len(scenarios), os.cpu_count() or 1)
+    outcomes: list[CaseOutcome] = []
+
+    def done(o: CaseOutcome) -> None:
+        outcomes.append(o)
+        end = "completed" if o.result.completed else f"stopped at {o.result.stopped_at:.3f} s"
+        print(f"[{len(outcomes)}/{len(scenarios)}] {o.summary.case}: {end} "
+              f"({o.result.steps} steps, {o.result.wall_time:.2f} s)", file=sys.stderr, flush=True)
+
     if workers > 1:
         with ProcessPoolExecutor(max_workers=workers) as pool:
-            outcomes = list(pool.map(run_case, scenarios, [fmu_dir] * len(scenarios),
-                                     [out_dir] * len(scenarios)))
+            for f in as_completed([pool.submit(run_case, s, fmu_dir, out_dir) for s in scenarios]):
+                done(f.result())
     else:
-        outcomes = [run_case(s, fmu_dir, out_dir, progress=True) for s in scenarios]
+        for s in scenarios:
+            done(run_case(s, fmu_dir, out_dir, progress=True))
+    outcomes.sort(key=lambda o: list(cases).index(o.summary.case))
     figures.overlay_figure([(o.result, o.series, o.summary) for o in outcomes], out_dir / "overlay.png")
     summaries = [o.summary for o in outcomes]
     report.write_summary_csv(summaries, out_dir / "summary.csv")
