@@ -44,7 +44,9 @@ class LibcosimError(RuntimeError):
 @dataclass(frozen=True)
 class EccoSettings:
     """libcosim's ecco_parameters (step sizes in s). max_change_rate > 1 so the step can grow
-    again: libcosimpy's default (0.2) only lets it shrink, down to min_step_size."""
+    again: libcosimpy's default (0.2) only lets it shrink, down to min_step_size. Tolerances of
+    1e-6 (J) make the step adapt on this loop (1e-4 just rides max_step_size, 1e-7 takes 3500
+    steps for 8 s)."""
 
     safety_factor: float = 0.8
     step_size: float = 1e-3
@@ -52,8 +54,8 @@ class EccoSettings:
     max_step_size: float = 1e-2
     min_change_rate: float = 0.2
     max_change_rate: float = 1.5
-    abs_tolerance: float = 1e-4
-    rel_tolerance: float = 1e-4
+    abs_tolerance: float = 1e-6
+    rel_tolerance: float = 1e-6
     p_gain: float = 0.2
     i_gain: float = 0.15
 

@@ -1,0 +1,103 @@
+"""SSP export (rpic export-ssp), running a package with our master (rpic run --ssp), and the
+validation of bad packages: a clear error naming the element, and nothing run."""
+from __future__ import annotations
+
+import zipfile
+from pathlib import Path
+
+import numpy as np
+import pytest
+from fmpy.ssp.ssd import read_ssd
+
+from orchestrator.cli import main
+from orchestrator.runner import run_scenario
+from orchestrator.scenario import Scenario
+from orchestrator.ssp import SSD_NAME, SspError, read_ssp, write_ssp
+
+SCENARIO = Scenario(case="rpic", step=2e-3, stop=0.4, algorithm="jacobi",
+                    plant={"q0[1]": 0.05, "wall_point[1]": 0.53}, controller={"gamma": 20.0, "valve": 1})
+
+
+@pytest.fixture(scope="module")
+def package(tmp_path_factory, fmu_dir) -> Path:
+    return write_ssp(SCENARIO, fmu_dir, tmp_path_factory.mktemp("ssp") / "loop.ssp")
+
+
+def test_package_layout_and_schema(package):
+    with zipfile.ZipFile(package) as z:
+        assert sorted(z.namelist()) == [SSD_NAME, "resources/ArmWall.fmu", "resources/ImpedanceController.fmu"]
+    ssd = read_ssd(str(package), validate=True)  # fmpy checks it against the SSP 1.0 schema
+    assert {c.name for c in ssd.system.elements} == {"plant", "controller"}
+    assert len(ssd.system.connections) == 8
+
+
+def test_round_trip_gives_the_scenario(package):
+    back = read_ssp(package).scenario()
+    assert (back.case, back.step, back.stop, back.start, back.algorithm) == \
+        (SCENARIO.case, SCENARIO.step, SCENARIO.stop, SCENARIO.start, SCENARIO.algorithm)
+    assert back.parameters() == SCENARIO.parameters()
+
+
+def test_run_ssp_gives_what_the_scenario_gives(package, fmu_dir, tmp_path, capsys):
+    assert main(["run", "--ssp", str(package), "--out", str(tmp_path)]) == 0
+    assert "from " + str(package) in capsys.readouterr().out
+    rows = np.genfromtxt(tmp_path / "rpic.csv", delimiter=",", names=True, deletechars="")
+    direct = run_scenario(SCENARIO, fmu_dir)
+    for n in ("q[1]", "q[2]", "fe[1]", "tau[1]"):
+        np.testing.assert_allclose(rows[n], direct.columns[n], rtol=1e-11, atol=1e-12)
+    assert len(rows) == round(SCENARIO.stop / SCENARIO.step) + 1
+
+
+def test_export_ssp_command(tmp_path, fmu_dir, capsys):
+    out = tmp_path / "x.ssp"
+    assert main(["export-ssp", "--out", str(out), "--case", "pic_mass1.8", "--step", "0.005", "--stop", "2",
+                 "--set", "controller.S0=0.03", "--fmu-dir", str(fmu_dir)]) == 0
+    s = read_ssp(out).scenario()
+    assert (s.case, s.step, s.stop) == ("pic_mass1.8", 0.005, 2.0)
+    assert s.controller["mass_scale"] == 1.8 and s.controller["S0"] == 0.03
+    assert main(["export-ssp", "--out", str(tmp_path / "x.zip"), "--fmu-dir", str(fmu_dir)]) == 2
+    assert "must end in .ssp" in capsys.readouterr().err
+
+
+def _rewrite(src: Path, dst: Path, drop: str = "", ssd=None) -> Path:
+    """A copy of the package without member ``drop`` and with the SSD text passed through ``ssd``."""
+    with zipfile.ZipFile(src) as zi, zipfile.ZipFile(dst, "w") as zo:
+        for name in zi.namelist():
+            if name == drop:
+                continue
+            data = zi.read(name)
+            if name == SSD_NAME and ssd is not None:
+                data = ssd(data.decode()).encode()
+            zo.writestr(name, data)
+    return dst
+
+
+BAD = {
+    "not a zip": (lambda p, d: (d.write_text("<ssd/>"), d)[1], "not an SSP package"),
+    "no ssd": (lambda p, d: _rewrite(p, d, drop=SSD_NAME), "has no SystemStructure.ssd"),
+    "fmu not carried": (lambda p, d: _rewrite(p, d, drop="resources/ImpedanceController.fmu"),
+                        "component 'controller': its source 'resources/ImpedanceController.fmu' is not in the package"),
+    "no such variable": (lambda p, d: _rewrite(p, d, ssd=lambda t: t.replace(
+        'startConnector="fe[2]"', 'startConnector="fe[3]"')),
+        "connection plant.fe[3] -> controller.fe[2]: ArmWall.fmu (component 'plant') has no variable 'fe[3]'"),
+    "unknown parameter": (lambda p, d: _rewrite(p, d, ssd=lambda t: t.replace(
+        'name="gamma"', 'name="gamma_typo"')), "component 'controller': 'resources/ImpedanceController.fmu' "
+                                             "has no parameter 'gamma_typo'"),
+    "wrong direction": (lambda p, d: _rewrite(p, d, ssd=lambda t: t.replace(
+        'endConnector="tau[1]"', 'endConnector="q[1]"')), "plant.q[1] is an output, not an input"),
+    "broken xml": (lambda p, d: _rewrite(p, d, ssd=lambda t: t[:200]), "is not well-formed XML"),
+}
+
+
+@pytest.mark.parametrize("case", list(BAD))
+def test_bad_package_is_refused_before_anything_runs(case, package, tmp_path, capsys):
+    make, message = BAD[case]
+    bad = make(package, tmp_path / "bad.ssp")
+    with pytest.raises(SspError) as err:
+        read_ssp(bad)
+    assert message in str(err.value)
+    out = tmp_path / "out"
+    assert main(["run", "--ssp", str(bad), "--out", str(out)]) == 2
+    err_lines = capsys.readouterr().err.strip().splitlines()
+    assert len(err_lines) == 1 and message in err_lines[0]
+    assert not out.exists()  # nothing ran, nothing written
