@@ -2,7 +2,7 @@
 every finished run persisted as it finishes so that a rerun computes only what is missing.
 
 - The task (:func:`execute_run`) takes a Scenario and an :class:`FmuBundle` (the FMU files'
-  bytes, scattered to each worker once) and returns a :class:`RunOutcome`: one flat record of
+  bytes, which travel with the task and are written once per machine) and returns a :class:`RunOutcome`: one flat record of
   numbers and the trajectory (t, x, f_e) that errors against the reference are computed from.
   It never raises for a run's own failure: an FMU error, an exception or NaN become the record's
   status and error, so one bad run cannot take others down.
@@ -250,7 +250,15 @@ class InProcessExecutor:
 
 
 class DaskExecutor:
-    """One Dask task per run on a distributed Client; outcomes are handed over as they finish."""
+    """One Dask task per run on a distributed Client; outcomes are handed over as they finish.
+
+    At most one task per worker thread is in the scheduler's hands at a time. The scheduler
+    counts a dead worker against every task assigned to it, queued ones included, so with more
+    in flight one run that kills its worker twice would take innocent queued runs down with it.
+    The FMU bytes go inside each task (1.5 MB) rather than scattered once: scattered data
+    lives on workers, and when the workers holding it die, every task that needs it is
+    cancelled.
+    """
 
     def __init__(self, client, task: Task = execute_run):
         self.client = client
@@ -261,24 +269,33 @@ class DaskExecutor:
 
         if not jobs:
             return
-        fmus = self.client.scatter(bundle, broadcast=True, hash=False)
-        futures = {}
-        for key, scenario in jobs:
-            # longest runs first, so that the last to finish are short ones
-            n = math.ceil((scenario.stop - scenario.start) / scenario.step)
-            fut = self.client.submit(self.task, scenario, fmus, key=f"rpic-run-{key}", pure=False, priority=n)
+        # longest runs first, so that the last to finish are short ones
+        pending = sorted(jobs, key=lambda j: -(j[1].stop - j[1].start) / j[1].step)
+        pending.reverse()  # pop() from the end
+        slots = max(1, sum(self.client.nthreads().values()))
+        futures: dict = {}
+
+        def submit() -> None:
+            key, scenario = pending.pop()
+            fut = self.client.submit(self.task, scenario, bundle, key=f"rpic-run-{key}", pure=False)
             futures[fut] = key
+            done.add(fut)
+
+        done = as_completed()
         try:
-            for fut in as_completed(futures):
-                key = futures[fut]
+            while pending and len(futures) < slots:
+                submit()
+            for fut in done:
+                key = futures.pop(fut)
                 try:
                     outcome = fut.result()
                 except Exception as e:  # KilledWorker after the allowed retry, or the task itself
                     lost = type(e).__name__ == "KilledWorker"
-                    outcome = failed_outcome(STATUS_LOST if lost else STATUS_ERROR,
-                                             f"{type(e).__name__}: {e}")
-                on_done(key, outcome)
+                    outcome = failed_outcome(STATUS_LOST if lost else STATUS_ERROR, f"{type(e).__name__}: {e}")
                 fut.release()
+                if pending:
+                    submit()
+                on_done(key, outcome)
         finally:
             for fut in futures:
                 fut.release()

@@ -39,6 +39,11 @@ def _label(g: "GroupResult") -> str:
     return f"{CASE_LABELS.get(g.case, g.case)}{' [' + axes + ']' if axes else ''}, {SHORT.get(g.algorithm, g.algorithm)}"
 
 
+def _legend(ax) -> None:
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend(fontsize=6)
+
+
 def _xy(g: "GroupResult", metric: str, grid_only: bool = True) -> tuple[np.ndarray, np.ndarray]:
     rows = [r for r in g.rows if (r["role"] == "grid" or not grid_only)]
     h = np.array([r["step"] for r in rows], dtype=float)
@@ -67,7 +72,7 @@ def errors_figure(outcome: "StudyOutcome", path: Path) -> Path:
                 ax.loglog(hs, ec * (hs / hc) ** fit.order, color=c, lw=3.0, alpha=0.25)
         ax.set_ylabel(ylabel)
         ax.grid(True, which="both", lw=0.3)
-        ax.legend(fontsize=6)
+        _legend(ax)
     for ax in axes[-1]:
         ax.set_xlabel("communication step h (s)")
     fig.suptitle(f"Errors against the reference (h_ref = {outcome.study.ref_step:g} s), at each run's own "
@@ -107,7 +112,7 @@ def passivity_figure(outcome: "StudyOutcome", path: Path) -> Path:
     for ax in (ax_r, ax_e):
         ax.set_xlabel("communication step h (s)")
         ax.grid(True, which="both", lw=0.3)
-        ax.legend(fontsize=6)
+        _legend(ax)
     fig.suptitle("Passivity against h; star: the largest passive step of each case and algorithm", fontsize=9)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
@@ -127,7 +132,7 @@ def wall_time_figure(outcome: "StudyOutcome", path: Path) -> Path:
     ax.set_xlabel("communication step h (s)")
     ax.set_ylabel("wall time of the run (s)")
     ax.grid(True, which="both", lw=0.3)
-    ax.legend(fontsize=6)
+    _legend(ax)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)

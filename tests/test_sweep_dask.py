@@ -1,0 +1,123 @@
+"""Step-size studies on a real Dask LocalCluster of 2 workers: same numbers as in-process,
+persistence and resume, failure isolation, a worker that dies."""
+from __future__ import annotations
+
+import math
+import os
+import sys
+from functools import partial
+from pathlib import Path
+
+import cloudpickle
+import pytest
+
+from orchestrator.scenario import Scenario
+from orchestrator.study import Study
+from orchestrator.sweep import DaskExecutor, InProcessExecutor, RunStore, dask_client, execute_run
+from orchestrator.sweep_pipeline import run_study
+
+# the test's own task functions travel to the workers by value (tests/ is not importable there)
+cloudpickle.register_pickle_by_value(sys.modules[__name__])
+
+TIMING = ("wall_time", "task_time")
+# first contact at 0.35-0.46 s with the wall at 0.52 m: the runs see impact and contact
+SMALL = Study(steps=(2e-3, 4e-3, 8e-3), cases=("pic_exact", "rpic"),
+              base=Scenario(stop=0.55, plant={"wall_point[1]": 0.52}))
+
+
+@pytest.fixture(scope="module")
+def client():
+    with dask_client(workers=2) as c:
+        yield c
+
+
+def _numbers(rows):
+    return [{k: v for k, v in r.items() if k not in TIMING} for r in rows]
+
+
+def _same(a, b) -> bool:
+    """Equal, with NaN equal to NaN (a run's missing error is the same missing error)."""
+    if isinstance(a, float) and isinstance(b, float) and math.isnan(a) and math.isnan(b):
+        return True
+    return a == b
+
+
+def test_dask_gives_exactly_the_in_process_numbers_and_a_rerun_computes_nothing(client, fmu_dir, tmp_path):
+    serial = run_study(SMALL, fmu_dir, tmp_path / "serial", InProcessExecutor(), progress=False)
+    assert len(serial.rows) == 2 * 2 * (3 + 1) and serial.computed == 16 and serial.failed == 0
+    dask = run_study(SMALL, fmu_dir, tmp_path / "dask", DaskExecutor(client), progress=False)
+    assert dask.computed == 16
+    a, b = _numbers(serial.rows), _numbers(dask.rows)
+    assert [r["key"] for r in a] == [r["key"] for r in b]
+    for ra, rb in zip(a, b):
+        assert set(ra) == set(rb)
+        diff = {k: (ra[k], rb[k]) for k in ra if not _same(ra[k], rb[k])}
+        assert not diff, diff
+    # errors were measured: zero for the reference, positive and growing with h for the others
+    g = [r for r in dask.rows if r["case"] == "pic_exact" and r["algorithm"] == "gauss-seidel"]
+    assert g[0]["role"] == "reference" and g[0]["x_err_max"] == 0.0
+    assert 0.0 < g[1]["x_err_max"] < g[2]["x_err_max"] < g[3]["x_err_max"]
+    assert all(r["peak_fe"] > 1.0 for r in dask.rows)  # every run hit the wall
+
+    again = run_study(SMALL, fmu_dir, tmp_path / "dask", DaskExecutor(client), progress=False)
+    assert again.computed == 0
+    assert _numbers(again.rows) == _numbers(dask.rows) or all(
+        _same(x[k], y[k]) for x, y in zip(_numbers(again.rows), _numbers(dask.rows)) for k in x)
+
+    # a sweep killed halfway: only the missing run is computed
+    lost = dask.rows[5]["key"]
+    RunStore(tmp_path / "dask" / "runs").path(lost).unlink()
+    resumed = run_study(SMALL, fmu_dir, tmp_path / "dask", DaskExecutor(client), progress=False)
+    assert resumed.computed == 1
+    assert resumed.rows[5]["max_R"] == dask.rows[5]["max_R"]
+    for name in ("runs.csv", "runs.parquet", "convergence.csv", "summary.md", "errors.png", "passivity.png",
+                 "wall_time.png"):
+        assert (tmp_path / "dask" / name).is_file(), name
+
+
+def test_a_run_that_raises_is_recorded_and_the_others_are_intact(client, fmu_dir, tmp_path):
+    # c = 0.3 1/W is below 0.5569: the controller FMU refuses it when the run initializes
+    study = Study(steps=(4e-3, 8e-3), cases=("pic_exact",), algorithms=("jacobi",),
+                  grid=(("controller.c", (1.0, 0.3)),), base=Scenario(stop=0.2, plant={"wall_point[1]": 0.52}))
+    out = run_study(study, fmu_dir, tmp_path, DaskExecutor(client), progress=False)
+    bad = [r for r in out.rows if r["controller.c"] == 0.3]
+    good = [r for r in out.rows if r["controller.c"] == 1.0]
+    assert len(bad) == len(good) == 3
+    assert all(r["status"] == "error" and "c must be at least 0.5569" in r["error"] for r in bad)
+    assert all(r["status"] == "ok" and r["completed"] and math.isfinite(r["max_R"]) for r in good)
+    # the good runs are the very runs a study without the bad axis value gives
+    alone = run_study(Study(steps=study.steps, cases=study.cases, algorithms=study.algorithms,
+                            grid=(("controller.c", (1.0,)),), base=study.base),
+                      fmu_dir, tmp_path / "alone", InProcessExecutor(), progress=False)
+    assert [r["max_R"] for r in alone.rows] == [r["max_R"] for r in good]
+    assert [r["x_err_max"] for r in alone.rows] == [r["x_err_max"] for r in good]
+    assert out.failed == 3
+
+
+DEADLY_STEP = 8e-3
+
+
+def _task_that_kills_its_worker(scenario: Scenario, bundle, marks: str):
+    """Dies like a segfaulting FMU would (no exception, no cleanup) on one step; counts tries."""
+    if scenario.step == DEADLY_STEP and scenario.algorithm == "gauss-seidel":
+        with (Path(marks) / f"try-{os.getpid()}").open("w") as fh:
+            fh.write("x")
+        os._exit(17)
+    return execute_run(scenario, bundle)
+
+
+def test_a_worker_that_dies_is_retried_once_then_the_run_is_lost(client, fmu_dir, tmp_path):
+    marks = tmp_path / "marks"
+    marks.mkdir()
+    study = Study(steps=(4e-3, DEADLY_STEP), cases=("pic_exact",), base=Scenario(stop=0.2))
+    out = run_study(study, fmu_dir, tmp_path / "out", DaskExecutor(client, task=partial(_task_that_kills_its_worker, marks=str(marks))),
+                    progress=False)
+    lost = [r for r in out.rows if r["status"] == "lost"]
+    assert [(r["algorithm"], r["step"]) for r in lost] == [("gauss-seidel", DEADLY_STEP)]
+    assert "KilledWorker" in lost[0]["error"]
+    assert len(list(marks.iterdir())) == 2  # tried on two worker processes: one retry
+    assert all(r["status"] == "ok" for r in out.rows if r is not lost[0]), [(r["step"], r["status"], r["error"]) for r in out.rows]
+    client.wait_for_workers(2, timeout=30)
+    # a lost run is not a result: the rerun tries it again (and, with a healthy task, gets it)
+    again = run_study(study, fmu_dir, tmp_path / "out", DaskExecutor(client), progress=False)
+    assert again.computed == 1 and all(r["status"] == "ok" for r in again.rows)
