@@ -121,8 +121,8 @@ def open_sim(fmu_dir, name, params=None):
 
 
 @pytest.mark.parametrize("value", [float("nan"), float("inf"), -float("inf")])
-@pytest.mark.parametrize("name,inp", [("ArmWall", "tau[2]"), ("ImpedanceController", "qd[1]"),
-                                      ("ImpedanceController", "fe[2]")])
+@pytest.mark.parametrize("name,inp", [("ArmWall", "tau[1]"), ("ArmWall", "tau[2]")] +
+                         [("ImpedanceController", n) for n in CONTROLLER_INPUTS])
 def test_non_finite_input_is_fmi2error_naming_it(fmu_dir, name, inp, value):
     sim = open_sim(fmu_dir, name)
     try:
