@@ -1,0 +1,100 @@
+"""Convergence orders, errors against the reference, the passive-step bracket and the energy
+the coupling injects."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from orchestrator import analysis
+from orchestrator import convergence as cv
+from orchestrator.scenario import Scenario
+from orchestrator.study import Study
+from orchestrator.sweep import InProcessExecutor
+from orchestrator.sweep_pipeline import find_group, run_study
+
+# the wall 5 m away is out of the 1 m reach: free space, a smooth trajectory
+FREE = Scenario(stop=0.5, plant={"wall_point[1]": 5.0})
+
+
+@pytest.fixture(scope="module")
+def free_space(fmu_dir, tmp_path_factory):
+    study = Study(steps=(1e-3, 2e-3, 4e-3, 8e-3), cases=("pic_exact",), base=FREE)
+    return run_study(study, fmu_dir, tmp_path_factory.mktemp("free"), InProcessExecutor(), progress=False,
+                     write_outputs=False)
+
+
+def test_gauss_seidel_converges_with_order_one_in_free_space(free_space):
+    g = find_group(free_space, "pic_exact", "gauss-seidel")
+    fit = g.fits["x_err_max"]
+    assert fit.asymptotic and fit.points == 4 and (fit.h_min, fit.h_max) == (1e-3, 8e-3)
+    assert abs(fit.order - 1.0) <= 0.2, fit
+    assert abs(g.fits["x_err_rms"].order - 1.0) <= 0.2
+    assert all(r["peak_fe"] == 0.0 for r in g.rows)  # never touched the wall
+    # Jacobi's tau lags one step: same order, a larger constant
+    j = find_group(free_space, "pic_exact", "jacobi")
+    assert abs(j.fits["x_err_max"].order - 1.0) <= 0.2
+    assert all(rj["x_err_max"] > rg["x_err_max"] for rj, rg in zip(j.rows, g.rows))
+
+
+def test_errors_are_taken_at_the_coarse_points():
+    t_ref = np.arange(0, 401) * 0.0025
+    ref = {"t": t_ref, "x[1]": t_ref**2, "x[2]": 0 * t_ref, "fe[1]": 0 * t_ref, "fe[2]": np.sin(t_ref)}
+    t = np.arange(0, 101) * 0.01  # every 4th reference point
+    run = {"t": t, "x[1]": t**2 + 0.5 * t, "x[2]": 0 * t, "fe[1]": 0 * t, "fe[2]": np.sin(t) - 1e-3}
+    e = cv.trajectory_errors(run, ref)
+    assert e["x_err_max"] == pytest.approx(0.5, rel=1e-12)
+    assert e["x_err_rms"] == pytest.approx(math.sqrt(np.mean((0.5 * t) ** 2)), rel=1e-12)
+    assert e["fe_err_max"] == pytest.approx(1e-3, rel=1e-9) and e["fe_err_rms"] == pytest.approx(1e-3, rel=1e-9)
+    # a reference that does not reach the run's end gives no errors rather than extrapolated ones
+    short = {k: v[:200] for k, v in ref.items()}
+    assert all(math.isnan(v) for v in cv.trajectory_errors(run, short).values())
+
+
+def test_the_fit_finds_the_asymptotic_range_and_reports_it():
+    h = np.array([1e-4, 2e-4, 4e-4, 8e-4, 1.6e-3, 3.2e-3])
+    e = 3.0 * h**2
+    e[-2:] = [e[-3] * 1.1, e[-3] * 1.05]  # pre-asymptotic: saturated at large h
+    fit = cv.fit_order(h, e)
+    assert fit.asymptotic and fit.order == pytest.approx(2.0, abs=1e-9)
+    assert (fit.h_min, fit.h_max, fit.points) == (1e-4, 8e-4, 4)
+    # no three consecutive steps agree: flagged, not passed off as an order
+    assert not cv.fit_order([1e-3, 2e-3, 4e-3, 8e-3], [1.0, 8.0, 1.0, 8.0]).asymptotic
+    assert math.isnan(cv.fit_order([1e-3], [1.0]).order)
+
+
+def test_the_largest_passive_step_is_the_end_of_the_passive_prefix():
+    steps = [1e-3, 2e-3, 4e-3, 8e-3]
+    b = cv.passive_bracket(steps, [True, True, False, True])  # passive again at 8 ms: not trusted
+    assert (b.largest, b.first_failing) == (2e-3, 4e-3)
+    assert math.isnan(cv.passive_bracket(steps, [False] * 4).largest)
+    assert math.isnan(cv.passive_bracket(steps, [True] * 4).first_failing)
+    mid = cv.bisection_step(2e-3, 4e-3)
+    assert mid == 0.00283 and cv.bisection_step(1e-3, 1.001e-3) is None
+
+
+def test_refine_bisects_between_the_bracketing_grid_steps(fmu_dir, tmp_path):
+    # R tolerance is 1e-3 J; with contact, Gauss-Seidel is passive at 1 ms and not at 4 ms
+    study = Study(steps=(1e-3, 4e-3, 1.6e-2), cases=("pic_exact",), algorithms=("gauss-seidel",),
+                  base=Scenario(stop=1.2, plant={"wall_point[1]": 0.52}), refine=2)
+    out = run_study(study, fmu_dir, tmp_path, InProcessExecutor(), progress=False, write_outputs=False)
+    g = out.groups[0]
+    grid = cv.passive_bracket([r["step"] for r in g.rows if r["role"] == "grid"],
+                              [r["passive"] for r in g.rows if r["role"] == "grid"])
+    assert math.isfinite(grid.largest) and math.isfinite(grid.first_failing), "scenario must bracket"
+    refined = [r for r in g.rows if r["role"] == "refine"]
+    assert 1 <= len(refined) <= 2 and g.passive.refined
+    assert grid.largest <= g.passive.largest < g.passive.first_failing <= grid.first_failing
+    assert all(grid.largest < r["step"] < grid.first_failing for r in refined)
+    assert g.passive.first_failing / g.passive.largest < grid.first_failing / grid.largest
+
+
+def test_coupling_energy_is_the_zoh_residual_and_vanishes_with_h(run):
+    sc = Scenario(stop=0.6, plant={"wall_point[1]": 0.52})
+    e = {h: analysis.coupling_energy(run(Scenario(**{**sc.__dict__, "step": h}))) for h in (2e-3, 4e-3)}
+    r = run(Scenario(**{**sc.__dict__, "step": 2e-3}))
+    tau, qd = r.vector("tau"), r.vector("qd")
+    by_hand = r["actuator_work"][-1] - sum(tau[k] @ qd[k] * (r.time[k + 1] - r.time[k]) for k in range(len(r.time) - 1))
+    assert e[2e-3][0] == 0.0 and e[2e-3][-1] == pytest.approx(by_hand, rel=1e-9, abs=1e-15)
+    assert 1.6 < e[4e-3][-1] / e[2e-3][-1] < 2.4  # first order in h

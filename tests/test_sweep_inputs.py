@@ -1,0 +1,119 @@
+"""Bad input to ``rpic sweep`` gets one clear line and a non-zero exit before any run starts."""
+from __future__ import annotations
+
+import socket
+
+import pytest
+
+from orchestrator.cli import main
+from orchestrator.study import Study, StudyError, load_study, log_steps, parse_steps
+
+TINY = ["--stop", "0.1", "--cases", "pic_exact", "--algorithms", "jacobi"]
+
+
+def _sweep(tmp_path, fmu_dir, *args: str) -> list[str]:
+    return ["sweep", "--in-process", "--out", str(tmp_path / "out"), "--fmu-dir", str(fmu_dir), *args]
+
+
+@pytest.mark.parametrize("args, words", [
+    (["--steps", "0,1e-3"], ["0.0", "positive"]),
+    (["--steps=-1e-3,1e-3"], ["-0.001", "positive"]),
+    (["--steps", "2e-3,1e-3"], ["sorted", "0.001", "0.002"]),
+    (["--steps", "1e-3,1e-3"], ["sorted"]),
+    (["--steps", "1e-3,abc"], ["'abc'", "not a number"]),
+    (["--steps", ""], ["empty"]),
+    (["--steps", "1e-3:1e-2:1"], ["count"]),
+    (["--steps", "1e-3,0.5"], ["0.5", "not shorter than the run"]),
+    (["--steps", "1e-3,nan"], ["nan"]),
+    (["--grid", "controller.gamma="], ["controller.gamma", "no values", "empty grid"]),
+    (["--grid", "controller.gamma"], ["controller.gamma", "form"]),
+    (["--grid", "controller.gamma=1,x"], ["'x'"]),
+    (["--grid", "controller.nosuch=1,2"], ["'nosuch'", "no parameter"]),
+    (["--set", "plant.wallpoint[1]=0.6"], ["'wallpoint[1]'", "no parameter"]),
+    (["--cases", ","], ["--cases", "empty"]),
+    (["--cases", "pic"], ["unknown case 'pic'"]),
+    (["--algorithms", "euler"], ["unknown algorithm 'euler'"]),
+    (["--reference-step", "1e-2", "--steps", "1e-3,2e-3"], ["reference step", "0.01"]),
+])
+def test_bad_input_is_refused_before_any_run(tmp_path, fmu_dir, capsys, args, words):
+    defaults = ["--stop", "0.1"] + ([] if "--cases" in args else ["--cases", "pic_exact"]) + \
+        ([] if "--algorithms" in args else ["--algorithms", "jacobi"])
+    code = main(_sweep(tmp_path, fmu_dir, *defaults, *args))
+    err = capsys.readouterr().err
+    assert code == 2, err
+    assert err.startswith("rpic: error:") and len(err.strip().splitlines()) == 1, err
+    for w in words:
+        assert w in err, (w, err)
+    assert not (tmp_path / "out" / "runs").exists()  # nothing ran
+
+
+def test_argparse_level_errors_exit_non_zero(tmp_path, fmu_dir, capsys):
+    for args in (["--workers", "0"], ["--refine", "-1"], ["--stop", "-2"]):
+        with pytest.raises(SystemExit) as e:
+            main(_sweep(tmp_path, fmu_dir, *args))
+        assert e.value.code == 2
+        assert args[0] in capsys.readouterr().err
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def test_a_scheduler_that_does_not_answer_is_an_error_before_any_run(tmp_path, fmu_dir, capsys):
+    address = f"tcp://127.0.0.1:{_free_port()}"
+    code = main(["sweep", "--scheduler", address, "--connect-timeout", "1", "--out", str(tmp_path / "out"),
+                 "--fmu-dir", str(fmu_dir), *TINY, "--steps", "1e-2,2e-2"])
+    err = capsys.readouterr().err
+    assert code == 2 and "no Dask scheduler answers at " + address in err, err
+    assert not (tmp_path / "out" / "runs").exists()
+    code = main(["sweep", "--scheduler", "localhost:8786", "--out", str(tmp_path / "out"), "--fmu-dir",
+                 str(fmu_dir), *TINY])
+    assert code == 2 and "tcp://HOST:PORT" in capsys.readouterr().err
+    code = main(["sweep", "--scheduler", address, "--workers", "2", "--out", str(tmp_path / "out"),
+                 "--fmu-dir", str(fmu_dir), *TINY])
+    assert code == 2 and "--workers" in capsys.readouterr().err
+
+
+def test_study_file(tmp_path, fmu_dir, capsys):
+    f = tmp_path / "study.toml"
+    f.write_text('steps = {min = 1e-2, max = 4e-2, count = 3}\ncases = ["pic_exact"]\nalgorithms = ["jacobi"]\n'
+                 'stop = 0.1\nrefine = true\n[grid]\n"controller.gamma" = [20, 50]\n[plant]\n"wall_point[1]" = 0.6\n')
+    kw = load_study(f)
+    study = Study(**kw)
+    assert study.steps == (0.01, 0.02, 0.04) and study.refine == 4 and study.base.stop == 0.1
+    assert study.grid == (("controller.gamma", (20.0, 50.0)),) and study.base.plant == {"wall_point[1]": 0.6}
+    assert len(study.runs()) == 2 * (3 + 1)
+    for text, words in [("steps = [2e-3, 1e-3]\n", ["sorted"]), ("stpes = [1e-3]\n", ["unknown key", "stpes"]),
+                        ("steps = [1e-3,\n", ["not valid TOML"]), ("[grid]\n\"controller.gamma\" = []\n",
+                                                                    ["controller.gamma", "no values"]),
+                        ("cases = []\n", ["empty grid"])]:
+        f.write_text(text)
+        code = main(_sweep(tmp_path, fmu_dir, "--study", str(f)))
+        err = capsys.readouterr().err
+        assert code == 2 and all(w in err for w in words), (text, err)
+
+
+def test_default_grid_and_step_parsing():
+    steps = log_steps(1e-4, 2e-2, 13)
+    assert len(steps) == 13 and steps[0] == 1e-4 and steps[-1] == 2e-2
+    assert all(b / a == pytest.approx((2e-2 / 1e-4) ** (1 / 12), rel=0.01) for a, b in zip(steps, steps[1:]))
+    assert Study().steps == steps and len(Study().runs()) == 4 * 2 * 14
+    assert parse_steps("1e-3, 2e-3") == (1e-3, 2e-3)
+    with pytest.raises(StudyError, match="min < max"):
+        parse_steps("1e-2:1e-3:5")
+
+
+def test_an_in_process_sweep_from_the_command_line(tmp_path, fmu_dir, capsys):
+    code = main(_sweep(tmp_path, fmu_dir, *TINY, "--steps", "1e-2,2e-2", "--grid", "controller.gamma=20,50"))
+    out = capsys.readouterr().out
+    assert code == 0
+    assert "gamma=20" in out and "gamma=50" in out and "6 runs (6 computed now" in out
+    for name in ("runs.csv", "runs.parquet", "summary.md", "errors.png", "passivity.png", "wall_time.png"):
+        assert (tmp_path / "out" / name).is_file()
+    header = (tmp_path / "out" / "runs.csv").read_text().splitlines()[0].split(",")
+    assert {"controller.gamma", "plant.ke", "controller.c", "x_err_max", "coupling_energy", "wall_time",
+            "steps"} <= set(header)
+    assert main(_sweep(tmp_path, fmu_dir, *TINY, "--steps", "1e-2,2e-2", "--grid", "controller.gamma=20,50")) == 0
+    assert "6 runs (0 computed now" in capsys.readouterr().out
