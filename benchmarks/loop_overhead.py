@@ -66,6 +66,29 @@ def cosim_loop(fmu_dir: Path) -> float:
     return r.wall_time
 
 
+def fmi_call_floor(fmu_dir: Path, n: int = 20000) -> float:
+    """Seconds per fmi2GetReal of a single value on ArmWall: the fixed price of one FMI call
+    through ctypes, the status shim and pythonfmu's C++ wrapper into Python and back."""
+    import ctypes
+
+    from orchestrator.simulator import Simulator
+
+    sim = Simulator(fmu_dir / "ArmWall.fmu", "floor")
+    try:
+        sim.instantiate(0.0)
+        sim.enter_initialization_mode()
+        sim.exit_initialization_mode()
+        vr = (ctypes.c_uint * 1)(sim.variables["q[1]"].value_reference)
+        value = (ctypes.c_double * 1)()
+        get, c = sim._get_real, sim._c
+        start = time.perf_counter()
+        for _ in range(n):
+            get(c, vr, 1, value)
+        return (time.perf_counter() - start) / n
+    finally:
+        sim.close()
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeats", type=int, default=5)
@@ -88,6 +111,9 @@ def main() -> None:
     print(f"    plant       {med(plant) * us:6.1f} us/step")
     print(f"    controller  {med(ctrl) * us:6.1f} us/step")
     print(f"    master + FMI overhead {overhead * us:6.1f} us/step (co-simulation minus plant and controller)")
+    floor = fmi_call_floor(fmu_dir)
+    print(f"  floor: one single-value fmi2GetReal costs {floor * 1e6:.1f} us; a Gauss-Seidel step makes 6 FMI calls"
+          f" (2 get, 2 set, 2 doStep), so >= {6 * floor * 1e6:.0f} us/step before any master work")
     print(f"  ratio co-simulation / direct: {med(cosim) / med(direct):.2f}  (target <= 1.5)")
     print(f"  overhead: {overhead * us:.1f} us/step  (target < 15)")
     print(f"  one 10 s run: {med(cosim):.3f} s  (target < 1 s)")

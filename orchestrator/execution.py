@@ -6,6 +6,7 @@ the stop time exactly; a stop time that is not a multiple of h ends with one sho
 from __future__ import annotations
 
 import math
+from ctypes import addressof, memmove, sizeof
 from dataclasses import dataclass
 from typing import Mapping, Optional
 
@@ -40,6 +41,7 @@ class Execution:
         self.connections: list[Connection] = []
         self.sources: dict[str, set[str]] = {}
         self._transfers: dict[str, list] = {}
+        self._moves: dict[str, list[tuple[int, int, int]]] = {}
         self.observers: list[Observer] = []
         self.step_index = 0
         self.stop_time = math.inf
@@ -59,6 +61,7 @@ class Execution:
         self.by_name[sim.name] = sim
         self.sources[sim.name] = set()
         self._transfers[sim.name] = []
+        self._moves[sim.name] = []
         for obs in self.observers:
             obs.simulator_added(self, sim)
 
@@ -75,15 +78,15 @@ class Execution:
         self.connections.append(conn)
         self.sources[target].add(source)
         self._transfers[target].append((src.outputs, src.output_index[output], dst.input_index[input]))
+        self._moves[target] = _coalesce(self._transfers[target], dst.inputs)
         for obs in self.observers:
             obs.variables_connected(self, conn)
         return conn
 
     def pull_inputs(self, sim: Simulator) -> None:
         """Copy the connected sources' last-read outputs into ``sim.inputs`` (no FMI call)."""
-        inputs = sim.inputs
-        for outputs, i, j in self._transfers[sim.name]:
-            inputs[j] = outputs[i]
+        for dst, src, n in self._moves[sim.name]:
+            memmove(dst, src, n)
 
     # -- running ----------------------------------------------------------------------------
     @property
@@ -167,3 +170,16 @@ class Execution:
     def __exit__(self, *exc) -> None:
         self.close()
 
+
+def _coalesce(transfers: list, inputs) -> list[tuple[int, int, int]]:
+    """(destination address, source address, bytes) blocks for the transfers into ``inputs``:
+    runs of consecutive outputs feeding consecutive inputs become one memmove."""
+    item = sizeof(inputs) // max(1, len(inputs))
+    blocks: list[list] = []
+    for outputs, i, j in sorted(transfers, key=lambda t: t[2]):
+        last = blocks[-1] if blocks else None
+        if last and last[0] is outputs and last[1] + last[3] == i and last[2] + last[3] == j:
+            last[3] += 1
+        else:
+            blocks.append([outputs, i, j, 1])
+    return [(addressof(inputs) + j * item, addressof(out) + i * item, n * item) for out, i, j, n in blocks]
