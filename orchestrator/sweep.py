@@ -121,6 +121,7 @@ def execute_run(scenario: Scenario, bundle: FmuBundle) -> RunOutcome:
         record["error"] = f"{type(e).__name__}: {e}"
         record["task_time"] = time.perf_counter() - t0
         return RunOutcome(record)
+    t_analysis = time.perf_counter()
     s = analysis.series(result)
     summary = analysis.summarize(result, s)
     coupling = analysis.coupling_energy(result)
@@ -143,6 +144,7 @@ def execute_run(scenario: Scenario, bundle: FmuBundle) -> RunOutcome:
     else:
         record["status"] = STATUS_OK
     traj = {"t": result.time.copy(), **{n: result[n].copy() for n in TRAJECTORY[1:]}}
+    record["analysis_time"] = time.perf_counter() - t_analysis
     record["task_time"] = time.perf_counter() - t0
     return RunOutcome(record, traj)
 
@@ -172,6 +174,7 @@ class RunStore:
         with os.fdopen(fd, "wb") as fh:
             np.savez_compressed(fh, record=np.array(json.dumps(outcome.record)),
                                 **{_safe(n): a for n, a in outcome.trajectory.items()})
+        os.chmod(tmp, 0o644)  # mkstemp makes it private; a result is not
         os.replace(tmp, path)  # a sweep killed mid-write leaves no half file under the real name
         return path
 
@@ -263,6 +266,8 @@ class DaskExecutor:
     def __init__(self, client, task: Task = execute_run):
         self.client = client
         self.task = task
+        #: (key, submitted, received) in time.perf_counter() seconds, for overhead measurements
+        self.timeline: list[tuple[str, float, float]] = []
 
     def map(self, jobs: Sequence[tuple[str, Scenario]], bundle: FmuBundle, on_done: OnDone) -> None:
         from distributed import as_completed
@@ -278,7 +283,7 @@ class DaskExecutor:
         def submit() -> None:
             key, scenario = pending.pop()
             fut = self.client.submit(self.task, scenario, bundle, key=f"rpic-run-{key}", pure=False)
-            futures[fut] = key
+            futures[fut] = (key, time.perf_counter())
             done.add(fut)
 
         done = as_completed()
@@ -286,13 +291,14 @@ class DaskExecutor:
             while pending and len(futures) < slots:
                 submit()
             for fut in done:
-                key = futures.pop(fut)
+                key, submitted = futures.pop(fut)
                 try:
                     outcome = fut.result()
                 except Exception as e:  # KilledWorker after the allowed retry, or the task itself
                     lost = type(e).__name__ == "KilledWorker"
                     outcome = failed_outcome(STATUS_LOST if lost else STATUS_ERROR, f"{type(e).__name__}: {e}")
                 fut.release()
+                self.timeline.append((key, submitted, time.perf_counter()))
                 if pending:
                     submit()
                 on_done(key, outcome)

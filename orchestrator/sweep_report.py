@@ -15,7 +15,7 @@ if TYPE_CHECKING:
     from orchestrator.sweep_pipeline import GroupResult, StudyOutcome
 
 FIRST = ["key", "role", "case", "algorithm", "step", "stop", "start", "status", "completed", "error", "passive",
-         "steps", "wall_time", "task_time", "stopped_at", "first_contact", "peak_fe", "final_fe", "E0_plus_S0",
+         "steps", "wall_time", "analysis_time", "task_time", "stopped_at", "first_contact", "peak_fe", "final_fe", "E0_plus_S0",
          "max_E", "max_R", "min_S", "max_wall_work", "coupling_energy", "max_abs_coupling_energy",
          "reference_step", *ERROR_METRICS]
 

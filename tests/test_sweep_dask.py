@@ -19,7 +19,7 @@ from orchestrator.sweep_pipeline import run_study
 # the test's own task functions travel to the workers by value (tests/ is not importable there)
 cloudpickle.register_pickle_by_value(sys.modules[__name__])
 
-TIMING = ("wall_time", "task_time")
+TIMING = ("wall_time", "analysis_time", "task_time")
 # first contact at 0.35-0.46 s with the wall at 0.52 m: the runs see impact and contact
 SMALL = Study(steps=(2e-3, 4e-3, 8e-3), cases=("pic_exact", "rpic"),
               base=Scenario(stop=0.55, plant={"wall_point[1]": 0.52}))
