@@ -4,8 +4,9 @@
   the reference (a finer step) is interpolated linearly there, which is exact where the points
   coincide and otherwise O(h_ref^2), far below the O(h) coupling error being measured.
 - The observed order is the least-squares slope of log error against log h over the widest run
-  of consecutive grid steps whose local slopes all agree with it (the asymptotic range); the
-  range is reported, and a fit with no such range is flagged as not asymptotic.
+  of consecutive grid steps (at least half of them) whose local slopes all agree with it (the
+  asymptotic range); the range is reported, and a fit with no such range is flagged as not
+  asymptotic.
 - The largest passive step is the largest grid step below which every grid step is passive;
   bisection (in log h) between it and the first step that is not narrows the bracket.
 """
@@ -75,13 +76,18 @@ def _slope(lh: np.ndarray, le: np.ndarray) -> float:
 def fit_order(steps: Sequence[float], errors: Sequence[float], min_points: int = MIN_FIT_POINTS,
               tolerance: float = SLOPE_TOLERANCE) -> OrderFit:
     """Least-squares order over the widest window of consecutive steps (ties: the smallest
-    steps) in which every local slope is within ``tolerance`` of the window's fitted slope."""
+    steps) in which every local slope is within ``tolerance`` of the window's fitted slope.
+
+    The window must hold at least ``min_points`` steps and half of the usable ones: three
+    points out of thirteen that happen to line up are not a convergence regime.
+    """
     pts = sorted((h, e) for h, e in zip(steps, errors) if math.isfinite(e) and e > 0.0 and h > 0.0)
     if len(pts) < 2:
         return NO_FIT
     lh = np.log([h for h, _ in pts])
     le = np.log([e for _, e in pts])
     n = len(pts)
+    min_points = max(min_points, (n + 1) // 2)
     if n < min_points:
         return OrderFit(_slope(lh, le), pts[0][0], pts[-1][0], n, False)
     local = np.diff(le) / np.diff(lh)

@@ -22,6 +22,7 @@ if TYPE_CHECKING:
 
 STYLE = {"gauss-seidel": "-", "jacobi": "--"}
 SHORT = {"gauss-seidel": "GS", "jacobi": "Jacobi"}
+R_FLOOR = 1e-6
 ERROR_PANELS = [("x_err_max", "max |x - x_ref| (m)"), ("x_err_rms", "RMS |x - x_ref| (m)"),
                 ("fe_err_max", "max |f_e - f_e_ref| (N)"), ("fe_err_rms", "RMS |f_e - f_e_ref| (N)")]
 
@@ -61,7 +62,8 @@ def errors_figure(outcome: "StudyOutcome", path: Path) -> Path:
             if not ok.any():
                 continue
             c, fit = _colour(g, palette), g.fits[metric]
-            order = f"p = {fit.order:.2f}" if math.isfinite(fit.order) else "p = n/a"
+            order = "p = n/a" if not math.isfinite(fit.order) else \
+                f"p = {fit.order:.2f}" if fit.asymptotic else f"p ~ {fit.order:.2f}, not asymptotic"
             ax.loglog(h[ok], e[ok], STYLE.get(g.algorithm, "-"), color=c, marker="o", ms=3, lw=1.0,
                       label=f"{_label(g)}: {order}")
             if fit.asymptotic:
@@ -90,6 +92,7 @@ def passivity_figure(outcome: "StudyOutcome", path: Path) -> Path:
     for g in outcome.groups:
         c, ls = _colour(g, palette), STYLE.get(g.algorithm, "-")
         h, r = _xy(g, "max_R", grid_only=False)
+        r = np.maximum(r, R_FLOOR)  # max R >= R(0) = 0; on log axes 0 is drawn at the floor
         _, e = _xy(g, "max_E", grid_only=False)
         _, b = _xy(g, "E0_plus_S0", grid_only=False)
         bounds += [v for v in b if math.isfinite(v)]
@@ -105,9 +108,13 @@ def passivity_figure(outcome: "StudyOutcome", path: Path) -> Path:
         ax_r.axhline(R_TOLERANCE_FRACTION * bound, color="k", ls=":", lw=0.9,
                      label=f"tolerance {R_TOLERANCE_FRACTION:g} (E0 + S0)")
         ax_e.axhline(bound, color="k", ls=":", lw=0.9, label="E0 + S0")
-    ax_r.set_yscale("symlog", linthresh=1e-5)
+    ax_r.set_yscale("log")
     ax_e.set_yscale("log")
-    ax_r.set_ylabel("max R (J): energy the loop generated")
+    if bounds:
+        # the passivity question lives near the bound; runs that blow up leave the chart
+        ax_r.set_ylim(R_FLOOR / 2, 1e3 * bound)
+        ax_e.set_ylim(0.8 * bound, 1e3 * bound)
+    ax_r.set_ylabel(f"max R (J): energy the loop generated (<= {R_FLOOR:g} drawn at {R_FLOOR:g})")
     ax_e.set_ylabel("max E (J), the mode's energy")
     for ax in (ax_r, ax_e):
         ax.set_xlabel("communication step h (s)")
