@@ -337,9 +337,20 @@ static const char *load_real(char *err, size_t errlen)
     }
     (void)missing; /* missing optional functions return fmi2Error */
     g_api = api;
-    /* Never dlclosed: the real library hosts an embedded Python state. */
     __atomic_store_n(&g_handle, h, __ATOMIC_RELEASE);
     return NULL;
+}
+
+/* When the host unloads this library (fmpy does after fmi2FreeInstance), unload pythonfmu's
+   with it, as the host would have done without the shim: its static state (the embedded
+   Python's keeper thread) then goes while the host's interpreter is alive, not at exit. */
+__attribute__((destructor)) static void unload_real(void)
+{
+    void *h = __atomic_exchange_n(&g_handle, NULL, __ATOMIC_ACQ_REL);
+    if (h != NULL) {
+        memset(&g_api, 0, sizeof g_api);
+        dlclose(h);
+    }
 }
 
 /* Forwarding boilerplate: reset `worst`, call, merge status. */
