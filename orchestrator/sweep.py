@@ -342,7 +342,9 @@ def dask_client(scheduler: Optional[str] = None, workers: Optional[int] = None,
             client.close()
         return
     n = workers or os.cpu_count() or 1
-    with dask.config.set({"distributed.scheduler.allowed-failures": 1}):
+    # one retry for a run whose worker died; no statistical profiler sampling every worker's
+    # thread every 10 ms (it costs a CPU-bound run several per cent and nothing here reads it)
+    with dask.config.set({"distributed.scheduler.allowed-failures": 1, "distributed.worker.profile.enabled": False}):
         import logging
 
         with LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None,

@@ -1,0 +1,102 @@
+"""Speed-up of a study on 2 local Dask workers over the same study run serially in one process,
+and the per-run overhead of the engine. Both from one invocation; per-run figures are medians.
+
+    python benchmarks/sweep_speedup.py [--runs 8] [--stop 8] [--workers 2]
+
+The study: ``--runs`` closed-loop runs of the default scenario (cases and algorithms alternate,
+steps 2e-4 s and 2.5e-4 s), each at least 2 s of work. Both sides run the very task of
+``rpic sweep`` (FMU bytes in, record and trajectory out), without the store.
+
+- speed-up = serial wall time / Dask wall time (cluster start-up not included; printed apart)
+- engine overhead of a run = the client's submit-to-result time minus the task's own duration
+  on the worker: scheduling, moving the task (with the FMU bytes) and its result
+- FMU load of a run = task duration - step loop (run_scenario) - analysis: writing the FMU
+  bytes (once per machine), unzipping and reading the model descriptions
+- the same runs on a ProcessPoolExecutor of as many processes: what the machine itself allows
+  (on a shared or oversubscribed machine two processes do not get two cores' worth)
+"""
+from __future__ import annotations
+
+import argparse
+import itertools
+import os
+import statistics
+import sys
+import time
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+
+from fmus.build import ensure_fmus
+from orchestrator.scenario import Scenario
+from orchestrator.sweep import DaskExecutor, FmuBundle, InProcessExecutor, dask_client, execute_run, run_key
+
+
+def scenarios(n: int, stop: float) -> list[Scenario]:
+    combos = itertools.cycle(itertools.product(("pic_exact", "rpic"), ("gauss-seidel", "jacobi"), (2e-4, 2.5e-4)))
+    return [Scenario(case=c, algorithm=a, step=h, stop=stop) for c, a, h in itertools.islice(combos, n)]
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--runs", type=int, default=8)
+    p.add_argument("--stop", type=float, default=8.0)
+    p.add_argument("--workers", type=int, default=2)
+    args = p.parse_args(argv)
+
+    load_before = os.getloadavg()[0]
+    fmu_dir = next(iter(ensure_fmus().values())).parent
+    bundle = FmuBundle.from_dir(fmu_dir)
+    bundle.materialize()  # both sides then find the FMUs written
+    jobs = [(run_key(s, bundle.digest), s) for s in scenarios(args.runs, args.stop)]
+
+    serial: dict = {}
+    t = time.perf_counter()
+    InProcessExecutor().map(jobs, bundle, lambda k, o: serial.__setitem__(k, o.record))
+    t_serial = time.perf_counter() - t
+
+    # what the machine gives two plain processes, without Dask: the ceiling for the engine
+    with ProcessPoolExecutor(args.workers) as pool:
+        list(pool.map(FmuBundle.materialize, [bundle] * args.workers))  # start the processes
+        t = time.perf_counter()
+        list(pool.map(execute_run, [s for _, s in jobs], [bundle] * len(jobs)))
+        t_pool = time.perf_counter() - t
+
+    t = time.perf_counter()
+    with dask_client(workers=args.workers) as client:
+        t_start = time.perf_counter() - t
+        client.run(bundle.materialize)  # warm each worker's imports, as a long sweep would be
+        ex = DaskExecutor(client)
+        dask: dict = {}
+        t = time.perf_counter()
+        ex.map(jobs, bundle, lambda k, o: dask.__setitem__(k, o.record))
+        t_dask = time.perf_counter() - t
+
+    bad = [k for k, r in {**serial, **dask}.items() if r.get("status") != "ok"]
+    if bad:
+        print(f"runs that did not end well: {bad}", file=sys.stderr)
+        return 1
+    same = all(serial[k]["max_R"] == dask[k]["max_R"] and serial[k]["steps"] == dask[k]["steps"] for k in serial)
+    task = [r["task_time"] for r in serial.values()]
+    loop = [r["wall_time"] for r in serial.values()]
+    overhead = [(rec - sub) - dask[k]["task_time"] for k, sub, rec in ex.timeline]
+    fmu_load = [r["task_time"] - r["wall_time"] - r["analysis_time"] for r in dask.values()]
+    med = statistics.median
+    print(f"study: {len(jobs)} runs of {args.stop:g} s (steps 2e-4 / 2.5e-4 s), median task {med(task):.2f} s "
+          f"(step loop {med(loop):.2f} s, analysis {med(r['analysis_time'] for r in serial.values()):.2f} s)")
+    print(f"serial, one process:         {t_serial:7.2f} s")
+    print(f"Dask, {args.workers} local workers:      {t_dask:7.2f} s   (cluster start-up {t_start:.2f} s, not included)")
+    print(f"speed-up:                    {t_serial / t_dask:7.2f} x   (same numbers both ways: {same})")
+    print(f"same runs, {args.workers} plain processes:  {t_pool:7.2f} s   ({t_serial / t_pool:.2f} x: what this machine "
+          "allows without Dask)")
+    print(f"a task on a worker takes     {med(r['task_time'] for r in dask.values()) / med(task):7.2f} x  its serial "
+          f"time (1.00 on an idle machine); load average {load_before:.2f} before, {os.getloadavg()[0]:.2f} after, "
+          f"{os.cpu_count()} cores")
+    print(f"engine overhead per run:     {med(overhead):7.3f} s   median (max {max(overhead):.3f} s): scheduling, "
+          "task and result transfer")
+    print(f"FMU load per run:            {med(fmu_load):7.3f} s   median: write, unzip, read model descriptions")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+    sys.exit(main())
