@@ -16,7 +16,14 @@ class Outputs(NamedTuple):
     alpha: float
     z: float
     E: float  # Eq. (4)
+    x: Vec2  # end-effector position from the measured q
     P: float  # xdot^T Dd xdot, held over the next step by the centre's ODE
+
+
+def held_motion(params: ControllerParams, q: Vec2, qd: Vec2) -> tuple[Vec2, float]:
+    """(x, xdot^T Dd xdot) of the measurement: all the centre's ODE needs over a step."""
+    kin = kinematics(params.model, q, qd)
+    return kin.x, damping_power(params.dd, kin.xdot)
 
 
 def torque(params: ControllerParams, kin: Kinematics, fe: Vec2, x_d: Vec2) -> Vec2:
@@ -38,5 +45,5 @@ def evaluate(params: ControllerParams, q: Vec2, qd: Vec2, fe: Vec2, s: CentreSta
     z = z_value(params.kd, params.V, kin.x, x_d)
     return Outputs(
         torque(params, kin, fe, x_d), alpha(params, s[2], P, z), z,
-        task_energy(params.md, params.kd, kin.xdot, kin.x, x_d), P,
+        task_energy(params.md, params.kd, kin.xdot, kin.x, x_d), kin.x, P,
     )

@@ -71,7 +71,7 @@ class ImpedanceController(Fmi2Slave):
         self.state = None  # (x_d[1], x_d[2], S) once initialization has ended
         self.out = None  # lazily computed [tau1, tau2, x_d1, x_d2, S, alpha, z, E]
         self.last_out = [0.0] * 8
-        self.x_held, self.P_held = (0.0, 0.0), 0.0  # x and xdot^T Dd xdot of the held inputs
+        self.held = None  # (x, xdot^T Dd xdot) of the current inputs, once computed
 
         variables = [Var(n, "parameter", "1", d, start=s, integer=True, getter=(lambda n=n: self.ipar[n]),
                          setter=(lambda v, n=n: self.ipar.__setitem__(n, int(v))))
@@ -104,6 +104,7 @@ class ImpedanceController(Fmi2Slave):
 
     def inputs_changed(self) -> None:
         self.out = None  # tau, alpha, z and E depend directly on the inputs
+        self.held = None
 
     def outputs_now(self) -> list[float]:
         """The outputs for the current inputs and state, computed on first demand."""
@@ -144,8 +145,7 @@ class ImpedanceController(Fmi2Slave):
         u = self.u
         s = self._current_state()
         o = law.evaluate(self.params, (u[0], u[1]), (u[2], u[3]), (u[4], u[5]), s)
-        self.x_held = arm.forward_kinematics(self.params.model, u[0], u[1])
-        self.P_held = o.P
+        self.held = (o.x, o.P)
         return [o.tau[0], o.tau[1], s[0], s[1], s[2], o.alpha, o.z, o.E]
 
     def _refresh(self) -> list[float]:
@@ -164,13 +164,15 @@ class ImpedanceController(Fmi2Slave):
         return out
 
     def do_step(self, current_time: float, step_size: float) -> bool:
-        if self.out is None:
-            self._refresh()  # surfaces a singular pose even when nobody read tau
         if rpic_fmi.step_refused(self):
             return False
         if not (step_size > 0.0 and math.isfinite(step_size)):
             rpic_fmi.fail(self, f"ImpedanceController: communication step size must be positive, got {step_size!r}")
             return False
-        self.state = centre.advance(self.params, self.x_held, self.P_held, self._current_state(), step_size)
+        u = self.u
+        # Gauss-Seidel read tau from these very inputs, so the motion is known; under Jacobi the
+        # inputs changed after the read and only x and P are needed, not a whole evaluation
+        x, P = self.held or law.held_motion(self.params, (u[0], u[1]), (u[2], u[3]))
+        self.state = centre.advance(self.params, x, P, self._current_state(), step_size)
         self.out = None
         return True
