@@ -154,7 +154,8 @@ class ImpedanceController(Fmi2Slave):
             return self.last_out
         try:
             out = self._evaluate()
-            if not all(math.isfinite(v) for v in out):
+            total = sum(out)
+            if total - total != 0.0:  # some output is NaN or infinite
                 raise ValueError(f"non-finite output {out!r}")
         except (SingularJacobianError, ValueError, ZeroDivisionError, OverflowError) as e:
             rpic_fmi.fail(self, f"ImpedanceController: q = ({self.u[0]!r}, {self.u[1]!r}) rad: {e}")
