@@ -12,7 +12,6 @@ import math
 import rpic_fmi
 from rpic_fmi import ContractSlave as Fmi2Slave  # the name pythonfmu's binary looks for
 from rpic_fmi import Var, vector
-from pythonfmu.default_experiment import DefaultExperiment
 
 from plant import arm, integrator, wall
 from plant.params import ArmParams, WallParams
@@ -57,11 +56,7 @@ SCALAR_OUTPUTS = [
 
 
 class ArmWall(Fmi2Slave):
-    author = "rpic-cosim"
     description = "Planar 2-link arm (Table 1) in contact with a unilateral Kelvin-Voigt wall"
-    version = "0.1.0"
-    license = "MIT"
-    default_experiment = DefaultExperiment(start_time=0.0, stop_time=8.0, step_size=1e-3)
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)

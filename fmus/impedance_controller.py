@@ -13,7 +13,6 @@ import math
 import rpic_fmi
 from rpic_fmi import ContractSlave as Fmi2Slave  # the name pythonfmu's binary looks for
 from rpic_fmi import Var, vector
-from pythonfmu.default_experiment import DefaultExperiment
 
 from controller import centre, law
 from controller.impedance import SingularJacobianError
@@ -55,11 +54,7 @@ INPUTS = [
 
 
 class ImpedanceController(Fmi2Slave):
-    author = "rpic-cosim"
     description = "Robust passive impedance controller (IC / PIC / RPIC) with the passivity valve"
-    version = "0.1.0"
-    license = "MIT"
-    default_experiment = DefaultExperiment(start_time=0.0, stop_time=8.0, step_size=1e-3)
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)

@@ -11,6 +11,7 @@ from typing import Callable, Optional, Sequence
 from xml.etree.ElementTree import Element, SubElement
 
 from pythonfmu import Fmi2Causality, Fmi2Slave, Fmi2Variability, Integer, Real
+from pythonfmu.default_experiment import DefaultExperiment
 from pythonfmu.enums import Fmi2Initial, Fmi2Status
 
 # SI exponents (kg, m, s) of every unit the contract uses, for <UnitDefinitions>.
@@ -190,6 +191,11 @@ class ContractSlave(Fmi2Slave):
     Subclasses provide ``par`` (parameter values), ``u`` (inputs), ``outputs_now()`` and
     ``inputs_changed()`` (called after any input or parameter is set).
     """
+
+    author = "rpic-cosim"
+    version = "0.1.0"
+    license = "MIT"
+    default_experiment = DefaultExperiment(start_time=0.0, stop_time=8.0, step_size=1e-3)
 
     get_real = get_real
     set_real = set_real

@@ -105,19 +105,25 @@ def parse_assignments(texts: Sequence[str]) -> dict[str, dict[str, float]]:
     return out
 
 
-def load_toml(path: Path) -> Scenario:
-    """A scenario file: top-level case, step, stop, start, algorithm; tables [plant], [controller]."""
+def read_toml(path: Path, what: str, known: set[str], error: type[ScenarioError] = ScenarioError) -> dict:
+    """The top-level table of a TOML file (``what``: "scenario file", "study file", ...), with
+    a missing file, bad TOML or an unknown key reported as ``error`` naming the file."""
     path = Path(path)
     try:
         data = tomllib.loads(path.read_text())
     except FileNotFoundError:
-        raise ScenarioError(f"scenario file {str(path)!r} does not exist") from None
+        raise error(f"{what} {str(path)!r} does not exist") from None
     except tomllib.TOMLDecodeError as e:
-        raise ScenarioError(f"scenario file {str(path)!r} is not valid TOML: {e}") from None
-    known = {"case", "step", "stop", "start", "algorithm", PLANT, CONTROLLER}
+        raise error(f"{what} {str(path)!r} is not valid TOML: {e}") from None
     extra = set(data) - known
     if extra:
-        raise ScenarioError(f"scenario file {str(path)!r}: unknown key(s) {sorted(extra)}; known: {sorted(known)}")
+        raise error(f"{what} {str(path)!r}: unknown key(s) {sorted(extra)}; known: {sorted(known)}")
+    return data
+
+
+def load_toml(path: Path) -> Scenario:
+    """A scenario file: top-level case, step, stop, start, algorithm; tables [plant], [controller]."""
+    data = read_toml(path, "scenario file", {"case", "step", "stop", "start", "algorithm", PLANT, CONTROLLER})
     tables = {}
     for who in (PLANT, CONTROLLER):
         table = data.get(who, {})

@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import itertools
 import math
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Iterable, Mapping, Optional, Sequence
@@ -24,6 +23,7 @@ from orchestrator.scenario import (
     Scenario,
     ScenarioError,
     parse_assignment,
+    read_toml,
 )
 
 ALGORITHMS = ("gauss-seidel", "jacobi")
@@ -244,17 +244,8 @@ def load_study(path: Path) -> dict:
     Study is made). Keys: steps (a list, or {min, max, count}), cases, algorithms, stop, start,
     reference_step, refine, [grid] (NAME = [values]), [plant] and [controller] (base overrides).
     """
-    path = Path(path)
-    try:
-        data = tomllib.loads(path.read_text())
-    except FileNotFoundError:
-        raise StudyError(f"study file {str(path)!r} does not exist") from None
-    except tomllib.TOMLDecodeError as e:
-        raise StudyError(f"study file {str(path)!r} is not valid TOML: {e}") from None
-    where = f"study file {str(path)!r}"
-    extra = set(data) - STUDY_KEYS
-    if extra:
-        raise StudyError(f"{where}: unknown key(s) {sorted(extra)}; known: {sorted(STUDY_KEYS)}")
+    data = read_toml(path, "study file", STUDY_KEYS, StudyError)
+    where = f"study file {str(Path(path))!r}"
     out: dict = {}
     if "steps" in data:
         s = data["steps"]

@@ -65,19 +65,6 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     return 0
 
 
-def _positive_float(name: str):
-    def parse(text: str) -> float:
-        try:
-            v = float(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"{name} must be a number, got {text!r}") from None
-        if not (v > 0.0 and v != float("inf")):
-            raise argparse.ArgumentTypeError(f"{name} must be a finite positive number, got {text!r}")
-        return v
-
-    return parse
-
-
 def _rounds(text: str) -> int:
     try:
         v = int(text)
@@ -100,6 +87,7 @@ def _workers(text: str) -> int:
 
 def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
     """Add ``sweep`` to the ``rpic`` command line."""
+    from orchestrator.cli import _positive  # one parser of positive numbers for every command
     s = subparsers.add_parser(
         "sweep", help="step-size study: steps x cases x algorithms x parameter axes, on Dask",
         description="Run a step-size study on Dask: every step x case x algorithm x --grid combination, "
@@ -113,15 +101,15 @@ def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
     s.add_argument("--grid", action="append", metavar="WHO.NAME=V1,V2",
                    help="a further axis over an FMU parameter, e.g. controller.gamma=20,50,100 (repeatable)")
     s.add_argument("--set", action="append", metavar="WHO.NAME=VALUE", help="override an FMU parameter in every run")
-    s.add_argument("--stop", type=_positive_float("--stop"), help="stop time in s (default 8)")
-    s.add_argument("--reference-step", type=_positive_float("--reference-step"),
+    s.add_argument("--stop", type=_positive("--stop"), help="stop time in s (default 8)")
+    s.add_argument("--reference-step", type=_positive("--reference-step"),
                    help="step of each group's reference run (default: the smallest step / 4)")
     s.add_argument("--refine", type=_rounds, nargs="?", const=DEFAULT_REFINE_ROUNDS, default=None, metavar="ROUNDS",
                    help=f"bisect the largest passive step between the grid steps that bracket it "
                         f"(default {DEFAULT_REFINE_ROUNDS} rounds)")
     s.add_argument("--scheduler", metavar="tcp://HOST:PORT", help="use this existing Dask cluster")
     s.add_argument("--workers", type=_workers, help="local cluster: worker processes (default: one per core)")
-    s.add_argument("--connect-timeout", type=_positive_float("--connect-timeout"), default=10.0,
+    s.add_argument("--connect-timeout", type=_positive("--connect-timeout"), default=10.0,
                    help="seconds to wait for --scheduler to answer (default %(default)s)")
     s.add_argument("--in-process", action="store_true", help="no Dask: run serially in this process")
     s.add_argument("--out", default="results/sweep", help="output folder (default: %(default)s); runs are kept "
