@@ -23,6 +23,7 @@ import pytest
 from fmpy import read_model_description
 from fmpy.fmi2 import FMU2Slave
 
+from isolation import BLOCKER
 from orchestrator.scenario import Scenario
 
 HOST_SOURCE = Path(__file__).resolve().parent / "dropin_fmi2_host.c"
@@ -92,8 +93,14 @@ def test_c_host_gets_the_numbers_fmpy_gets(preload, c_host, fmu_dir, tmp_path):
     tau = np.column_stack([-4.0 - 2.0 * np.sin(np.arange(n) * 0.1), np.full(n, -6.0)])  # into the wall
 
     import numpy
+    # numpy for the embedded interpreter, and a sitecustomize that lets plant/ come only from
+    # the FMU's resources: the project installed in the same site-packages cannot stand in
+    isolated = tmp_path / "isolated"
+    isolated.mkdir()
+    (isolated / "sitecustomize.py").write_text(BLOCKER)
     env = {k: v for k, v in os.environ.items() if k not in ("LD_PRELOAD", "RPIC_HOST_LIBPYTHON")}
-    env["PYTHONPATH"] = str(Path(numpy.__file__).parents[1])  # numpy for the embedded interpreter
+    env["PYTHONPATH"] = os.pathsep.join([str(isolated), str(Path(numpy.__file__).parents[1])])
+    env["RPIC_IMPORT_LOG"] = str(tmp_path / "imports.log")
     env["LD_PRELOAD" if preload == "LD_PRELOAD" else "RPIC_HOST_LIBPYTHON"] = str(libpython())
     cmd = [str(c_host), str(unzipped), md.coSimulation.modelIdentifier, md.guid, repr(h), str(len(ins)),
            str(len(outs)), *[str(vr[v]) for v in ins + outs]]
@@ -102,6 +109,10 @@ def test_c_host_gets_the_numbers_fmpy_gets(preload, c_host, fmu_dir, tmp_path):
     assert proc.returncode == 0, proc.stderr[-2000:]
     host = np.loadtxt(proc.stdout.splitlines())
     assert host.shape == (n + 1, 1 + len(outs))
+    imported = (tmp_path / "imports.log").read_text().split()
+    origins = imported[1::2]
+    assert {"plant", "rpic_fmi"} <= set(imported[0::2])  # submodules follow their package
+    assert origins and all(o.startswith(str(unzipped / "resources")) for o in origins), imported
 
     # fmpy, the same calls in the same order
     slave = FMU2Slave(guid=md.guid, unzipDirectory=str(unzipped), modelIdentifier=md.coSimulation.modelIdentifier,

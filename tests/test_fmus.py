@@ -14,6 +14,7 @@ from fmpy.util import read_csv
 from fmpy.validation import validate_fmu
 
 from fmus import reference
+from isolation import BLOCKER
 from orchestrator.simulator import FmuError, Simulator
 
 PLANT_PARAMETERS = ["m1", "m2", "I1", "I2", "l1", "l2", "L1", "L2", "ke", "de", "wall_point[1]", "wall_point[2]",
@@ -174,23 +175,6 @@ def test_controller_getters_never_raise_at_a_singular_pose(fmu_dir):
         assert all(map(math.isfinite, sim.outputs))
     finally:
         sim.close()
-
-
-BLOCKER = """
-import importlib.abc, importlib.machinery, sys
-PROJECT = {"plant", "controller", "fmus", "orchestrator", "rpic_fmi"}
-class OnlyFromFmu(importlib.abc.MetaPathFinder):
-    # the project's packages may come from an FMU's resources folder and from nowhere else
-    def find_spec(self, name, path=None, target=None):
-        if name.split(".")[0] not in PROJECT or path is not None:
-            return None
-        roots = [p for p in sys.path if p.endswith("resources")]
-        spec = importlib.machinery.PathFinder.find_spec(name, roots)
-        if spec is None:
-            raise ImportError(f"{name} is not inside the FMU")
-        return spec
-sys.meta_path.insert(0, OnlyFromFmu())
-"""
 
 
 def test_fmus_are_self_contained(fmu_dir, tmp_path):
