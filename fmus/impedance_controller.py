@@ -69,7 +69,7 @@ class ImpedanceController(Fmi2Slave):
         self.held = None  # (x, xdot^T Dd xdot) of the current inputs, once computed
 
         variables = [Var(n, "parameter", "1", d, start=s, integer=True, getter=(lambda n=n: self.ipar[n]),
-                         setter=(lambda v, n=n: self.ipar.__setitem__(n, int(v))))
+                         setter=(lambda v, n=n: self._set_ipar(n, v)))
                      for n, s, d in INTEGER_PARAMETERS]
         variables += [Var(n, "parameter", unit, d, start=s, getter=(lambda n=n: self.par[n]),
                           setter=(lambda v, n=n: self._set_par(n, v)))
@@ -96,6 +96,10 @@ class ImpedanceController(Fmi2Slave):
             variables.append(Var(n, "output", unit, desc, slot=slot, depends_on=deps, initial_depends_on=init_deps))
         rpic_fmi.register(self, variables)
         self._configure()
+
+    def _set_ipar(self, name: str, value: int) -> None:
+        self.ipar[name] = int(value)
+        self.inputs_changed()
 
     def inputs_changed(self) -> None:
         self.out = None  # tau, alpha, z and E depend directly on the inputs
@@ -152,8 +156,9 @@ class ImpedanceController(Fmi2Slave):
             total = sum(out)
             if total - total != 0.0:  # some output is NaN or infinite
                 raise ValueError(f"non-finite output {out!r}")
-        except (SingularJacobianError, ValueError, ZeroDivisionError, OverflowError) as e:
-            rpic_fmi.fail(self, f"ImpedanceController: q = ({self.u[0]!r}, {self.u[1]!r}) rad: {e}")
+        except Exception as e:  # noqa: BLE001 - a getter must never raise: hosts die of it (NOTES 7)
+            why = str(e) if isinstance(e, (SingularJacobianError, ValueError)) else f"{type(e).__name__}: {e}"
+            rpic_fmi.fail(self, f"ImpedanceController: q = ({self.u[0]!r}, {self.u[1]!r}) rad: {why}")
             self.out = self.last_out
             return self.last_out
         self.out = self.last_out = out
