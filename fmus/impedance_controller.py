@@ -63,7 +63,7 @@ class ImpedanceController(Fmi2Slave):
         self.ipar = {name: start for name, start, _ in INTEGER_PARAMETERS}
         self.u = [0.0, math.pi / 2, 0.0, 0.0, 0.0, 0.0]  # q(2) qd(2) fe(2)
         self.params = None
-        self.state = None  # (x_d[1], x_d[2], S) once initialization has ended
+        self.state = None  # (x_d[1], x_d[2], S) from the first step on
         self.out = None  # lazily computed [tau1, tau2, x_d1, x_d2, S, alpha, z, E]
         self.last_out = [0.0] * 8
         self.held = None  # (x, xdot^T Dd xdot) of the current inputs, once computed
@@ -128,13 +128,15 @@ class ImpedanceController(Fmi2Slave):
         self._configure()
 
     def exit_initialization_mode(self):
-        # x_d(0) = FK(q(0)) from the q the master set during initialization, S(0) = S0
-        if self._configure():
-            x = arm.forward_kinematics(self.params.model, self.u[0], self.u[1])
-            self.state = (x[0], x[1], self.params.S0)
-            self.out = None
+        self._configure()
 
     def _current_state(self) -> centre.CentreState:
+        """(x_d, S); until the first step x_d(0) = FK(q) of the inputs held now and S(0) = S0.
+
+        x_d(0) is fixed by the first fmi2DoStep, from the inputs it holds: the plant's initial
+        outputs whether the master set them during initialization (NOTES 4, libcosim) or only
+        at t0.
+        """
         if self.state is not None:
             return self.state
         x = arm.forward_kinematics(self.params.model, self.u[0], self.u[1])

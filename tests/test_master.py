@@ -100,3 +100,34 @@ def test_step_must_be_positive(step):
 def test_unknown_algorithm_lists_the_known_ones():
     with pytest.raises(ValueError, match="gauss-seidel, jacobi"):
         algorithm_named("runge-kutta")
+
+
+def test_a_master_that_sets_inputs_only_at_t0_gets_the_same_loop(fmu_dir, run):
+    """x_d(0) comes from the inputs the controller holds at its first step, so a naive master
+    that skips the exchange during initialization still starts the centre at FK(q0)."""
+    q0 = {"q0[1]": 0.2, "q0[2]": 1.3}
+    ours = run(Scenario(case="rpic", plant=q0, stop=0.2))
+    p, c = (Simulator(fmu_dir / "ArmWall.fmu", "plant"), Simulator(fmu_dir / "ImpedanceController.fmu", "c"))
+    try:
+        for sim, params in ((p, q0), (c, {"mode": 2})):
+            sim.instantiate(0.0)
+            sim.set_parameters(params)
+            sim.enter_initialization_mode()
+            sim.exit_initialization_mode()
+        x = []
+        for k in range(200):
+            p.read_outputs()
+            for n in ("q[1]", "q[2]", "qd[1]", "qd[2]", "fe[1]", "fe[2]"):
+                c.inputs[c.input_index[n]] = p.outputs[p.output_index[n]]
+            c.write_inputs()
+            c.read_outputs()
+            p.inputs[0], p.inputs[1] = c.outputs[0], c.outputs[1]
+            p.write_inputs()
+            x.append(p.outputs[p.output_index["x[1]"]])
+            p.do_step(k * 1e-3, 1e-3)
+            c.do_step(k * 1e-3, 1e-3)
+    finally:
+        p.close()
+        c.close()
+    assert ours["x_d[1]"][0] == pytest.approx(ours["x[1]"][0])
+    assert x == pytest.approx(list(ours["x[1]"][:200]), rel=0, abs=1e-15)
