@@ -169,3 +169,12 @@ def test_approaches_the_continuous_time_reference(run, case):
     assert s.first_contact == pytest.approx(summary["first_contact_s"], abs=2e-3)
     key = "max_E17_J" if case == "rpic" else "max_E_J"
     assert s.max_E == pytest.approx(summary[key], abs=5e-5)
+
+
+@pytest.mark.parametrize("case,expected", [("pic_exact", 0.0196), ("pic_mass1.8", 0.0213), ("rpic", 0.0198)])
+def test_saturating_valve_scenario_of_notes_3(run, case, expected):
+    """NOTES 3's clearer contrast: saturating valve, V = (0.3, 0) m/s, gamma = 5 1/s."""
+    s = analysis.summarize(run(Scenario(case=case, step=2.5e-4,
+                                        controller={"valve": 1, "V[1]": 0.3, "gamma": 5.0})))
+    assert s.max_E == pytest.approx(expected, abs=2e-4)
+    assert (s.max_E > BOUND) == (case == "pic_mass1.8")
