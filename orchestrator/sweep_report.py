@@ -20,6 +20,11 @@ FIRST = ["key", "role", "case", "algorithm", "step", "stop", "start", "status", 
          "reference_step", *ERROR_METRICS]
 
 
+
+def _cell(text: str) -> str:
+    """A markdown table cell: a | inside it would end the cell."""
+    return text.replace("|", "\\|")
+
 def columns(rows: Sequence[dict]) -> list[str]:
     """Identity and metrics first, then grid axes and every parameter, in a stable order."""
     seen = dict.fromkeys(c for c in FIRST if any(c in r for r in rows))
@@ -79,9 +84,9 @@ def summary_text(outcome: "StudyOutcome") -> str:
              f"reference step {st.ref_step:g} s, {len(outcome.rows)} runs.",
              f"Passive: run completed, max R <= {R_TOLERANCE_FRACTION:g} (E0 + S0) and min S > 0.", ""]
     algs = list(st.algorithms)
-    head = ["case"] + [f"{a}: {what}" for what in ("largest passive step", "order |x| max", "order |f_e| rms")
+    head = ["case"] + [f"{a}: {what}" for what in ("largest passive step", "order of max |x - x_ref|", "order of rms |f_e - f_e_ref|")
                        for a in algs]
-    lines += ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    lines += ["| " + " | ".join(_cell(h) for h in head) + " |", "|" + "---|" * len(head)]
     by = {(g.case, g.axes): {} for g in outcome.groups}
     for g in outcome.groups:
         by[(g.case, g.axes)][g.algorithm] = g
@@ -91,7 +96,7 @@ def summary_text(outcome: "StudyOutcome") -> str:
         cells += [per[a].passive.describe() if a in per else "-" for a in algs]
         cells += [per[a].fits["x_err_max"].describe() if a in per else "-" for a in algs]
         cells += [per[a].fits["fe_err_rms"].describe() if a in per else "-" for a in algs]
-        lines.append("| " + " | ".join(cells) + " |")
+        lines.append("| " + " | ".join(_cell(c) for c in cells) + " |")
     failed = [r for r in outcome.rows if r.get("status") != "ok"]
     if failed:
         lines += ["", f"{len(failed)} run(s) did not end well (status stopped / error / nan / lost): see runs.csv."]
