@@ -138,7 +138,7 @@ class ArmWall(Fmi2Slave):
                     arm.kinetic_energy(m.arm, y[1], y[2], y[3]), y[5], y[4]]
 
     def do_step(self, current_time: float, step_size: float) -> bool:
-        if rpic_fmi.step_refused(self):
+        if self._rpic_error is not None and rpic_fmi.step_refused(self):
             return False
         if not (step_size > 0.0 and math.isfinite(step_size)):
             rpic_fmi.fail(self, f"ArmWall: communication step size must be positive, got {step_size!r}")

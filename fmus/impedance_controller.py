@@ -167,7 +167,7 @@ class ImpedanceController(Fmi2Slave):
         return out
 
     def do_step(self, current_time: float, step_size: float) -> bool:
-        if rpic_fmi.step_refused(self):
+        if self._rpic_error is not None and rpic_fmi.step_refused(self):
             return False
         if not (step_size > 0.0 and math.isfinite(step_size)):
             rpic_fmi.fail(self, f"ImpedanceController: communication step size must be positive, got {step_size!r}")

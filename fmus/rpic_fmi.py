@@ -85,17 +85,29 @@ def register(slave, variables: Sequence[Var]) -> None:
     slave._real_set = [None if isinstance(x, Integer) else x.setter for x in pv]
     slave._in_slot = [v.slot if v.slot is not None and v.causality == "input" else -1 for v in variables]
     slave._out_slot = [v.slot if v.slot is not None and v.causality == "output" else -1 for v in variables]
+    # a master that moves every input or every output in slot order (ours does, each step)
+    # gets the whole block at once
+    slave._all_inputs = sorted((i for i, j in enumerate(slave._in_slot) if j >= 0), key=slave._in_slot.__getitem__)
+    slave._all_outputs = sorted((i for i, j in enumerate(slave._out_slot) if j >= 0), key=slave._out_slot.__getitem__)
 
 
 def get_real(slave, vrs: Sequence[int]) -> list[float]:
     """Fast replacement of Fmi2Slave.get_real: outputs by slot, the rest through their getters."""
-    slots, g = slave._out_slot, slave._real_get
     out = slave.outputs_now()
+    if vrs == slave._all_outputs:
+        return out[:]
+    slots, g = slave._out_slot, slave._real_get
     return [out[j] if j >= 0 else g[i]() for i, j in zip(vrs, map(slots.__getitem__, vrs))]
 
 
 def set_real(slave, vrs: Sequence[int], values: Sequence[float]) -> None:
     """Fast replacement of Fmi2Slave.set_real; a non-finite input is refused and logged."""
+    if vrs == slave._all_inputs:
+        total = sum(values)
+        if total - total == 0.0:  # all finite
+            slave.u[:] = values
+            slave.inputs_changed()
+            return
     slots, s, u = slave._in_slot, slave._real_set, slave.u
     changed = False
     for i, v in zip(vrs, values):

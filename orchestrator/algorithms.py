@@ -22,15 +22,15 @@ class Algorithm:
 
     def __init__(self) -> None:
         self._plan: list = []
-        self._planned_for: tuple = ()
 
     def plan(self, ex: "Execution") -> list:
         raise NotImplementedError
 
+    def setup(self, ex: "Execution") -> None:
+        """Called by the execution once its simulators and connections are final."""
+        self._plan = self.plan(ex)
+
     def exchange(self, ex: "Execution") -> None:
-        key = (id(ex), len(ex.simulators), len(ex.connections))
-        if key != self._planned_for:
-            self._plan, self._planned_for = self.plan(ex), key
         for call in self._plan:
             call()
 

@@ -116,6 +116,7 @@ class Execution:
             sim.set_parameters(dict(parameters.get(sim.name, {})))
         for sim in self.simulators:
             sim.enter_initialization_mode()
+        self.algorithm.setup(self)
         self.algorithm.exchange(self)
         for sim in self.simulators:
             sim.exit_initialization_mode()
@@ -132,12 +133,12 @@ class Execution:
 
     def step(self) -> None:
         """Advance by one communication step and settle the values at the new point."""
-        t = self.time
-        t_next = self._time_at(self.step_index + 1)
-        self.algorithm.step(self, t, t_next - t)
-        self.step_index += 1
-        self.time = t_next
-        self.algorithm.exchange(self)
+        t, k = self.time, self.step_index + 1
+        t_next = self._time_at(k)
+        algorithm = self.algorithm
+        algorithm.step(self, t, t_next - t)
+        self.step_index, self.time = k, t_next
+        algorithm.exchange(self)
         for obs in self.observers:
             obs.step_complete(self)
 

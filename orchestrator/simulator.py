@@ -122,6 +122,8 @@ class Simulator:
         self._get_real = _hold_gil(_VALUES_CALL, f["fmi2GetReal"])
         self._set_real = _hold_gil(_VALUES_CALL, f["fmi2SetReal"])
         self._do_step = _hold_gil(_STEP_CALL, f["fmi2DoStep"])
+        self._get_args = (self._c, self._out_vr, len(self.outputs), self.outputs)
+        self._set_args = (self._c, self._in_vr, len(self.inputs), self.inputs)
         self._call("fmi2SetupExperiment", lambda: fmu.setupExperiment(startTime=start_time, stopTime=stop_time))
 
     def set_parameters(self, values: dict[str, float]) -> None:
@@ -163,13 +165,13 @@ class Simulator:
     # -- the hot path -------------------------------------------------------------------------
     def read_outputs(self) -> None:
         """Refresh ``outputs`` with one fmi2GetReal of every Real output."""
-        s = self._get_real(self._c, self._out_vr, len(self.outputs), self.outputs)
+        s = self._get_real(*self._get_args)
         if s > 1:
             self._fail("fmi2GetReal", s)
 
     def write_inputs(self) -> None:
         """Send ``inputs`` with one fmi2SetReal of every Real input."""
-        s = self._set_real(self._c, self._in_vr, len(self.inputs), self.inputs)
+        s = self._set_real(*self._set_args)
         if s > 1:
             self._fail("fmi2SetReal", s)
 
