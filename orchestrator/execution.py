@@ -116,6 +116,7 @@ class Execution:
             sim.set_parameters(dict(parameters.get(sim.name, {})))
         for sim in self.simulators:
             sim.enter_initialization_mode()
+        self._alias_whole_blocks()
         self.algorithm.setup(self)
         self.algorithm.exchange(self)
         for sim in self.simulators:
@@ -125,6 +126,19 @@ class Execution:
         self.time = self.start_time
         for obs in self.observers:
             obs.simulation_initialized(self)
+
+    def _alias_whole_blocks(self) -> None:
+        """A simulator all of whose inputs come, in order, from one run of another's outputs
+        sends them from that memory directly (the controller's q, qd, fe are the plant's first
+        six outputs): nothing is left to copy for it."""
+        for sim in self.simulators:
+            transfers = sorted(self._transfers[sim.name], key=lambda t: t[2])
+            if len(transfers) != len(sim.inputs) or not transfers:
+                continue
+            outputs, first, _ = transfers[0]
+            if all(o is outputs and i == first + j and jj == j for j, (o, i, jj) in enumerate(transfers)):
+                sim.feed_inputs_from(outputs, first)
+                self._moves[sim.name] = []
 
     def _time_at(self, k: int) -> float:
         if 0 < self._n_steps <= k:

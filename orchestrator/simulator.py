@@ -126,6 +126,13 @@ class Simulator:
         self._set_args = (self._c, self._in_vr, len(self.inputs), self.inputs)
         self._call("fmi2SetupExperiment", lambda: fmu.setupExperiment(startTime=start_time, stopTime=stop_time))
 
+    def feed_inputs_from(self, outputs: ctypes.Array, offset: int) -> None:
+        """Send every input straight from ``outputs[offset:]`` (another simulator's buffer,
+        in input order): a connection that needs no copy. ``inputs`` becomes that view."""
+        self._input_source = outputs  # keeps the memory alive as long as the view
+        self.inputs = (fmi2Real * len(self.inputs)).from_buffer(outputs, offset * ctypes.sizeof(fmi2Real))
+        self._set_args = (self._c, self._in_vr, len(self.inputs), self.inputs)
+
     def set_parameters(self, values: dict[str, float]) -> None:
         """Set parameters (or inputs) by name; unknown names raise KeyError naming them."""
         for name, value in values.items():
