@@ -2,6 +2,8 @@
 persistence and resume, failure isolation, a worker that dies."""
 from __future__ import annotations
 
+import importlib.util
+
 import math
 import os
 import sys
@@ -15,6 +17,8 @@ from orchestrator.scenario import Scenario
 from orchestrator.study import Study
 from orchestrator.sweep import DaskExecutor, InProcessExecutor, RunStore, dask_client, execute_run
 from orchestrator.sweep_pipeline import run_study
+
+HAVE_PYARROW = importlib.util.find_spec("pyarrow") is not None
 
 # the test's own task functions travel to the workers by value (tests/ is not importable there)
 cloudpickle.register_pickle_by_value(sys.modules[__name__])
@@ -70,9 +74,9 @@ def test_dask_gives_exactly_the_in_process_numbers_and_a_rerun_computes_nothing(
     resumed = run_study(SMALL, fmu_dir, tmp_path / "dask", DaskExecutor(client), progress=False)
     assert resumed.computed == 1
     assert resumed.rows[5]["max_R"] == dask.rows[5]["max_R"]
-    for name in ("runs.csv", "runs.parquet", "convergence.csv", "summary.md", "errors.png", "passivity.png",
-                 "wall_time.png"):
+    for name in ("runs.csv", "convergence.csv", "summary.md", "errors.png", "passivity.png", "wall_time.png"):
         assert (tmp_path / "dask" / name).is_file(), name
+    assert (tmp_path / "dask" / "runs.parquet").is_file() == HAVE_PYARROW  # Parquet when pyarrow is there
 
 
 def test_a_run_that_raises_is_recorded_and_the_others_are_intact(client, fmu_dir, tmp_path):

@@ -1,12 +1,16 @@
 """Bad input to ``rpic sweep`` gets one clear line and a non-zero exit before any run starts."""
 from __future__ import annotations
 
+import importlib.util
+
 import socket
 
 import pytest
 
 from orchestrator.cli import main
 from orchestrator.study import Study, StudyError, load_study, log_steps, parse_steps
+
+HAVE_PYARROW = importlib.util.find_spec("pyarrow") is not None
 
 TINY = ["--stop", "0.1", "--cases", "pic_exact", "--algorithms", "jacobi"]
 
@@ -110,8 +114,9 @@ def test_an_in_process_sweep_from_the_command_line(tmp_path, fmu_dir, capsys):
     out = capsys.readouterr().out
     assert code == 0
     assert "gamma=20" in out and "gamma=50" in out and "6 runs (6 computed now" in out
-    for name in ("runs.csv", "runs.parquet", "summary.md", "errors.png", "passivity.png", "wall_time.png"):
+    for name in ("runs.csv", "summary.md", "errors.png", "passivity.png", "wall_time.png"):
         assert (tmp_path / "out" / name).is_file()
+    assert (tmp_path / "out" / "runs.parquet").is_file() == HAVE_PYARROW
     header = (tmp_path / "out" / "runs.csv").read_text().splitlines()[0].split(",")
     assert {"controller.gamma", "plant.ke", "controller.c", "x_err_max", "coupling_energy", "wall_time",
             "steps"} <= set(header)
