@@ -1,4 +1,4 @@
-"""The ``rpic`` command line: build-fmus, run, reproduce.
+"""rpic: FMUs, runs, the paper's figures, SSP export and step-size studies from the command line.
 
 Every failure ends with one line on stderr that says what to fix, and a non-zero exit code.
 """
