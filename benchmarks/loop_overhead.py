@@ -60,6 +60,49 @@ def direct_loop() -> tuple[float, float, float]:
     return clock() - start, t_plant, t_ctrl
 
 
+def cosim_split(fmu_dir: Path) -> tuple[float, float, float]:
+    """The co-simulated loop with the physics inside the FMUs timed: (total, plant, controller).
+
+    The FMUs run Python in this very process, so their modules are in sys.modules and their
+    physics functions can be wrapped with a clock. This splits the co-simulation's own time
+    (its physics runs with the caches the FMI machinery leaves behind), at the price of the
+    wrappers' clock calls (counted as physics).
+    """
+    import sys
+
+    run_scenario(Scenario(case="pic_exact", stop=0.01, step=H), fmu_dir)  # load the FMUs' modules
+    clock = time.perf_counter
+    spent = {"plant": 0.0, "controller": 0.0}
+    patched = []
+
+    def wrap(owner, name, who):
+        original = getattr(owner, name)
+
+        def timed(*args, **kwargs):
+            t = clock()
+            try:
+                return original(*args, **kwargs)
+            finally:
+                spent[who] += clock() - t
+
+        setattr(owner, name, timed)
+        patched.append((owner, name, original))
+
+    armwall = sys.modules["armwall"]
+    integ, law_m, centre_m = (sys.modules[n] for n in ("plant.integrator", "controller.law", "controller.centre"))
+    wrap(integ, "advance", "plant")
+    wrap(armwall.ArmWall, "_update_outputs", "plant")
+    wrap(law_m, "evaluate", "controller")
+    wrap(law_m, "held_motion", "controller")
+    wrap(centre_m, "advance", "controller")
+    try:
+        r = run_scenario(Scenario(case="pic_exact", stop=STOP, step=H), fmu_dir)
+    finally:
+        for owner, name, original in patched:
+            setattr(owner, name, original)
+    return r.wall_time, spent["plant"], spent["controller"]
+
+
 def cosim_loop(fmu_dir: Path) -> float:
     r = run_scenario(Scenario(case="pic_exact", stop=STOP, step=H), fmu_dir)
     assert r.completed and r.steps == round(STOP / H)
@@ -111,6 +154,12 @@ def main() -> None:
     print(f"    plant       {med(plant) * us:6.1f} us/step")
     print(f"    controller  {med(ctrl) * us:6.1f} us/step")
     print(f"    master + FMI overhead {overhead * us:6.1f} us/step (co-simulation minus plant and controller)")
+    split = [cosim_split(fmu_dir) for _ in range(3)]
+    st, sp, sc = (med([x[i] for x in split]) for i in range(3))
+    print(f"  co-simulation with its own physics timed inside the FMUs (median of 3; clock calls count as physics):")
+    print(f"    plant in ArmWall.fmu          {sp * us:6.1f} us/step")
+    print(f"    controller in the controller  {sc * us:6.1f} us/step")
+    print(f"    master + FMI, what is left    {(st - sp - sc) * us:6.1f} us/step")
     floor = fmi_call_floor(fmu_dir)
     print(f"  floor: one single-value fmi2GetReal costs {floor * 1e6:.1f} us; a Gauss-Seidel step makes 6 FMI calls"
           f" (2 get, 2 set, 2 doStep), so >= {6 * floor * 1e6:.0f} us/step before any master work")
