@@ -128,6 +128,8 @@ class ArmWall(Fmi2Slave):
     def _update_outputs(self) -> None:
         m, y = self.model, self.y
         x, xdot = integrator.task_state(m, y)
+        # the integrator's carried mode, not wall.contact_force's sign test: right after a
+        # located switch the switching function is zero to round-off
         if self.contact:
             fn = max(0.0, wall.normal_force(m.wall, x, xdot))
             fe = (m.wall.normal[0] * fn, m.wall.normal[1] * fn)
