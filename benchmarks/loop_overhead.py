@@ -156,7 +156,7 @@ def main() -> None:
     print(f"    master + FMI overhead {overhead * us:6.1f} us/step (co-simulation minus plant and controller)")
     split = [cosim_split(fmu_dir) for _ in range(3)]
     st, sp, sc = (med([x[i] for x in split]) for i in range(3))
-    print(f"  co-simulation with its own physics timed inside the FMUs (median of 3; clock calls count as physics):")
+    print("  co-simulation with its own physics timed inside the FMUs (median of 3; clock calls count as physics):")
     print(f"    plant in ArmWall.fmu          {sp * us:6.1f} us/step")
     print(f"    controller in the controller  {sc * us:6.1f} us/step")
     print(f"    master + FMI, what is left    {(st - sp - sc) * us:6.1f} us/step")

@@ -157,11 +157,12 @@ def coupling_energy(result: RunResult) -> np.ndarray:
     only sees the samples: its own account is sum_j tau_j . qd_j (t_{j+1} - t_j), with tau_j the
     torque held over [t_j, t_{j+1}) (as recorded) and qd_j the sample it was computed from.
     Positive: the zero-order hold delivered more energy than the controller believes it did.
+    Any recording with ``time``, ``vector(prefix)`` and ``columns`` will do (libcosim's too).
     """
     t = result.time
     if len(t) == 0:
         return np.empty(0)
     power = np.einsum("ij,ij->i", result.vector("tau"), result.vector("qd"))
     sampled = np.concatenate([[0.0], np.cumsum(power[:-1] * np.diff(t))])
-    work = result["actuator_work"]
+    work = result.columns["actuator_work"]
     return work - work[0] - sampled

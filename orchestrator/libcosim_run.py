@@ -107,14 +107,6 @@ class LibcosimResult:
                    EccoSettings(**meta["ecco"]) if meta["ecco"] else None)
 
 
-def coupling_energy(time: np.ndarray, tau: np.ndarray, qd: np.ndarray, actuator_work: np.ndarray) -> np.ndarray:
-    """Energy the coupling itself injects (NOTES 4): the plant's actuator_work minus the
-    controller-side sum of tau_k . qd_k h_k over the steps so far, at every point."""
-    h = np.diff(time)
-    sampled = np.concatenate([[0.0], np.cumsum(np.einsum("ij,ij->i", tau[:-1], qd[:-1]) * h)])
-    return actuator_work - actuator_work[0] - sampled
-
-
 class LibcosimTime(Jacobi):
     """Our Jacobi with libcosim's time representation: t_k = (k h_ns) / 1e9 and a step size of
     t_k+1 - t_k in doubles. With it our master reproduces libcosim's fixed-step run bit for bit,

@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 
 from orchestrator.execution import Execution
-from orchestrator.libcosim_run import EccoSettings, LibcosimTime, coupling_energy, run_isolated
+from orchestrator.analysis import coupling_energy
+from orchestrator.libcosim_run import EccoSettings, LibcosimTime, run_isolated
 from orchestrator.observers import TimeSeriesRecorder
 from orchestrator.runner import fmu_paths
 from orchestrator.scenario import CONTROLLER, LOOP, PLANT, Scenario
@@ -118,8 +119,8 @@ def test_ecco_with_a_power_bond_per_joint(run, libcosim):
     residual = e.power_residual()
     assert residual.shape == (len(e.time), 2) and np.all(np.isfinite(residual))
     ours = run(Scenario(stop=stop, algorithm="jacobi"))
-    ec = coupling_energy(e.time, e.vector("tau"), e.vector("qd"), e.columns["actuator_work"])[-1]
-    oc = coupling_energy(ours.time, ours.vector("tau"), ours.vector("qd"), ours.columns["actuator_work"])[-1]
+    ec = coupling_energy(e)[-1]
+    oc = coupling_energy(ours)[-1]
     assert abs(ec) < abs(oc) and len(h) < len(ours.time) - 1
     x_ecco = np.interp(ours.time, e.time, e.columns["x[1]"])
     assert np.max(np.abs(x_ecco - ours.columns["x[1]"])) < 2e-3  # the same motion
