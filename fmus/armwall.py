@@ -62,11 +62,9 @@ class ArmWall(Fmi2Slave):
         super().__init__(**kwargs)
         self._rpic_error = None
         self.par = {name: start for name, start, _, _ in PARAMETERS}
-        self.u = [0.0, 0.0]  # tau[1], tau[2]
         self.model = None
         self.y = None
         self.contact = False
-        self.out = [0.0] * 15  # q(2) qd(2) fe(2) x(2) xdot(2) qdd(2) ke ww wa
         self.tau_held = (0.0, 0.0)
 
         variables = [
@@ -87,8 +85,9 @@ class ArmWall(Fmi2Slave):
         for n, unit, desc in SCALAR_OUTPUTS:
             variables.append(Var(n, "output", unit, desc, slot=slot, initial_depends_on=params))
             slot += 1
-        rpic_fmi.register(self, variables)
+        rpic_fmi.register(self, variables)  # u: tau(2); out: q qd fe x xdot qdd (2 each), ke ww wa
         self._start()
+        rpic_fmi.attach_fast_path(self)
 
     def outputs_now(self) -> list[float]:
         return self.out
@@ -136,19 +135,20 @@ class ArmWall(Fmi2Slave):
         else:
             fe = (0.0, 0.0)
         d = integrator.derivatives(m.coefficients, y, self.contact, self.tau_held[0], self.tau_held[1])
-        self.out = [y[0], y[1], y[2], y[3], fe[0], fe[1], x[0], x[1], xdot[0], xdot[1], d[2], d[3],
-                    arm.kinetic_energy(m.arm, y[1], y[2], y[3]), y[5], y[4]]
+        self.out[:] = [y[0], y[1], y[2], y[3], fe[0], fe[1], x[0], x[1], xdot[0], xdot[1], d[2], d[3],
+                       arm.kinetic_energy(m.arm, y[1], y[2], y[3]), y[5], y[4]]
 
     def do_step(self, current_time: float, step_size: float) -> bool:
         if self._rpic_error is not None and rpic_fmi.step_refused(self):
             return False
-        if not (step_size > 0.0 and math.isfinite(step_size)):
+        if not 0.0 < step_size < math.inf:  # also false for NaN
             rpic_fmi.fail(self, f"ArmWall: communication step size must be positive, got {step_size!r}")
             return False
-        self.tau_held = (self.u[0], self.u[1])
+        u = self.u
+        tau = self.tau_held = (u[0], u[1])
         try:
-            y, contact = integrator.advance(self.model, self.y, self.contact, self.u[0], self.u[1],
-                                            step_size, self.par["max_substep"])
+            y, contact = integrator.advance(self.model, self.y, self.contact, tau[0], tau[1], step_size,
+                                            self.par["max_substep"])
             total = y[0] + y[1] + y[2] + y[3] + y[4] + y[5]
             finite = total - total == 0.0  # false when any entry is NaN or infinite
         except (ArithmeticError, ValueError) as e:  # overflow of a runaway state

@@ -55,18 +55,17 @@ INPUTS = [
 
 class ImpedanceController(Fmi2Slave):
     description = "Robust passive impedance controller (IC / PIC / RPIC) with the passivity valve"
+    lazy_outputs = True
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
         self._rpic_error = None
         self.par = {name: start for name, start, _, _ in REAL_PARAMETERS}
         self.ipar = {name: start for name, start, _ in INTEGER_PARAMETERS}
-        self.u = [0.0, math.pi / 2, 0.0, 0.0, 0.0, 0.0]  # q(2) qd(2) fe(2)
         self.params = None
         self.state = None  # (x_d[1], x_d[2], S) from the first step on
-        self.out = None  # lazily computed [tau1, tau2, x_d1, x_d2, S, alpha, z, E]
         self.last_out = [0.0] * 8
-        self.held = None  # (x, xdot^T Dd xdot) of the current inputs, once computed
+        self.held = None  # (x, xdot^T Dd xdot) of the inputs the outputs were computed from
 
         variables = [Var(n, "parameter", "1", d, start=s, integer=True, getter=(lambda n=n: self.ipar[n]),
                          setter=(lambda v, n=n: self._set_ipar(n, v)))
@@ -94,20 +93,21 @@ class ImpedanceController(Fmi2Slave):
         for slot, (n, unit, desc, deps) in enumerate(outputs):
             init_deps = params + (q if n.startswith("x_d") else list(deps))
             variables.append(Var(n, "output", unit, desc, slot=slot, depends_on=deps, initial_depends_on=init_deps))
+        # u: q qd fe (2 each); out: tau x_d S alpha z E, computed on demand while valid[0] is 0
         rpic_fmi.register(self, variables)
         self._configure()
+        rpic_fmi.attach_fast_path(self)
 
     def _set_ipar(self, name: str, value: int) -> None:
         self.ipar[name] = int(value)
         self.inputs_changed()
 
     def inputs_changed(self) -> None:
-        self.out = None  # tau, alpha, z and E depend directly on the inputs
-        self.held = None
+        self.valid[0] = 0  # tau, alpha, z and E depend directly on the inputs
 
-    def outputs_now(self) -> list[float]:
+    def outputs_now(self):
         """The outputs for the current inputs and state, computed on first demand."""
-        return self.out if self.out is not None else self._refresh()
+        return self.out if self.valid[0] else self.refresh()
 
     def _configure(self) -> bool:
         p = self.par
@@ -121,7 +121,7 @@ class ImpedanceController(Fmi2Slave):
         except ValueError as e:
             rpic_fmi.fail(self, f"ImpedanceController: {e}")
             return False
-        self.out = None
+        self.valid[0] = 0
         return True
 
     def enter_initialization_mode(self):
@@ -142,40 +142,40 @@ class ImpedanceController(Fmi2Slave):
         x = arm.forward_kinematics(self.params.model, self.u[0], self.u[1])
         return (x[0], x[1], self.params.S0)
 
-    def _evaluate(self) -> list[float]:
-        u = self.u
-        s = self._current_state()
-        o = law.evaluate(self.params, (u[0], u[1]), (u[2], u[3]), (u[4], u[5]), s)
-        self.held = (o.x, o.P)
-        return [o.tau[0], o.tau[1], s[0], s[1], s[2], o.alpha, o.z, o.E]
-
-    def _refresh(self) -> list[float]:
-        """Compute the outputs; on failure log it and serve the last good values (never raise)."""
-        if self.params is None:
-            return self.last_out
-        try:
-            out = self._evaluate()
-            total = sum(out)
-            if total - total != 0.0:  # some output is NaN or infinite
-                raise ValueError(f"non-finite output {out!r}")
-        except Exception as e:  # noqa: BLE001 - a getter must never raise: hosts die of it (NOTES 7)
-            why = str(e) if isinstance(e, (SingularJacobianError, ValueError)) else f"{type(e).__name__}: {e}"
-            rpic_fmi.fail(self, f"ImpedanceController: q = ({self.u[0]!r}, {self.u[1]!r}) rad: {why}")
-            self.out = self.last_out
-            return self.last_out
-        self.out = self.last_out = out
-        return out
+    def refresh(self):
+        """Compute the outputs for the current inputs and state into ``out``; on failure log it
+        and serve the last good values (never raise: hosts die of it, NOTES 7)."""
+        self.held = None
+        out = self.last_out
+        if self.params is not None:
+            u = self.u
+            try:
+                s = self.state or self._current_state()
+                o = law.evaluate(self.params, (u[0], u[1]), (u[2], u[3]), (u[4], u[5]), s)
+                new = [o.tau[0], o.tau[1], s[0], s[1], s[2], o.alpha, o.z, o.E]
+                total = sum(new)
+                if total - total != 0.0:  # some output is NaN or infinite
+                    raise ValueError(f"non-finite output {new!r}")
+                self.held = (o.x, o.P)
+                out = self.last_out = new
+            except Exception as e:  # noqa: BLE001 - a getter must never raise
+                why = str(e) if isinstance(e, (SingularJacobianError, ValueError)) else f"{type(e).__name__}: {e}"
+                rpic_fmi.fail(self, f"ImpedanceController: q = ({u[0]!r}, {u[1]!r}) rad: {why}")
+        self.out[:] = out
+        self.valid[0] = 1
+        return self.out
 
     def do_step(self, current_time: float, step_size: float) -> bool:
         if self._rpic_error is not None and rpic_fmi.step_refused(self):
             return False
-        if not (step_size > 0.0 and math.isfinite(step_size)):
+        if not 0.0 < step_size < math.inf:  # also false for NaN
             rpic_fmi.fail(self, f"ImpedanceController: communication step size must be positive, got {step_size!r}")
             return False
         u = self.u
         # Gauss-Seidel read tau from these very inputs, so the motion is known; under Jacobi the
         # inputs changed after the read and only x and P are needed, not a whole evaluation
-        x, P = self.held or law.held_motion(self.params, (u[0], u[1]), (u[2], u[3]))
-        self.state = centre.advance(self.params, x, P, self._current_state(), step_size)
-        self.out = None
+        held = self.held if self.valid[0] else None
+        x, P = held or law.held_motion(self.params, (u[0], u[1]), (u[2], u[3]))
+        self.state = centre.advance(self.params, x, P, self.state or self._current_state(), step_size)
+        self.valid[0] = 0
         return True

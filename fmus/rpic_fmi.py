@@ -5,8 +5,12 @@ imports only pythonfmu and the standard library.
 """
 from __future__ import annotations
 
+import ctypes
 import math
+import os
+import sys
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Callable, Optional, Sequence
 from xml.etree.ElementTree import Element, SubElement
 
@@ -52,17 +56,26 @@ class Var:
     depends_on: Sequence[str] = field(default_factory=tuple)
     #: outputs: names it depends on during initialization (ModelStructure/InitialUnknowns)
     initial_depends_on: Sequence[str] = field(default_factory=tuple)
-    #: inputs: index into ``slave.u``; outputs: index into ``slave.outputs_now()`` (fast path)
+    #: inputs: index into ``slave.u``; outputs: index into ``slave.out`` (fast path)
     slot: Optional[int] = None
 
 
 def register(slave, variables: Sequence[Var]) -> None:
     """Register the variables with pythonfmu and build the tables that ``get_real`` etc. use.
 
-    Inputs and outputs with a ``slot`` live in ``slave.u`` and ``slave.outputs_now()``; the
-    slave calls ``inputs_changed()`` after a set, so get/set avoid a Python call per value.
+    Inputs and outputs with a ``slot`` live in ``slave.u`` and ``slave.out``, C arrays of
+    doubles (so that the status shim can serve fmi2GetReal and fmi2SetReal from them, see
+    ``attach_fast_path``); ``slave.valid[0]`` is nonzero while ``out`` belongs to the current
+    inputs. The slave calls ``inputs_changed()`` after a set through Python.
     """
     slave._rpic_vars = list(variables)
+    inputs = sorted((v for v in variables if v.slot is not None and v.causality == "input"), key=lambda v: v.slot)
+    outputs = sorted((v for v in variables if v.slot is not None and v.causality == "output"), key=lambda v: v.slot)
+    if [v.slot for v in inputs] != list(range(len(inputs))) or [v.slot for v in outputs] != list(range(len(outputs))):
+        raise ValueError("input and output slots must be 0, 1, 2, ... without gaps")
+    slave.u = (ctypes.c_double * len(inputs))(*[v.start or 0.0 for v in inputs])
+    slave.out = (ctypes.c_double * len(outputs))()
+    slave.valid = (ctypes.c_int * 1)(0)
     for v in variables:
         kind = Integer if v.integer else Real
         getter, setter = v.getter, v.setter
@@ -93,6 +106,8 @@ def register(slave, variables: Sequence[Var]) -> None:
 
 def get_real(slave, vrs: Sequence[int]) -> list[float]:
     """Fast replacement of Fmi2Slave.get_real: outputs by slot, the rest through their getters."""
+    if not vrs:  # the status shim's call to hand over queued messages: no side effects
+        return []
     out = slave.outputs_now()
     if vrs == slave._all_outputs:
         return out[:]
@@ -150,6 +165,80 @@ def step_refused(slave) -> bool:
         slave.log(f"cannot step: {slave._rpic_error}", Fmi2Status.error)
     return True
 
+# ---- the status shim's fast path (FastSpec and the FAST_* codes of status_shim.c) ----------
+
+FAST_VERSION = 1
+FAST_DONE, FAST_LOGGED, FAST_DISCARD, FAST_FATAL = range(4)
+
+
+class FastSpec(ctypes.Structure):
+    """What a slave hands the status shim: mirrors ``FastSpec`` in status_shim.c."""
+
+    _fields_ = [
+        ("version", ctypes.c_int),
+        ("n_in", ctypes.c_int),
+        ("n_out", ctypes.c_int),
+        ("in_vr", ctypes.POINTER(ctypes.c_uint)),
+        ("out_vr", ctypes.POINTER(ctypes.c_uint)),
+        ("inputs", ctypes.POINTER(ctypes.c_double)),
+        ("outputs", ctypes.POINTER(ctypes.c_double)),
+        ("valid", ctypes.POINTER(ctypes.c_int)),
+        ("step_args", ctypes.POINTER(ctypes.c_double)),
+        ("step", ctypes.py_object),
+        ("refresh", ctypes.py_object),
+    ]
+
+
+def shim_library(slave) -> Optional[Path]:
+    """The FMU's binary that loaded this slave: <fmu>/binaries/linux64/<modelIdentifier>.so."""
+    if not sys.platform.startswith("linux") or not getattr(slave, "resources", None):
+        return None
+    path = Path(slave.resources).parent / "binaries" / "linux64" / f"{type(slave).__name__}.so"
+    return path if path.is_file() else None
+
+
+def attach_fast_path(slave) -> bool:
+    """Offer the status shim ``slave.u``, ``slave.out`` and the slave's step; True if it took them.
+
+    Then fmi2SetReal of finite inputs and fmi2GetReal of outputs never enter Python, and
+    fmi2DoStep calls ``_fast_step`` directly instead of through pythonfmu's wrapper. False
+    (and nothing changes) when the binary is pythonfmu's own or this process did not load it
+    (pythonfmu instantiating the class to write the model description), or when the
+    environment sets RPIC_FMU_FAST_PATH=0 (everything then goes through pythonfmu's wrapper,
+    with the same results: a way to rule the fast path out when hunting a problem).
+    """
+    import _ctypes
+
+    path = shim_library(slave)
+    if path is None or os.environ.get("RPIC_FMU_FAST_PATH", "1") == "0":
+        return False
+    try:  # the library the host loaded, not a second copy
+        lib = ctypes.PyDLL(str(path), mode=os.RTLD_NOLOAD | os.RTLD_NOW)
+    except OSError:
+        return False
+    try:
+        attach = getattr(lib, "rpic_shim_attach", None)
+        if attach is None:
+            return False
+        in_vr = (ctypes.c_uint * len(slave.u))(*slave._all_inputs)
+        out_vr = (ctypes.c_uint * len(slave.out))(*slave._all_outputs)
+        slave.step_args = (ctypes.c_double * 2)()
+        spec = FastSpec(FAST_VERSION, len(slave.u), len(slave.out), in_vr, out_vr,
+                        ctypes.cast(slave.u, ctypes.POINTER(ctypes.c_double)),
+                        ctypes.cast(slave.out, ctypes.POINTER(ctypes.c_double)),
+                        ctypes.cast(slave.valid, ctypes.POINTER(ctypes.c_int)),
+                        ctypes.cast(slave.step_args, ctypes.POINTER(ctypes.c_double)),
+                        ctypes.py_object(slave._fast_step))
+        if slave.lazy_outputs:
+            spec.refresh = ctypes.py_object(slave._fast_refresh)
+        attach.restype = ctypes.c_int
+        taken = attach(ctypes.byref(spec)) == 0
+    finally:
+        _ctypes.dlclose(lib._handle)  # drop our reference: the host's decides when it goes
+    if taken:
+        slave._fast_keep = (spec, in_vr, out_vr)  # the shim holds pointers into these
+    return taken
+
 
 def model_description(slave, root: Element) -> Element:
     """Complete pythonfmu's XML: units, <UnitDefinitions>, a full <ModelStructure>."""
@@ -200,9 +289,14 @@ class ContractSlave(Fmi2Slave):
     parameters. A slave script imports it *as* ``Fmi2Slave``: pythonfmu's binary finds the
     model class with the regex ``class X(Fmi2Slave):``, so the base must carry that name there.
 
-    Subclasses provide ``par`` (parameter values), ``u`` (inputs), ``outputs_now()`` and
-    ``inputs_changed()`` (called after any input or parameter is set).
+    Subclasses call ``register`` (which makes ``u``, ``out`` and ``valid``) and then
+    ``attach_fast_path``, and provide ``par`` (parameter values), ``outputs_now()`` and
+    ``inputs_changed()`` (called after an input or parameter is set through Python).
     """
+
+    #: True when outputs depend directly on the inputs and are computed when read: the status
+    #: shim then calls ``_fast_refresh`` before serving ``out`` while ``valid[0]`` is 0
+    lazy_outputs = False
 
     author = "rpic-cosim"
     version = "0.1.0"
@@ -214,6 +308,31 @@ class ContractSlave(Fmi2Slave):
 
     def to_xml(self, model_options=dict()):
         return model_description(self, super().to_xml(model_options))
+
+    def _fast_step(self) -> int:
+        """fmi2DoStep for the status shim: ``step_args`` holds (t, h); returns a FAST_* code."""
+        a = self.step_args
+        try:
+            ok = self.do_step(a[0], a[1])
+        except BaseException as e:  # noqa: BLE001 - a C host must never be left an exception
+            self.log(f"{type(self).__name__}: fmi2DoStep raised {type(e).__name__}: {e}", Fmi2Status.fatal)
+            return FAST_FATAL
+        if not ok:
+            return FAST_DISCARD
+        return FAST_LOGGED if self.log_queue else FAST_DONE
+
+    def refresh(self):
+        """Lazy slaves: compute ``out`` for the current inputs and state, set ``valid[0]``."""
+        raise NotImplementedError
+
+    def _fast_refresh(self) -> int:
+        """Bring ``out`` up to date for the status shim's fmi2GetReal; returns a FAST_* code."""
+        try:
+            self.refresh()
+        except BaseException as e:  # noqa: BLE001 - as in _fast_step
+            self.log(f"{type(self).__name__}: fmi2GetReal raised {type(e).__name__}: {e}", Fmi2Status.fatal)
+            return FAST_FATAL
+        return FAST_LOGGED if self.log_queue else FAST_DONE
 
     def _set_par(self, name: str, value: float) -> None:
         if checked(self, name, value) is not None:

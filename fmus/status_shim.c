@@ -11,6 +11,15 @@
  * that calls self.log(msg, Fmi2Status.error) makes that call return fmi2Error
  * (fmi2Pending from the real library passes through unchanged).
  *
+ * Fast path (optional, see rpic_shim_attach): a slave may hand the shim, while it is being
+ * constructed, the memory that holds its Real inputs and outputs and a Python callable for its
+ * step. fmi2SetReal of inputs with finite values and fmi2GetReal of outputs are then served
+ * from that memory without entering Python, and fmi2DoStep calls the step callable directly:
+ * pythonfmu's wrapper costs about 2 us per call (it builds Python lists, looks methods up by
+ * name and drains the log queue every time), more than the master's own work per step.
+ * Everything else - other variables, non-finite values, every other function - goes through
+ * pythonfmu exactly as without the fast path.
+ *
  * Build: cc -std=c99 -O2 -fPIC -shared -Wall -Wextra status_shim.c -o X.so -ldl
  */
 #define _GNU_SOURCE
@@ -167,6 +176,38 @@ typedef struct {
     GetStringStatus_t GetStringStatus;
 } RealApi;
 
+/* ---- fast path: what a slave hands over in rpic_shim_attach (mirrored by fmus/rpic_fmi.py) ---- */
+
+#define RPIC_FAST_VERSION 1
+
+typedef struct {
+    int version;                      /* RPIC_FAST_VERSION */
+    int n_in;                         /* Real inputs the shim may write */
+    int n_out;                        /* Real outputs the shim may read */
+    const fmi2ValueReference *in_vr;  /* their value references, in memory order */
+    const fmi2ValueReference *out_vr;
+    double *in;                       /* the slave's input values */
+    double *out;                      /* the slave's output values */
+    int *valid;                       /* nonzero while out[] belongs to the current inputs */
+    double *step_args;                /* [t, h], written before step is called */
+    void *step;                       /* PyObject *: () -> int, a FAST_* code */
+    void *refresh;                    /* PyObject * or NULL: () -> int; recomputes out[] */
+} FastSpec;
+
+/* What the slave's callables return. */
+enum { FAST_DONE = 0, FAST_LOGGED = 1, FAST_DISCARD = 2, FAST_FATAL = 3 };
+
+/* The few Python C API functions the fast path calls, found in the running process. */
+typedef struct {
+    int (*GILState_Ensure)(void);
+    void (*GILState_Release)(int);
+    void *(*CallNoArgs)(void *);
+    long (*AsLong)(void *);
+    void (*DecRef)(void *);
+    void *(*ErrOccurred)(void);
+    void (*ErrClear)(void);
+} PyApi;
+
 /* ---- per-instance state ---- */
 
 typedef struct {
@@ -178,10 +219,16 @@ typedef struct {
     fmi2CallbackFunctions realCallbacks;
     fmi2Component real;
     fmi2Status worst; /* worst status logged during the current call */
+    int fast_on;      /* fast holds a slave's memory that is alive */
+    FastSpec fast;
     char name[128];
 } ShimInstance;
 
 static RealApi g_api;
+static PyApi g_py;
+/* The instance whose slave is being constructed on this thread (inside fmi2Instantiate or
+   fmi2Reset): the one rpic_shim_attach attaches to. */
+static __thread ShimInstance *t_constructing = NULL;
 static void *g_handle = NULL;
 static int g_anchor; /* address used by dladdr to find this library */
 
@@ -391,6 +438,195 @@ static void missing_function(ShimInstance *s, const char *fn)
     }
 }
 
+/* ---- fast path ---- */
+
+static void *python_symbol(const char *name)
+{
+    void *sym = dlsym(RTLD_DEFAULT, name);
+    if (sym == NULL && g_handle != NULL) {
+        sym = dlsym(g_handle, name); /* libpython among pythonfmu's own dependencies */
+    }
+    return sym;
+}
+
+#define PY_RESOLVE(field, name)                                          \
+    do {                                                                 \
+        void *sym_ = python_symbol(name);                                \
+        if (sym_ == NULL) {                                              \
+            return -1;                                                   \
+        }                                                                \
+        memcpy(&api.field, &sym_, sizeof api.field);                     \
+    } while (0)
+
+/* Finds the Python C API functions once; 0 on success. Called with the GIL held, which
+   serializes it. */
+static int resolve_python(void)
+{
+    PyApi api;
+    if (g_py.CallNoArgs != NULL) {
+        return 0;
+    }
+    PY_RESOLVE(GILState_Ensure, "PyGILState_Ensure");
+    PY_RESOLVE(GILState_Release, "PyGILState_Release");
+    PY_RESOLVE(CallNoArgs, "PyObject_CallNoArgs");
+    PY_RESOLVE(AsLong, "PyLong_AsLong");
+    PY_RESOLVE(DecRef, "Py_DecRef");
+    PY_RESOLVE(ErrOccurred, "PyErr_Occurred");
+    PY_RESOLVE(ErrClear, "PyErr_Clear");
+    g_py = api;
+    return 0;
+}
+
+/* Called by a slave (through ctypes, with the GIL held) from its constructor. The memory and
+   callables must stay valid until the instance is freed or reset; the shim stops using them
+   before either. Returns 0 when the fast path is on, a negative number when it is not (the
+   slave then works through pythonfmu alone). */
+SHIM_EXPORT int rpic_shim_attach(const FastSpec *spec)
+{
+    ShimInstance *s = t_constructing;
+    if (s == NULL || spec == NULL || spec->version != RPIC_FAST_VERSION) {
+        return -1;
+    }
+    if (spec->n_in < 0 || spec->n_out < 0 || (spec->n_in > 0 && (spec->in == NULL || spec->in_vr == NULL)) ||
+        (spec->n_out > 0 && (spec->out == NULL || spec->out_vr == NULL)) || spec->valid == NULL ||
+        spec->step_args == NULL || spec->step == NULL) {
+        return -2;
+    }
+    if (resolve_python() != 0) {
+        return -3;
+    }
+    s->fast = *spec;
+    s->fast_on = 1;
+    return 0;
+}
+
+/* Index of vr in refs[0..n), or -1. */
+static int find_vr(const fmi2ValueReference *refs, int n, fmi2ValueReference vr)
+{
+    int j;
+    for (j = 0; j < n; ++j) {
+        if (refs[j] == vr) {
+            return j;
+        }
+    }
+    return -1;
+}
+
+/* Messages the slave queued during a fast call reach the host (and s->worst) through a
+   zero-length fmi2GetReal of pythonfmu, whose every call ends by draining the queue. */
+static void drain_log(ShimInstance *s)
+{
+    if (g_api.GetReal != NULL) {
+        (void)g_api.GetReal(s->real, NULL, 0, NULL);
+    }
+}
+
+/* Calls one of the slave's callables; returns its FAST_* code, FAST_FATAL if it raised. */
+static int call_slave(ShimInstance *s, void *callable, const char *what)
+{
+    int gil = g_py.GILState_Ensure();
+    void *res = g_py.CallNoArgs(callable);
+    long code = FAST_FATAL;
+    if (res != NULL) {
+        code = g_py.AsLong(res);
+        g_py.DecRef(res);
+    }
+    if (g_py.ErrOccurred() != NULL) {
+        /* the callables catch everything; never leave an exception to a C host */
+        g_py.ErrClear();
+        code = FAST_FATAL;
+        if (s->hostLogger != NULL && s->hostLoggingOn) {
+            s->hostLogger(s->hostEnv, s->name, fmi2Fatal, "logStatusFatal",
+                          "status shim: the slave raised in %s", what);
+        }
+        s->worst = fmi2Fatal;
+    }
+    g_py.GILState_Release(gil);
+    if (code < FAST_DONE || code > FAST_FATAL) {
+        code = FAST_FATAL;
+    }
+    if (code != FAST_DONE) {
+        drain_log(s);
+    }
+    return (int)code;
+}
+
+/* fmi2GetReal from the slave's memory; 1 if served, 0 if pythonfmu must serve it. */
+static int fast_get(ShimInstance *s, const fmi2ValueReference vr[], size_t nvr, fmi2Real value[],
+                    fmi2Status *st)
+{
+    const FastSpec *f = &s->fast;
+    size_t i;
+    int whole = nvr == (size_t)f->n_out && memcmp(vr, f->out_vr, nvr * sizeof *vr) == 0;
+    if (!whole) {
+        for (i = 0; i < nvr; ++i) {
+            if (find_vr(f->out_vr, f->n_out, vr[i]) < 0) {
+                return 0;
+            }
+        }
+    }
+    *st = fmi2OK;
+    if (!*f->valid && f->refresh != NULL) {
+        if (call_slave(s, f->refresh, "fmi2GetReal") == FAST_FATAL) {
+            *st = fmi2Fatal;
+            return 1;
+        }
+        *st = worse(fmi2OK, s->worst);
+    }
+    if (whole) {
+        memcpy(value, f->out, nvr * sizeof *value);
+    } else {
+        for (i = 0; i < nvr; ++i) {
+            value[i] = f->out[find_vr(f->out_vr, f->n_out, vr[i])];
+        }
+    }
+    return 1;
+}
+
+/* fmi2SetReal into the slave's memory; 1 if done, 0 if pythonfmu must do it (a value that is
+   not an input the slave handed over, or not finite: the slave itself names and refuses it). */
+static int fast_set(ShimInstance *s, const fmi2ValueReference vr[], size_t nvr, const fmi2Real value[])
+{
+    const FastSpec *f = &s->fast;
+    size_t i;
+    int whole = nvr == (size_t)f->n_in && memcmp(vr, f->in_vr, nvr * sizeof *vr) == 0;
+    for (i = 0; i < nvr; ++i) {
+        if (!(value[i] - value[i] == 0.0)) { /* NaN or infinite */
+            return 0;
+        }
+        if (!whole && find_vr(f->in_vr, f->n_in, vr[i]) < 0) {
+            return 0;
+        }
+    }
+    if (whole) {
+        memcpy(f->in, value, nvr * sizeof *value);
+    } else {
+        for (i = 0; i < nvr; ++i) {
+            f->in[find_vr(f->in_vr, f->n_in, vr[i])] = value[i];
+        }
+    }
+    if (nvr > 0) {
+        *f->valid = 0;
+    }
+    return 1;
+}
+
+static fmi2Status fast_step(ShimInstance *s, fmi2Real t, fmi2Real h)
+{
+    s->fast.step_args[0] = t;
+    s->fast.step_args[1] = h;
+    switch (call_slave(s, s->fast.step, "fmi2DoStep")) {
+    case FAST_DONE:
+        return fmi2OK;
+    case FAST_LOGGED:
+        return worse(fmi2OK, s->worst);
+    case FAST_DISCARD: /* as pythonfmu's do_step returning False, then the status rule below */
+        return s->worst >= fmi2Error ? s->worst : worse(fmi2Discard, s->worst);
+    default:
+        return fmi2Fatal;
+    }
+}
+
 /* ---- exported FMI 2.0 API ---- */
 
 SHIM_EXPORT const char *fmi2GetTypesPlatform(void) { return "default"; }
@@ -439,9 +675,11 @@ SHIM_EXPORT fmi2Component fmi2Instantiate(
             (fmi2ComponentEnvironment)s};
         memcpy(&s->realCallbacks, &tmp, sizeof tmp);
     }
+    t_constructing = s;
     s->real = g_api.Instantiate(instanceName, fmuType, fmuGUID,
                                 fmuResourceLocation, &s->realCallbacks,
                                 visible, fmi2True);
+    t_constructing = NULL;
     if (s->real == NULL) {
         free(s);
         return NULL;
@@ -455,6 +693,7 @@ SHIM_EXPORT void fmi2FreeInstance(fmi2Component c)
     if (s == NULL) {
         return;
     }
+    s->fast_on = 0; /* the slave's memory goes with it */
     if (g_api.FreeInstance != NULL && s->real != NULL) {
         g_api.FreeInstance(s->real);
     }
@@ -498,13 +737,41 @@ SHIM_EXPORT fmi2Status fmi2ExitInitializationMode(fmi2Component c)
 
 SHIM_EXPORT fmi2Status fmi2Terminate(fmi2Component c) { FORWARD0(Terminate); }
 
-SHIM_EXPORT fmi2Status fmi2Reset(fmi2Component c) { FORWARD0(Reset); }
+SHIM_EXPORT fmi2Status fmi2Reset(fmi2Component c)
+{
+    /* pythonfmu builds a new slave: the old one's memory goes, the new one may attach */
+    ShimInstance *s = (ShimInstance *)c;
+    fmi2Status st;
+    if (s == NULL) {
+        return fmi2Error;
+    }
+    if (g_api.Reset == NULL) {
+        missing_function(s, "fmi2Reset");
+        return fmi2Error;
+    }
+    s->fast_on = 0;
+    s->worst = fmi2OK;
+    t_constructing = s;
+    st = g_api.Reset(s->real);
+    t_constructing = NULL;
+    return worse(st, s->worst);
+}
 
 SHIM_EXPORT fmi2Status fmi2GetReal(fmi2Component c,
                                    const fmi2ValueReference vr[], size_t nvr,
                                    fmi2Real value[])
 {
-    FORWARD(GetReal, vr, nvr, value);
+    ShimInstance *s = (ShimInstance *)c;
+    fmi2Status st;
+    if (s != NULL && s->fast_on) {
+        s->worst = fmi2OK;
+        if (fast_get(s, vr, nvr, value, &st)) {
+            return st;
+        }
+    }
+    {
+        FORWARD(GetReal, vr, nvr, value);
+    }
 }
 
 SHIM_EXPORT fmi2Status fmi2GetInteger(fmi2Component c,
@@ -532,7 +799,13 @@ SHIM_EXPORT fmi2Status fmi2SetReal(fmi2Component c,
                                    const fmi2ValueReference vr[], size_t nvr,
                                    const fmi2Real value[])
 {
-    FORWARD(SetReal, vr, nvr, value);
+    ShimInstance *s = (ShimInstance *)c;
+    if (s != NULL && s->fast_on && fast_set(s, vr, nvr, value)) {
+        return fmi2OK;
+    }
+    {
+        FORWARD(SetReal, vr, nvr, value);
+    }
 }
 
 SHIM_EXPORT fmi2Status fmi2SetInteger(fmi2Component c,
@@ -634,6 +907,9 @@ SHIM_EXPORT fmi2Status fmi2DoStep(fmi2Component c,
         return fmi2Error;
     }
     s->worst = fmi2OK;
+    if (s->fast_on) {
+        return fast_step(s, currentCommunicationPoint, communicationStepSize);
+    }
     st = g_api.DoStep(s->real, currentCommunicationPoint,
                       communicationStepSize, noSetFMUStatePriorToCurrentPoint);
     if (st == fmi2Discard && s->worst >= fmi2Error) {
