@@ -39,14 +39,6 @@ class Algorithm:
             sim.do_step(t, h)
 
 
-def _send(ex: "Execution", sim):
-    def send() -> None:
-        ex.pull_inputs(sim)
-        sim.write_inputs()
-
-    return send
-
-
 class GaussSeidel(Algorithm):
     """Outputs are read in the simulators' order; each simulator's inputs are written from the
     newest outputs as soon as all its sources have been read at this point, the rest just
@@ -59,12 +51,12 @@ class GaussSeidel(Algorithm):
         for sim in ex.simulators:
             if ex.sources[sim.name] <= seen:
                 if ex.sources[sim.name]:
-                    calls.append(_send(ex, sim))
+                    calls.append(ex.sender(sim))
             else:
                 late.append(sim)
             calls.append(sim.read_outputs)
             seen.add(sim.name)
-        return calls + [_send(ex, sim) for sim in late]
+        return calls + [ex.sender(sim) for sim in late]
 
 
 class Jacobi(Algorithm):
@@ -75,7 +67,7 @@ class Jacobi(Algorithm):
 
     def plan(self, ex: "Execution") -> list:
         return [sim.read_outputs for sim in ex.simulators] + [
-            _send(ex, sim) for sim in ex.simulators if ex.sources[sim.name]]
+            ex.sender(sim) for sim in ex.simulators if ex.sources[sim.name]]
 
 
 ALGORITHMS: dict[str, type[Algorithm]] = {a.name: a for a in (GaussSeidel, Jacobi)}

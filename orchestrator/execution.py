@@ -6,9 +6,8 @@ the stop time exactly; a stop time that is not a multiple of h ends with one sho
 from __future__ import annotations
 
 import math
-from ctypes import addressof, memmove, sizeof
 from dataclasses import dataclass
-from typing import Mapping, Optional
+from typing import Callable, Mapping, Optional
 
 from orchestrator.algorithms import Algorithm, GaussSeidel
 from orchestrator.observers import Observer
@@ -41,7 +40,7 @@ class Execution:
         self.connections: list[Connection] = []
         self.sources: dict[str, set[str]] = {}
         self._transfers: dict[str, list] = {}
-        self._moves: dict[str, list[tuple[int, int, int]]] = {}
+        self._moves: dict[str, list[tuple[memoryview, memoryview]]] = {}
         self.observers: list[Observer] = []
         self.step_index = 0
         self.stop_time = math.inf
@@ -83,10 +82,19 @@ class Execution:
             obs.variables_connected(self, conn)
         return conn
 
-    def pull_inputs(self, sim: Simulator) -> None:
-        """Copy the connected sources' last-read outputs into ``sim.inputs`` (no FMI call)."""
-        for dst, src, n in self._moves[sim.name]:
-            memmove(dst, src, n)
+    def sender(self, sim: Simulator) -> Callable[[], None]:
+        """A call that pulls ``sim``'s inputs from its sources and writes them to the FMU, for an
+        algorithm's plan; valid once the connections are final (after initialization began)."""
+        moves, write = self._moves[sim.name], sim.write_inputs
+        if not moves:  # every input aliases its source's memory: only the write is left
+            return write
+
+        def send() -> None:
+            for dst, src in moves:
+                dst[:] = src
+            write()
+
+        return send
 
     # -- running ----------------------------------------------------------------------------
     @property
@@ -140,15 +148,11 @@ class Execution:
                 sim.feed_inputs_from(outputs, first)
                 self._moves[sim.name] = []
 
-    def _time_at(self, k: int) -> float:
-        if 0 < self._n_steps <= k:
-            return self.stop_time  # exactly, whatever the rounding of t0 + k h
-        return self.start_time + k * self.step_size
-
     def step(self) -> None:
         """Advance by one communication step and settle the values at the new point."""
         t, k = self.time, self.step_index + 1
-        t_next = self._time_at(k)
+        # the last step ends on the stop time exactly, whatever the rounding of t0 + k h
+        t_next = self.stop_time if 0 < self._n_steps <= k else self.start_time + k * self.step_size
         algorithm = self.algorithm
         algorithm.step(self, t, t_next - t)
         self.step_index, self.time = k, t_next
@@ -186,10 +190,9 @@ class Execution:
         self.close()
 
 
-def _coalesce(transfers: list, inputs) -> list[tuple[int, int, int]]:
-    """(destination address, source address, bytes) blocks for the transfers into ``inputs``:
-    runs of consecutive outputs feeding consecutive inputs become one memmove."""
-    item = sizeof(inputs) // max(1, len(inputs))
+def _coalesce(transfers: list, inputs) -> list[tuple[memoryview, memoryview]]:
+    """(destination, source) byte views for the transfers into ``inputs``: runs of consecutive
+    outputs feeding consecutive inputs become one copy."""
     blocks: list[list] = []
     for outputs, i, j in sorted(transfers, key=lambda t: t[2]):
         last = blocks[-1] if blocks else None
@@ -197,4 +200,7 @@ def _coalesce(transfers: list, inputs) -> list[tuple[int, int, int]]:
             last[3] += 1
         else:
             blocks.append([outputs, i, j, 1])
-    return [(addressof(inputs) + j * item, addressof(out) + i * item, n * item) for out, i, j, n in blocks]
+    item = memoryview(inputs).itemsize
+    dst = memoryview(inputs).cast("B")
+    return [(dst[j * item:(j + n) * item], memoryview(out).cast("B")[i * item:(i + n) * item])
+            for out, i, j, n in blocks]

@@ -42,7 +42,8 @@ class TimeSeriesRecorder(Observer):
     """Records every output of every simulator at every communication point, in memory.
 
     Rows are preallocated in blocks (a run that stops halfway keeps everything it recorded) and
-    filled with one memmove per simulator from its output buffer: no FMI call, no Python loop.
+    filled with one memory copy per simulator from its output buffer: no FMI call, no Python
+    loop. (A memoryview slice assignment: a third of what ctypes.memmove costs per call.)
     """
 
     def __init__(self, block: int = 8192):
@@ -51,7 +52,7 @@ class TimeSeriesRecorder(Observer):
         self._data: dict[str, np.ndarray] = {}
         self._time = np.empty(block)
         self._rows_alloc = block
-        self._copies: list[tuple[int, int, int]] = []  # (row 0 address, row bytes, source address)
+        self._copies: list[tuple[memoryview, int, memoryview]] = []  # (rows as bytes, row bytes, source)
         self.rows = 0
 
     def simulator_added(self, execution, simulator) -> None:
@@ -60,7 +61,7 @@ class TimeSeriesRecorder(Observer):
         self._plan()
 
     def _plan(self) -> None:
-        self._copies = [(d.ctypes.data, d.strides[0], ctypes.addressof(self._sources[n]))
+        self._copies = [(memoryview(d).cast("B"), d.strides[0], memoryview(self._sources[n]).cast("B"))
                         for n, d in self._data.items()]
 
     def _record(self, execution) -> None:
@@ -73,8 +74,8 @@ class TimeSeriesRecorder(Observer):
             self._rows_alloc += grow
             self._plan()
         self._time[k] = execution.time
-        for base, stride, src in self._copies:
-            ctypes.memmove(base + k * stride, src, stride)
+        for rows, stride, src in self._copies:
+            rows[k * stride:(k + 1) * stride] = src
         self.rows = k + 1
 
     simulation_initialized = _record

@@ -27,14 +27,15 @@ from fmpy.fmi1 import calloc, free
 
 STATUS_NAMES = ["OK", "Warning", "Discard", "Error", "Fatal", "Pending"]
 
-# fmi2GetReal / fmi2SetReal (component, vr[], n, values[]) and fmi2DoStep (component, t, h, flag)
-_VALUES_CALL = ctypes.PYFUNCTYPE(ctypes.c_int, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_size_t, ctypes.c_void_p)
-_STEP_CALL = ctypes.PYFUNCTYPE(ctypes.c_int, ctypes.c_void_p, ctypes.c_double, ctypes.c_double, ctypes.c_int)
+# The hot calls (fmi2GetReal, fmi2SetReal, fmi2DoStep) go through a prototype without argument
+# types, called with ready-made ctypes arguments only: checking argument types costs more than
+# the call itself (0.9 against 0.3 us), and the arguments never change type.
+_RAW_CALL = ctypes.PYFUNCTYPE(ctypes.c_int)
 
 
-def _hold_gil(prototype, function):
-    """The same C function, called without releasing the GIL."""
-    return prototype(ctypes.cast(function, ctypes.c_void_p).value)
+def _hold_gil(function):
+    """The same C function, called without releasing the GIL and without argument conversion."""
+    return _RAW_CALL(ctypes.cast(function, ctypes.c_void_p).value)
 
 
 class FmuError(RuntimeError):
@@ -115,15 +116,17 @@ class Simulator:
         except Exception as e:  # fmpy raises a bare Exception when fmi2Instantiate returns NULL
             self._fmu = None
             raise FmuError(self.name, "fmi2Instantiate", 3, self._drain() or [str(e)]) from None
-        self._c = fmu.component
+        self._c = ctypes.c_void_p(fmu.component)
         f = fmu._functions
-        # The hot calls go through prototypes that keep the GIL: pythonfmu takes it right back
-        # anyway (PyGILState_Ensure), so releasing it costs a round trip and buys nothing.
-        self._get_real = _hold_gil(_VALUES_CALL, f["fmi2GetReal"])
-        self._set_real = _hold_gil(_VALUES_CALL, f["fmi2SetReal"])
-        self._do_step = _hold_gil(_STEP_CALL, f["fmi2DoStep"])
-        self._get_args = (self._c, self._out_vr, len(self.outputs), self.outputs)
-        self._set_args = (self._c, self._in_vr, len(self.inputs), self.inputs)
+        # The hot calls keep the GIL: the FMU's Python slave takes it right back anyway
+        # (PyGILState_Ensure), so releasing it costs a round trip and buys nothing.
+        self._get_real = _hold_gil(f["fmi2GetReal"])
+        self._set_real = _hold_gil(f["fmi2SetReal"])
+        self._do_step = _hold_gil(f["fmi2DoStep"])
+        self._t, self._h = ctypes.c_double(), ctypes.c_double()
+        self._step_args = (self._c, self._t, self._h, ctypes.c_int(1))
+        self._get_args = (self._c, self._out_vr, ctypes.c_size_t(len(self.outputs)), self.outputs)
+        self._set_args = (self._c, self._in_vr, ctypes.c_size_t(len(self.inputs)), self.inputs)
         self._call("fmi2SetupExperiment", lambda: fmu.setupExperiment(startTime=start_time, stopTime=stop_time))
 
     def feed_inputs_from(self, outputs: ctypes.Array, offset: int) -> None:
@@ -131,7 +134,7 @@ class Simulator:
         in input order): a connection that needs no copy. ``inputs`` becomes that view."""
         self._input_source = outputs  # keeps the memory alive as long as the view
         self.inputs = (fmi2Real * len(self.inputs)).from_buffer(outputs, offset * ctypes.sizeof(fmi2Real))
-        self._set_args = (self._c, self._in_vr, len(self.inputs), self.inputs)
+        self._set_args = (self._c, self._in_vr, ctypes.c_size_t(len(self.inputs)), self.inputs)
 
     def set_parameters(self, values: dict[str, float]) -> None:
         """Set parameters (or inputs) by name; unknown names raise KeyError naming them."""
@@ -183,7 +186,9 @@ class Simulator:
             self._fail("fmi2SetReal", s)
 
     def do_step(self, t: float, h: float) -> None:
-        s = self._do_step(self._c, t, h, 1)
+        self._t.value = t
+        self._h.value = h
+        s = self._do_step(*self._step_args)
         if s > 1:
             self._fail("fmi2DoStep", s, f" at t = {t!r} s")
 
