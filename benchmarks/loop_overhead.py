@@ -18,6 +18,7 @@ from pathlib import Path
 from controller import centre, law
 from controller.params import ControllerParams
 from fmus.build import ensure_fmus
+from orchestrator.observers import Observer
 from orchestrator.runner import run_scenario
 from orchestrator.scenario import Scenario
 from plant import arm, integrator, wall
@@ -60,6 +61,24 @@ def direct_loop() -> tuple[float, float, float]:
     return clock() - start, t_plant, t_ctrl
 
 
+class SteppingClock(Observer):
+    """Wall time of the stepping alone: from the end of initialization to the last step (the
+    direct loop has no instantiation either; one run's full wall time is reported apart)."""
+
+    def __init__(self) -> None:
+        self.start = self.end = 0.0
+
+    def simulation_initialized(self, execution) -> None:
+        self.start = time.perf_counter()
+
+    def simulation_ended(self, execution, error) -> None:
+        self.end = time.perf_counter()
+
+    @property
+    def seconds(self) -> float:
+        return self.end - self.start
+
+
 def cosim_split(fmu_dir: Path) -> tuple[float, float, float]:
     """The co-simulated loop with the physics inside the FMUs timed: (total, plant, controller).
 
@@ -95,18 +114,21 @@ def cosim_split(fmu_dir: Path) -> tuple[float, float, float]:
     wrap(law_m, "evaluate", "controller")
     wrap(law_m, "held_motion", "controller")
     wrap(centre_m, "advance", "controller")
+    clock_ = SteppingClock()
     try:
-        r = run_scenario(Scenario(case="pic_exact", stop=STOP, step=H), fmu_dir)
+        run_scenario(Scenario(case="pic_exact", stop=STOP, step=H), fmu_dir, observers=[clock_])
     finally:
         for owner, name, original in patched:
             setattr(owner, name, original)
-    return r.wall_time, spent["plant"], spent["controller"]
+    return clock_.seconds, spent["plant"], spent["controller"]
 
 
-def cosim_loop(fmu_dir: Path) -> float:
-    r = run_scenario(Scenario(case="pic_exact", stop=STOP, step=H), fmu_dir)
+def cosim_loop(fmu_dir: Path) -> tuple[float, float]:
+    """(stepping time, whole run's wall time including instantiation) in s."""
+    clock = SteppingClock()
+    r = run_scenario(Scenario(case="pic_exact", stop=STOP, step=H), fmu_dir, observers=[clock])
     assert r.completed and r.steps == round(STOP / H)
-    return r.wall_time
+    return clock.seconds, r.wall_time
 
 
 def fmi_call_floor(fmu_dir: Path, n: int = 20000) -> float:
@@ -122,11 +144,12 @@ def fmi_call_floor(fmu_dir: Path, n: int = 20000) -> float:
         sim.enter_initialization_mode()
         sim.exit_initialization_mode()
         vr = (ctypes.c_uint * 1)(sim.variables["q[1]"].value_reference)
+        one = ctypes.c_size_t(1)
         value = (ctypes.c_double * 1)()
         get, c = sim._get_real, sim._c
         start = time.perf_counter()
         for _ in range(n):
-            get(c, vr, 1, value)
+            get(c, vr, one, value)
         return (time.perf_counter() - start) / n
     finally:
         sim.close()
@@ -137,9 +160,11 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, default=5)
     args = ap.parse_args()
     fmu_dir = next(iter(ensure_fmus().values())).parent
-    cosim, direct, plant, ctrl = [], [], [], []
+    cosim, whole, direct, plant, ctrl = [], [], [], [], []
     for _ in range(args.repeats):  # alternate, so both see the same machine noise
-        cosim.append(cosim_loop(fmu_dir))
+        stepping, run = cosim_loop(fmu_dir)
+        cosim.append(stepping)
+        whole.append(run)
         t, p, c = direct_loop()
         direct.append(t)
         plant.append(p)
@@ -149,7 +174,7 @@ def main() -> None:
     us = 1e6 / n
     overhead = med(cosim) - med(plant) - med(ctrl)
     print(f"default PIC case, h = {H} s, {STOP} s ({n} steps), median of {args.repeats} alternating runs")
-    print(f"  co-simulation (2 FMUs + master): {med(cosim):.3f} s  = {med(cosim) * us:6.1f} us/step")
+    print(f"  co-simulation (2 FMUs + master), stepping: {med(cosim):.3f} s  = {med(cosim) * us:6.1f} us/step")
     print(f"  direct loop (plant/ + controller/): {med(direct):.3f} s  = {med(direct) * us:6.1f} us/step")
     print(f"    plant       {med(plant) * us:6.1f} us/step")
     print(f"    controller  {med(ctrl) * us:6.1f} us/step")
@@ -165,7 +190,7 @@ def main() -> None:
           f" (2 get, 2 set, 2 doStep), so >= {6 * floor * 1e6:.0f} us/step before any master work")
     print(f"  ratio co-simulation / direct: {med(cosim) / med(direct):.2f}  (target <= 1.5)")
     print(f"  overhead: {overhead * us:.1f} us/step  (target < 15)")
-    print(f"  one 10 s run: {med(cosim):.3f} s  (target < 1 s)")
+    print(f"  one 10 s run, instantiation included: {med(whole):.3f} s  (target < 1 s)")
 
 
 if __name__ == "__main__":
