@@ -165,10 +165,9 @@ def step_refused(slave) -> bool:
         slave.log(f"cannot step: {slave._rpic_error}", Fmi2Status.error)
     return True
 
-# ---- the status shim's fast path (FastSpec and the FAST_* codes of status_shim.c) ----------
+# ---- the status shim's fast path (FastSpec in status_shim.c) --------------------------------
 
-FAST_VERSION = 1
-FAST_DONE, FAST_LOGGED, FAST_DISCARD, FAST_FATAL = range(4)
+FAST_VERSION = 2
 
 
 class FastSpec(ctypes.Structure):
@@ -183,9 +182,9 @@ class FastSpec(ctypes.Structure):
         ("inputs", ctypes.POINTER(ctypes.c_double)),
         ("outputs", ctypes.POINTER(ctypes.c_double)),
         ("valid", ctypes.POINTER(ctypes.c_int)),
-        ("step_args", ctypes.POINTER(ctypes.c_double)),
-        ("step", ctypes.py_object),
+        ("do_step", ctypes.py_object),
         ("refresh", ctypes.py_object),
+        ("log_queue", ctypes.py_object),
     ]
 
 
@@ -198,10 +197,11 @@ def shim_library(slave) -> Optional[Path]:
 
 
 def attach_fast_path(slave) -> bool:
-    """Offer the status shim ``slave.u``, ``slave.out`` and the slave's step; True if it took them.
+    """Offer the status shim ``slave.u``, ``slave.out`` and the slave's do_step (and refresh);
+    True if it took them.
 
     Then fmi2SetReal of finite inputs and fmi2GetReal of outputs never enter Python, and
-    fmi2DoStep calls ``_fast_step`` directly instead of through pythonfmu's wrapper. False
+    fmi2DoStep calls ``do_step`` straight from C instead of through pythonfmu's wrapper. False
     (and nothing changes) when the binary is pythonfmu's own or this process did not load it
     (pythonfmu instantiating the class to write the model description), or when the
     environment sets RPIC_FMU_FAST_PATH=0 (everything then goes through pythonfmu's wrapper,
@@ -222,15 +222,13 @@ def attach_fast_path(slave) -> bool:
             return False
         in_vr = (ctypes.c_uint * len(slave.u))(*slave._all_inputs)
         out_vr = (ctypes.c_uint * len(slave.out))(*slave._all_outputs)
-        slave.step_args = (ctypes.c_double * 2)()
         spec = FastSpec(FAST_VERSION, len(slave.u), len(slave.out), in_vr, out_vr,
                         ctypes.cast(slave.u, ctypes.POINTER(ctypes.c_double)),
                         ctypes.cast(slave.out, ctypes.POINTER(ctypes.c_double)),
                         ctypes.cast(slave.valid, ctypes.POINTER(ctypes.c_int)),
-                        ctypes.cast(slave.step_args, ctypes.POINTER(ctypes.c_double)),
-                        ctypes.py_object(slave._fast_step))
+                        ctypes.py_object(slave.do_step), log_queue=ctypes.py_object(slave.log_queue))
         if slave.lazy_outputs:
-            spec.refresh = ctypes.py_object(slave._fast_refresh)
+            spec.refresh = ctypes.py_object(slave.refresh)
         attach.restype = ctypes.c_int
         taken = attach(ctypes.byref(spec)) == 0
     finally:
@@ -255,8 +253,9 @@ def model_description(slave, root: Element) -> Element:
     for u in used:
         SubElement(SubElement(defs, "Unit", name=u), "BaseUnit",
                    {k: str(e) for k, e in UNITS[u].items()})
-    position = list(root).index(root.find("CoSimulation")) + 1
-    root.insert(position, defs)
+    if used:  # the schema wants at least one <Unit> in <UnitDefinitions>
+        position = list(root).index(root.find("CoSimulation")) + 1
+        root.insert(position, defs)
 
     structure = root.find("ModelStructure")
     for child in list(structure):
@@ -295,7 +294,7 @@ class ContractSlave(Fmi2Slave):
     """
 
     #: True when outputs depend directly on the inputs and are computed when read: the status
-    #: shim then calls ``_fast_refresh`` before serving ``out`` while ``valid[0]`` is 0
+    #: shim then calls ``refresh()`` before serving ``out`` while ``valid[0]`` is 0
     lazy_outputs = False
 
     author = "rpic-cosim"
@@ -309,30 +308,9 @@ class ContractSlave(Fmi2Slave):
     def to_xml(self, model_options=dict()):
         return model_description(self, super().to_xml(model_options))
 
-    def _fast_step(self) -> int:
-        """fmi2DoStep for the status shim: ``step_args`` holds (t, h); returns a FAST_* code."""
-        a = self.step_args
-        try:
-            ok = self.do_step(a[0], a[1])
-        except BaseException as e:  # noqa: BLE001 - a C host must never be left an exception
-            self.log(f"{type(self).__name__}: fmi2DoStep raised {type(e).__name__}: {e}", Fmi2Status.fatal)
-            return FAST_FATAL
-        if not ok:
-            return FAST_DISCARD
-        return FAST_LOGGED if self.log_queue else FAST_DONE
-
     def refresh(self):
         """Lazy slaves: compute ``out`` for the current inputs and state, set ``valid[0]``."""
         raise NotImplementedError
-
-    def _fast_refresh(self) -> int:
-        """Bring ``out`` up to date for the status shim's fmi2GetReal; returns a FAST_* code."""
-        try:
-            self.refresh()
-        except BaseException as e:  # noqa: BLE001 - as in _fast_step
-            self.log(f"{type(self).__name__}: fmi2GetReal raised {type(e).__name__}: {e}", Fmi2Status.fatal)
-            return FAST_FATAL
-        return FAST_LOGGED if self.log_queue else FAST_DONE
 
     def _set_par(self, name: str, value: float) -> None:
         if checked(self, name, value) is not None:

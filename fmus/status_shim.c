@@ -13,8 +13,8 @@
  *
  * Fast path (optional, see rpic_shim_attach): a slave may hand the shim, while it is being
  * constructed, the memory that holds its Real inputs and outputs and a Python callable for its
- * step. fmi2SetReal of inputs with finite values and fmi2GetReal of outputs are then served
- * from that memory without entering Python, and fmi2DoStep calls the step callable directly:
+ * do_step. fmi2SetReal of inputs with finite values and fmi2GetReal of outputs are then served
+ * from that memory without entering Python, and fmi2DoStep calls do_step directly:
  * pythonfmu's wrapper costs about 2 us per call (it builds Python lists, looks methods up by
  * name and drains the log queue every time), more than the master's own work per step.
  * Everything else - other variables, non-finite values, every other function - goes through
@@ -178,7 +178,7 @@ typedef struct {
 
 /* ---- fast path: what a slave hands over in rpic_shim_attach (mirrored by fmus/rpic_fmi.py) ---- */
 
-#define RPIC_FAST_VERSION 1
+#define RPIC_FAST_VERSION 2
 
 typedef struct {
     int version;                      /* RPIC_FAST_VERSION */
@@ -189,22 +189,23 @@ typedef struct {
     double *in;                       /* the slave's input values */
     double *out;                      /* the slave's output values */
     int *valid;                       /* nonzero while out[] belongs to the current inputs */
-    double *step_args;                /* [t, h], written before step is called */
-    void *step;                       /* PyObject *: () -> int, a FAST_* code */
-    void *refresh;                    /* PyObject * or NULL: () -> int; recomputes out[] */
+    void *do_step;                    /* PyObject *: the slave's bound do_step(t, h) -> bool */
+    void *refresh;                    /* PyObject * or NULL: bound refresh(), recomputes out[] */
+    void *log_queue;                  /* PyObject *: the slave's list of queued log messages */
 } FastSpec;
-
-/* What the slave's callables return. */
-enum { FAST_DONE = 0, FAST_LOGGED = 1, FAST_DISCARD = 2, FAST_FATAL = 3 };
 
 /* The few Python C API functions the fast path calls, found in the running process. */
 typedef struct {
     int (*GILState_Ensure)(void);
     void (*GILState_Release)(int);
-    void *(*CallNoArgs)(void *);
-    long (*AsLong)(void *);
+    void *(*CallFunctionObjArgs)(void *, ...);
+    void *(*FloatFromDouble)(double);
+    int (*IsTrue)(void *);
+    long (*ListSize)(void *);
     void (*DecRef)(void *);
-    void *(*ErrOccurred)(void);
+    void (*ErrFetch)(void **, void **, void **);
+    void *(*Repr)(void *);
+    const char *(*AsUTF8)(void *);
     void (*ErrClear)(void);
 } PyApi;
 
@@ -463,22 +464,26 @@ static void *python_symbol(const char *name)
 static int resolve_python(void)
 {
     PyApi api;
-    if (g_py.CallNoArgs != NULL) {
+    if (g_py.CallFunctionObjArgs != NULL) {
         return 0;
     }
     PY_RESOLVE(GILState_Ensure, "PyGILState_Ensure");
     PY_RESOLVE(GILState_Release, "PyGILState_Release");
-    PY_RESOLVE(CallNoArgs, "PyObject_CallNoArgs");
-    PY_RESOLVE(AsLong, "PyLong_AsLong");
+    PY_RESOLVE(CallFunctionObjArgs, "PyObject_CallFunctionObjArgs");
+    PY_RESOLVE(FloatFromDouble, "PyFloat_FromDouble");
+    PY_RESOLVE(IsTrue, "PyObject_IsTrue");
+    PY_RESOLVE(ListSize, "PyList_Size");
     PY_RESOLVE(DecRef, "Py_DecRef");
-    PY_RESOLVE(ErrOccurred, "PyErr_Occurred");
+    PY_RESOLVE(ErrFetch, "PyErr_Fetch");
+    PY_RESOLVE(Repr, "PyObject_Repr");
+    PY_RESOLVE(AsUTF8, "PyUnicode_AsUTF8");
     PY_RESOLVE(ErrClear, "PyErr_Clear");
     g_py = api;
     return 0;
 }
 
 /* Called by a slave (through ctypes, with the GIL held) from its constructor. The memory and
-   callables must stay valid until the instance is freed or reset; the shim stops using them
+   objects must stay valid until the instance is freed or reset; the shim stops using them
    before either. Returns 0 when the fast path is on, a negative number when it is not (the
    slave then works through pythonfmu alone). */
 SHIM_EXPORT int rpic_shim_attach(const FastSpec *spec)
@@ -489,7 +494,7 @@ SHIM_EXPORT int rpic_shim_attach(const FastSpec *spec)
     }
     if (spec->n_in < 0 || spec->n_out < 0 || (spec->n_in > 0 && (spec->in == NULL || spec->in_vr == NULL)) ||
         (spec->n_out > 0 && (spec->out == NULL || spec->out_vr == NULL)) || spec->valid == NULL ||
-        spec->step_args == NULL || spec->step == NULL) {
+        spec->do_step == NULL || spec->log_queue == NULL) {
         return -2;
     }
     if (resolve_python() != 0) {
@@ -521,34 +526,80 @@ static void drain_log(ShimInstance *s)
     }
 }
 
-/* Calls one of the slave's callables; returns its FAST_* code, FAST_FATAL if it raised. */
-static int call_slave(ShimInstance *s, void *callable, const char *what)
+/* Logs the pending Python exception as fmi2Fatal (as pythonfmu does) and clears it: a C host
+   must never be left an exception. GIL held. */
+static void report_exception(ShimInstance *s, const char *what)
 {
+    void *type = NULL, *value = NULL, *tb = NULL, *text;
+    const char *utf8 = NULL;
+    g_py.ErrFetch(&type, &value, &tb);
+    text = g_py.Repr(value != NULL ? value : type);
+    if (text != NULL) {
+        utf8 = g_py.AsUTF8(text);
+    }
+    shim_logger((fmi2ComponentEnvironment)s, s->name, fmi2Fatal, "logStatusFatal",
+                "%s raised %s", what, utf8 != NULL ? utf8 : "an exception");
+    if (text != NULL) {
+        g_py.DecRef(text);
+    }
+    g_py.ErrClear(); /* whatever Repr or AsUTF8 may have raised */
+    if (type != NULL) {
+        g_py.DecRef(type);
+    }
+    if (value != NULL) {
+        g_py.DecRef(value);
+    }
+    if (tb != NULL) {
+        g_py.DecRef(tb);
+    }
+}
+
+/* do_step(t, h) (step != 0) or refresh() of the slave, as pythonfmu would call it: fmi2OK,
+   fmi2Discard when do_step returned False, fmi2Fatal when it raised; then whatever the slave
+   logged (drained only when it logged something) can make it worse. */
+static fmi2Status call_slave(ShimInstance *s, void *callable, int step, double t, double h, const char *what)
+{
+    fmi2Status st = fmi2OK;
+    long queued;
     int gil = g_py.GILState_Ensure();
-    void *res = g_py.CallNoArgs(callable);
-    long code = FAST_FATAL;
-    if (res != NULL) {
-        code = g_py.AsLong(res);
+    void *res;
+    if (step) {
+        void *a = g_py.FloatFromDouble(t);
+        void *b = g_py.FloatFromDouble(h);
+        res = (a != NULL && b != NULL) ? g_py.CallFunctionObjArgs(callable, a, b, NULL) : NULL;
+        if (a != NULL) {
+            g_py.DecRef(a);
+        }
+        if (b != NULL) {
+            g_py.DecRef(b);
+        }
+    } else {
+        res = g_py.CallFunctionObjArgs(callable, NULL);
+    }
+    if (res == NULL) {
+        report_exception(s, what);
+        st = fmi2Fatal;
+    } else {
+        if (step) {
+            int truth = g_py.IsTrue(res);
+            if (truth < 0) {
+                report_exception(s, what);
+                st = fmi2Fatal;
+            } else if (truth == 0) {
+                st = fmi2Discard;
+            }
+        }
         g_py.DecRef(res);
     }
-    if (g_py.ErrOccurred() != NULL) {
-        /* the callables catch everything; never leave an exception to a C host */
-        g_py.ErrClear();
-        code = FAST_FATAL;
-        if (s->hostLogger != NULL && s->hostLoggingOn) {
-            s->hostLogger(s->hostEnv, s->name, fmi2Fatal, "logStatusFatal",
-                          "status shim: the slave raised in %s", what);
-        }
-        s->worst = fmi2Fatal;
-    }
+    queued = g_py.ListSize(s->fast.log_queue);
     g_py.GILState_Release(gil);
-    if (code < FAST_DONE || code > FAST_FATAL) {
-        code = FAST_FATAL;
-    }
-    if (code != FAST_DONE) {
+    if (queued > 0) {
         drain_log(s);
     }
-    return (int)code;
+    if (st == fmi2Discard && s->worst >= fmi2Error) {
+        return s->worst; /* do_step returned False after logging an error */
+    }
+    return worse(st, s->worst);
 }
 
 /* fmi2GetReal from the slave's memory; 1 if served, 0 if pythonfmu must serve it. */
@@ -558,6 +609,10 @@ static int fast_get(ShimInstance *s, const fmi2ValueReference vr[], size_t nvr, 
     const FastSpec *f = &s->fast;
     size_t i;
     int whole = nvr == (size_t)f->n_out && memcmp(vr, f->out_vr, nvr * sizeof *vr) == 0;
+    if (nvr == 0) {
+        *st = fmi2OK;
+        return 1;
+    }
     if (!whole) {
         for (i = 0; i < nvr; ++i) {
             if (find_vr(f->out_vr, f->n_out, vr[i]) < 0) {
@@ -567,11 +622,10 @@ static int fast_get(ShimInstance *s, const fmi2ValueReference vr[], size_t nvr, 
     }
     *st = fmi2OK;
     if (!*f->valid && f->refresh != NULL) {
-        if (call_slave(s, f->refresh, "fmi2GetReal") == FAST_FATAL) {
-            *st = fmi2Fatal;
+        *st = call_slave(s, f->refresh, 0, 0.0, 0.0, "fmi2GetReal");
+        if (*st == fmi2Fatal) {
             return 1;
         }
-        *st = worse(fmi2OK, s->worst);
     }
     if (whole) {
         memcpy(value, f->out, nvr * sizeof *value);
@@ -609,22 +663,6 @@ static int fast_set(ShimInstance *s, const fmi2ValueReference vr[], size_t nvr, 
         *f->valid = 0;
     }
     return 1;
-}
-
-static fmi2Status fast_step(ShimInstance *s, fmi2Real t, fmi2Real h)
-{
-    s->fast.step_args[0] = t;
-    s->fast.step_args[1] = h;
-    switch (call_slave(s, s->fast.step, "fmi2DoStep")) {
-    case FAST_DONE:
-        return fmi2OK;
-    case FAST_LOGGED:
-        return worse(fmi2OK, s->worst);
-    case FAST_DISCARD: /* as pythonfmu's do_step returning False, then the status rule below */
-        return s->worst >= fmi2Error ? s->worst : worse(fmi2Discard, s->worst);
-    default:
-        return fmi2Fatal;
-    }
 }
 
 /* ---- exported FMI 2.0 API ---- */
@@ -908,7 +946,7 @@ SHIM_EXPORT fmi2Status fmi2DoStep(fmi2Component c,
     }
     s->worst = fmi2OK;
     if (s->fast_on) {
-        return fast_step(s, currentCommunicationPoint, communicationStepSize);
+        return call_slave(s, s->fast.do_step, 1, currentCommunicationPoint, communicationStepSize, "fmi2DoStep");
     }
     st = g_api.DoStep(s->real, currentCommunicationPoint,
                       communicationStepSize, noSetFMUStatePriorToCurrentPoint);

@@ -8,6 +8,7 @@ pose, a refused step): they run through the fast path too.
 """
 from __future__ import annotations
 
+import ctypes
 import gc
 import math
 
@@ -18,14 +19,13 @@ from fmpy.fmi2 import FMU2Slave
 
 from orchestrator.runner import run_scenario
 from orchestrator.scenario import Scenario
-from orchestrator.simulator import Simulator
+from orchestrator.simulator import Simulator, _hold_gil
 
 
-def slaves_named(instance_name: str) -> list:
+def slaves_named(instance_name: str, modules=("armwall", "impedance_controller")) -> list:
     """The Python slave objects pythonfmu created for an instance (they live in this process)."""
     return [o for o in gc.get_objects()
-            if getattr(type(o), "__module__", "") in ("armwall", "impedance_controller")
-            and getattr(o, "instance_name", None) == instance_name]
+            if getattr(type(o), "__module__", "") in modules and getattr(o, "instance_name", None) == instance_name]
 
 
 @pytest.mark.parametrize("name", ["ArmWall", "ImpedanceController"])
@@ -92,3 +92,121 @@ def test_any_subset_of_variables_and_fmi2reset(fmu_dir, tmp_path):
         fmu.terminate()
     finally:
         fmu.freeInstance()
+
+
+FAST_PROBE = '''
+from pythonfmu.enums import Fmi2Status
+
+import rpic_fmi
+from rpic_fmi import ContractSlave as Fmi2Slave
+from rpic_fmi import Var
+
+
+class FastProbe(Fmi2Slave):
+    """y = u + t + h after a step; ``mode`` says how do_step misbehaves (0: it does not)."""
+
+    def __init__(self, **kwargs):
+        super().__init__(**kwargs)
+        self._rpic_error = None
+        rpic_fmi.register(self, [Var("u", "input", "1", "input", start=0.0, slot=0),
+                                 Var("mode", "input", "1", "1 raise, 2 return False, 3 warn", start=0.0, slot=1),
+                                 Var("y", "output", "1", "u + t + h", slot=0)])
+        rpic_fmi.attach_fast_path(self)
+
+    def outputs_now(self):
+        return self.out
+
+    def inputs_changed(self):
+        pass
+
+    def do_step(self, current_time, step_size):
+        mode = self.u[1]
+        if mode == 1.0:
+            raise ValueError("probe raised on purpose")
+        if mode == 2.0:
+            return False
+        if mode == 3.0:
+            self.log("probe warns", Fmi2Status.warning)
+        self.out[0] = self.u[0] + current_time + step_size
+        return True
+'''
+
+
+@pytest.fixture(scope="module")
+def fast_probe(tmp_path_factory):
+    """A minimal slave on the fast path, whose do_step can raise, fail or warn on request."""
+    import shutil
+    import sys
+
+    from pythonfmu import FmuBuilder
+
+    from fmus import rpic_fmi
+    from fmus.shim import compile_status_shim, install_status_shim
+
+    root = tmp_path_factory.mktemp("fast_probe")
+    script = root / "fast_probe.py"
+    script.write_text(FAST_PROBE)
+    shutil.copy(rpic_fmi.__file__, root / "rpic_fmi.py")  # beside the script, as in fmus/
+    fmu = FmuBuilder.build_FMU(script, dest=root / "out", project_files=[root / "rpic_fmi.py"])
+    sys.modules.pop("fast_probe", None)
+    shim = compile_status_shim(root / "shim")
+    if shim is None:
+        pytest.skip("no C compiler for the status shim")
+    install_status_shim(fmu, shim)
+    return fmu
+
+
+@pytest.mark.parametrize("fast", [True, False])
+def test_fast_do_step_statuses_and_messages(fast_probe, tmp_path, monkeypatch, fast):
+    """Raising is fmi2Fatal naming the exception (and leaves no exception behind), returning
+    False is fmi2Discard, a logged warning is fmi2Warning with its message: as through pythonfmu.
+
+    Not raising through pythonfmu: after a Python exception its wrapper (0.7.0) releases the
+    slave in handle_py_exception and again when the instance is freed, a double decref that
+    corrupts the heap. Our slaves never raise; on the fast path an exception never reaches it.
+    """
+    modes = (0.0, 1.0, 2.0, 3.0) if fast else (0.0, 2.0, 3.0)
+    if not fast:
+        monkeypatch.setenv("RPIC_FMU_FAST_PATH", "0")
+    from fmpy.fmi2 import (fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE, fmi2CallbackFunctions,
+                           fmi2CallbackLoggerTYPE)
+    from fmpy.fmi1 import calloc, free
+
+    md = read_model_description(str(fast_probe))
+    vr = {v.name: v.valueReference for v in md.modelVariables}
+    log: list[tuple[int, str]] = []
+    callbacks = fmi2CallbackFunctions()
+    callbacks.logger = fmi2CallbackLoggerTYPE(lambda env, name, status, cat, msg: log.append((status, msg.decode())))
+    callbacks.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
+    callbacks.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
+
+    def do_step(fmu) -> int:
+        """fmi2DoStep's status, called as our master calls it: holding the GIL, so that ctypes
+        would raise any Python exception the call left behind."""
+        raw = _hold_gil(fmu._functions["fmi2DoStep"])
+        return raw(ctypes.c_void_p(fmu.component), ctypes.c_double(0.5), ctypes.c_double(0.25), ctypes.c_int(1))
+
+    results = {}
+    for mode in modes:
+        name = f"probe{mode}-{fast}"
+        fmu = FMU2Slave(guid=md.guid, unzipDirectory=extract(str(fast_probe), unzipdir=str(tmp_path / str(mode))),
+                        modelIdentifier=md.coSimulation.modelIdentifier, instanceName=name)
+        fmu.instantiate(callbacks=callbacks, loggingOn=True)
+        try:
+            (slave,) = slaves_named(name, modules=("fast_probe",))
+            assert hasattr(slave, "_fast_keep") is fast
+            fmu.setupExperiment(startTime=0.0)
+            fmu.enterInitializationMode()
+            fmu.exitInitializationMode()
+            fmu.setReal([vr["u"], vr["mode"]], [2.0, mode])
+            log.clear()
+            results[mode] = (do_step(fmu), list(log))
+            if mode == 0.0:
+                assert fmu.getReal([vr["y"]]) == [2.75]
+        finally:
+            fmu.freeInstance()
+    assert results[0.0] == (0, [])
+    if fast:
+        assert results[1.0][0] == 4 and "ValueError('probe raised on purpose')" in results[1.0][1][0][1]
+    assert results[2.0] == (2, [])
+    assert results[3.0] == (1, [(1, "probe warns")])
