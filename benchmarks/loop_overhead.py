@@ -1,17 +1,24 @@
 """Cost of co-simulation: the default PIC case at h = 1 ms for 10 s through the FMUs and the
 master, beside the same loop calling plant/ and controller/ directly, in one run.
 
-    python benchmarks/loop_overhead.py [--repeats 5]
+    python benchmarks/loop_overhead.py [--processes 3] [--repeats 5]
 
-Prints medians over alternating repeats: wall time of each loop, time per communication step
-split into plant, controller and master-plus-FMI overhead, and the ratios against the targets
-(co-simulation <= 1.5x the direct loop, overhead < 15 us/step, one 10 s run < 1 s).
+Each of --processes fresh interpreters alternates --repeats runs of both loops (so both see the
+same machine noise) and takes medians; the figures printed are the medians over the processes,
+with their range: on these 2-core virtual machines one process can run either loop a few
+percent faster or slower than the next, more than the overhead measured. Prints the wall time
+of each loop, the time per communication step split into plant, controller and
+master-plus-FMI overhead, and the ratios against the targets (co-simulation <= 1.5x the direct
+loop, overhead < 15 us/step, one 10 s run < 1 s).
 """
 from __future__ import annotations
 
 import argparse
+import json
 import math
 import statistics
+import subprocess
+import sys
 import time
 from pathlib import Path
 
@@ -155,13 +162,11 @@ def fmi_call_floor(fmu_dir: Path, n: int = 20000) -> float:
         sim.close()
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--repeats", type=int, default=5)
-    args = ap.parse_args()
+def measure(repeats: int) -> dict[str, float]:
+    """One process's medians, in us per step (fmi_call in us per call, whole_run in s)."""
     fmu_dir = next(iter(ensure_fmus().values())).parent
     cosim, whole, direct, plant, ctrl = [], [], [], [], []
-    for _ in range(args.repeats):  # alternate, so both see the same machine noise
+    for _ in range(repeats):  # alternate, so both see the same machine noise
         stepping, run = cosim_loop(fmu_dir)
         cosim.append(stepping)
         whole.append(run)
@@ -169,28 +174,57 @@ def main() -> None:
         direct.append(t)
         plant.append(p)
         ctrl.append(c)
-    n = round(STOP / H)
     med = statistics.median
-    us = 1e6 / n
-    overhead = med(cosim) - med(plant) - med(ctrl)
-    print(f"default PIC case, h = {H} s, {STOP} s ({n} steps), median of {args.repeats} alternating runs")
-    print(f"  co-simulation (2 FMUs + master), stepping: {med(cosim):.3f} s  = {med(cosim) * us:6.1f} us/step")
-    print(f"  direct loop (plant/ + controller/): {med(direct):.3f} s  = {med(direct) * us:6.1f} us/step")
-    print(f"    plant       {med(plant) * us:6.1f} us/step")
-    print(f"    controller  {med(ctrl) * us:6.1f} us/step")
-    print(f"    master + FMI overhead {overhead * us:6.1f} us/step (co-simulation minus plant and controller)")
+    us = 1e6 / round(STOP / H)
     split = [cosim_split(fmu_dir) for _ in range(3)]
     st, sp, sc = (med([x[i] for x in split]) for i in range(3))
-    print("  co-simulation with its own physics timed inside the FMUs (median of 3; clock calls count as physics):")
-    print(f"    plant in ArmWall.fmu          {sp * us:6.1f} us/step")
-    print(f"    controller in the controller  {sc * us:6.1f} us/step")
-    print(f"    master + FMI, what is left    {(st - sp - sc) * us:6.1f} us/step")
-    floor = fmi_call_floor(fmu_dir)
-    print(f"  floor: one single-value fmi2GetReal costs {floor * 1e6:.1f} us; a Gauss-Seidel step makes 6 FMI calls"
-          f" (2 get, 2 set, 2 doStep), so >= {6 * floor * 1e6:.0f} us/step before any master work")
-    print(f"  ratio co-simulation / direct: {med(cosim) / med(direct):.2f}  (target <= 1.5)")
-    print(f"  overhead: {overhead * us:.1f} us/step  (target < 15)")
-    print(f"  one 10 s run, instantiation included: {med(whole):.3f} s  (target < 1 s)")
+    return {
+        "cosim": med(cosim) * us, "direct": med(direct) * us, "plant": med(plant) * us, "controller": med(ctrl) * us,
+        "overhead": (med(cosim) - med(plant) - med(ctrl)) * us, "ratio": med(cosim) / med(direct),
+        "whole_run": med(whole), "in_fmu_plant": sp * us, "in_fmu_controller": sc * us,
+        "in_fmu_left": (st - sp - sc) * us, "fmi_call": fmi_call_floor(fmu_dir) * 1e6,
+    }
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--processes", type=int, default=3)
+    ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
+    args = ap.parse_args()
+    if args.worker:
+        print(json.dumps(measure(args.repeats)))
+        return
+    ensure_fmus()  # built once, before the workers start
+    runs = []
+    for _ in range(args.processes):
+        out = subprocess.run([sys.executable, __file__, "--worker", "--repeats", str(args.repeats)],
+                             capture_output=True, text=True, check=True).stdout
+        runs.append(json.loads(out.strip().splitlines()[-1]))
+
+    def fig(key: str, fmt: str = "6.1f") -> str:
+        values = sorted(r[key] for r in runs)
+        m = statistics.median(values)
+        return f"{m:{fmt}}" + (f"  [{values[0]:.{fmt.split('.')[1]}} .. {values[-1]:.{fmt.split('.')[1]}}]"
+                               if len(values) > 1 else "")
+
+    n = round(STOP / H)
+    print(f"default PIC case, h = {H} s, {STOP} s ({n} steps); medians over {args.processes} processes "
+          f"[range] of each one's median of {args.repeats} alternating runs")
+    print(f"  co-simulation (2 FMUs + master), stepping: {fig('cosim')} us/step")
+    print(f"  direct loop (plant/ + controller/):        {fig('direct')} us/step")
+    print(f"    plant       {fig('plant')} us/step")
+    print(f"    controller  {fig('controller')} us/step")
+    print(f"    master + FMI overhead {fig('overhead')} us/step (co-simulation minus plant and controller)")
+    print("  co-simulation with its own physics timed inside the FMUs (clock calls count as physics):")
+    print(f"    plant in ArmWall.fmu          {fig('in_fmu_plant')} us/step")
+    print(f"    controller in the controller  {fig('in_fmu_controller')} us/step")
+    print(f"    master + FMI, what is left    {fig('in_fmu_left')} us/step")
+    print(f"  floor: one single-value fmi2GetReal costs {fig('fmi_call', '.2f')} us; a Gauss-Seidel step makes 6 FMI "
+          f"calls (2 get, 2 set, 2 doStep)")
+    print(f"  ratio co-simulation / direct: {fig('ratio', '.2f')}  (target <= 1.5)")
+    print(f"  overhead: {fig('overhead', '.1f')} us/step  (target < 15)")
+    print(f"  one 10 s run, instantiation included: {fig('whole_run', '.3f')} s  (target < 1 s)")
 
 
 if __name__ == "__main__":
