@@ -60,6 +60,13 @@ def source_digest() -> str:
     return h.hexdigest()[:16]
 
 
+def cache_root() -> Path:
+    """The project's per-user cache: $XDG_CACHE_HOME/rpic (default ~/.cache/rpic)."""
+    import os
+
+    return Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache")) / "rpic"
+
+
 def default_fmu_dir() -> Path:
     """Where commands keep the FMUs they build: $RPIC_FMU_DIR, or a per-source cache folder."""
     import os
@@ -67,8 +74,7 @@ def default_fmu_dir() -> Path:
     env = os.environ.get("RPIC_FMU_DIR")
     if env:
         return Path(env)
-    cache = Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache"))
-    return cache / "rpic" / f"fmus-{source_digest()}"
+    return cache_root() / f"fmus-{source_digest()}"
 
 
 def ensure_fmus(out_dir: Path | None = None) -> dict[str, Path]:

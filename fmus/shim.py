@@ -38,34 +38,40 @@ def _find_compiler() -> list[str] | None:
     return None
 
 
-def compile_status_shim(out_dir: Path) -> Path | None:
-    """Compile ``status_shim.c`` into ``out_dir/status_shim.so``.
+def compile_c_library(source: Path, out: Path, libs: tuple[str, ...] = ()) -> Path | None:
+    """Compile one C file into the shared library ``out`` with the system's C compiler.
 
-    Returns the path of the shared library, or None (with a warning) when not
-    on Linux, when no C compiler is found or when compilation fails.
+    Returns ``out``, or None (with a warning saying why) when not on Linux, when no C compiler
+    is found or when compilation fails.
     """
     if not sys.platform.startswith("linux"):
         return None
     compiler = _find_compiler()
     if compiler is None:
-        warnings.warn(f"No C compiler found for the status shim; {_FALLBACK_WARNING}",
-                      RuntimeWarning, stacklevel=2)
+        warnings.warn(f"No C compiler found to build {Path(source).name}", RuntimeWarning, stacklevel=2)
         return None
-    out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
-    out = out_dir / "status_shim.so"
-    cmd = [*compiler, "-std=c99", "-O2", "-fPIC", "-shared", "-Wall", "-Wextra",
-           str(SHIM_SOURCE), "-o", str(out), "-ldl"]
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    cmd = [*compiler, "-std=c99", "-O2", "-fPIC", "-shared", "-Wall", "-Wextra", str(source), "-o", str(out), *libs]
     try:
         proc = subprocess.run(cmd, capture_output=True, text=True, check=False)
     except OSError as exc:
-        warnings.warn(f"Status shim compilation could not run ({exc}); {_FALLBACK_WARNING}",
-                      RuntimeWarning, stacklevel=2)
+        warnings.warn(f"Compiling {Path(source).name} could not run ({exc})", RuntimeWarning, stacklevel=2)
         return None
     if proc.returncode != 0 or not out.is_file():
-        warnings.warn(f"Status shim compilation failed: {proc.stderr.strip()}; "
-                      f"{_FALLBACK_WARNING}", RuntimeWarning, stacklevel=2)
+        warnings.warn(f"Compiling {Path(source).name} failed: {proc.stderr.strip()}", RuntimeWarning, stacklevel=2)
         return None
+    return out
+
+
+def compile_status_shim(out_dir: Path) -> Path | None:
+    """Compile ``status_shim.c`` into ``out_dir/status_shim.so``; None (with a warning) if it
+    cannot be built: FMU errors then surface as fmi2Discard/fmi2Fatal instead of fmi2Error."""
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        out = compile_c_library(SHIM_SOURCE, Path(out_dir) / "status_shim.so", ("-ldl",))
+    for w in caught:
+        warnings.warn(f"{w.message}; {_FALLBACK_WARNING}", RuntimeWarning, stacklevel=2)
     return out
 
 

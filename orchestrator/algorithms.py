@@ -1,7 +1,9 @@
 """Co-simulation algorithms: the order of get, set and step at each communication point.
 
-An algorithm only decides that order; the execution owns the simulators and the connections
-and the observers are told by the execution, never by the algorithm.
+An algorithm only decides that order, as a plan: a list of (call, simulator name) pairs, READ
+a simulator's outputs, WRITE its inputs (from its sources' last-read outputs), STEP it. The
+execution owns the simulators and the connections and makes the calls (orchestrator/program.py);
+the observers are told by the execution, never by the algorithm.
 """
 from __future__ import annotations
 
@@ -10,33 +12,28 @@ from typing import TYPE_CHECKING
 if TYPE_CHECKING:
     from orchestrator.execution import Execution
 
+READ, WRITE, STEP = "read", "write", "step"
+Plan = list[tuple[str, str]]
+
 
 class Algorithm:
-    """Settle the values at the current communication point, then step every simulator.
-
-    An algorithm turns the execution's simulators and connections into a plan, a flat list of
-    calls (read outputs, pull and write inputs), made once and replayed at every point.
-    """
+    """Settle the values at the current communication point, then step every simulator."""
 
     name = "abstract"
 
-    def __init__(self) -> None:
-        self._plan: list = []
-
-    def plan(self, ex: "Execution") -> list:
+    def exchange_plan(self, ex: "Execution") -> Plan:
+        """The reads and writes that settle the values at a communication point (also during
+        initialization), made once the simulators and connections are final."""
         raise NotImplementedError
 
-    def setup(self, ex: "Execution") -> None:
-        """Called by the execution once its simulators and connections are final."""
-        self._plan = self.plan(ex)
+    def step_plan(self, ex: "Execution") -> Plan:
+        """The steps from one communication point to the next: every simulator, in order."""
+        return [(STEP, sim.name) for sim in ex.simulators]
 
-    def exchange(self, ex: "Execution") -> None:
-        for call in self._plan:
-            call()
-
-    def step(self, ex: "Execution", t: float, h: float) -> None:
-        for sim in ex.simulators:
-            sim.do_step(t, h)
+    def step_time(self, ex: "Execution", t: float, h: float) -> tuple[float, float]:
+        """The (t, h) the simulators get for the step from the execution's point t by h; an
+        algorithm may hand them another representation of time (see LibcosimTime)."""
+        return t, h
 
 
 class GaussSeidel(Algorithm):
@@ -46,17 +43,18 @@ class GaussSeidel(Algorithm):
 
     name = "gauss-seidel"
 
-    def plan(self, ex: "Execution") -> list:
-        calls, late, seen = [], [], set()
+    def exchange_plan(self, ex: "Execution") -> Plan:
+        calls: Plan = []
+        late, seen = [], set()
         for sim in ex.simulators:
             if ex.sources[sim.name] <= seen:
                 if ex.sources[sim.name]:
-                    calls.append(ex.sender(sim))
+                    calls.append((WRITE, sim.name))
             else:
-                late.append(sim)
-            calls.append(sim.read_outputs)
+                late.append(sim.name)
+            calls.append((READ, sim.name))
             seen.add(sim.name)
-        return calls + [ex.sender(sim) for sim in late]
+        return calls + [(WRITE, name) for name in late]
 
 
 class Jacobi(Algorithm):
@@ -65,9 +63,9 @@ class Jacobi(Algorithm):
 
     name = "jacobi"
 
-    def plan(self, ex: "Execution") -> list:
-        return [sim.read_outputs for sim in ex.simulators] + [
-            ex.sender(sim) for sim in ex.simulators if ex.sources[sim.name]]
+    def exchange_plan(self, ex: "Execution") -> Plan:
+        return [(READ, sim.name) for sim in ex.simulators] + [
+            (WRITE, sim.name) for sim in ex.simulators if ex.sources[sim.name]]
 
 
 ALGORITHMS: dict[str, type[Algorithm]] = {a.name: a for a in (GaussSeidel, Jacobi)}

@@ -7,11 +7,14 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Callable, Mapping, Optional
+from ctypes import addressof
+from typing import Mapping, NamedTuple, Optional
 
 from orchestrator.algorithms import Algorithm, GaussSeidel
 from orchestrator.observers import Observer
+from orchestrator.program import Program
 from orchestrator.simulator import Simulator
+from orchestrator.step_kernel import load_kernel
 
 
 @dataclass(frozen=True)
@@ -40,7 +43,9 @@ class Execution:
         self.connections: list[Connection] = []
         self.sources: dict[str, set[str]] = {}
         self._transfers: dict[str, list] = {}
-        self._moves: dict[str, list[tuple[memoryview, memoryview]]] = {}
+        self._moves: dict[str, list[Copy]] = {}
+        self._program: Optional[Program] = None
+        self._own_time = True
         self.observers: list[Observer] = []
         self.step_index = 0
         self.stop_time = math.inf
@@ -82,19 +87,10 @@ class Execution:
             obs.variables_connected(self, conn)
         return conn
 
-    def sender(self, sim: Simulator) -> Callable[[], None]:
-        """A call that pulls ``sim``'s inputs from its sources and writes them to the FMU, for an
-        algorithm's plan; valid once the connections are final (after initialization began)."""
-        moves, write = self._moves[sim.name], sim.write_inputs
-        if not moves:  # every input aliases its source's memory: only the write is left
-            return write
-
-        def send() -> None:
-            for dst, src in moves:
-                dst[:] = src
-            write()
-
-        return send
+    def input_copies(self, sim: Simulator) -> list["Copy"]:
+        """The memory copies that bring ``sim``'s inputs from its sources' last-read outputs
+        (none for inputs that alias their source); final once initialization has begun."""
+        return list(self._moves[sim.name])
 
     # -- running ----------------------------------------------------------------------------
     @property
@@ -125,11 +121,14 @@ class Execution:
         for sim in self.simulators:
             sim.enter_initialization_mode()
         self._alias_whole_blocks()
-        self.algorithm.setup(self)
-        self.algorithm.exchange(self)
+        program = self._program = Program(self, self.algorithm.step_plan(self), self.algorithm.exchange_plan(self),
+                                          load_kernel())
+        # only an algorithm with its own time representation is asked at every step
+        self._own_time = type(self.algorithm).step_time is Algorithm.step_time
+        program.exchange(self.start_time)
         for sim in self.simulators:
             sim.exit_initialization_mode()
-        self.algorithm.exchange(self)
+        program.exchange(self.start_time)
         self.step_index = 0
         self.time = self.start_time
         for obs in self.observers:
@@ -153,10 +152,11 @@ class Execution:
         t, k = self.time, self.step_index + 1
         # the last step ends on the stop time exactly, whatever the rounding of t0 + k h
         t_next = self.stop_time if 0 < self._n_steps <= k else self.start_time + k * self.step_size
-        algorithm = self.algorithm
-        algorithm.step(self, t, t_next - t)
+        if self._own_time:
+            self._program.step(t, t_next - t)
+        else:
+            self._program.step(*self.algorithm.step_time(self, t, t_next - t))
         self.step_index, self.time = k, t_next
-        algorithm.exchange(self)
         for obs in self.observers:
             obs.step_complete(self)
 
@@ -190,9 +190,19 @@ class Execution:
         self.close()
 
 
-def _coalesce(transfers: list, inputs) -> list[tuple[memoryview, memoryview]]:
-    """(destination, source) byte views for the transfers into ``inputs``: runs of consecutive
-    outputs feeding consecutive inputs become one copy."""
+class Copy(NamedTuple):
+    """One block of inputs brought from a run of consecutive outputs of one source."""
+
+    dst: memoryview
+    src: memoryview
+    dst_address: int
+    src_address: int
+    size: int  # bytes
+
+
+def _coalesce(transfers: list, inputs) -> list[Copy]:
+    """The copies for the transfers into ``inputs``: runs of consecutive outputs feeding
+    consecutive inputs become one copy."""
     blocks: list[list] = []
     for outputs, i, j in sorted(transfers, key=lambda t: t[2]):
         last = blocks[-1] if blocks else None
@@ -202,5 +212,6 @@ def _coalesce(transfers: list, inputs) -> list[tuple[memoryview, memoryview]]:
             blocks.append([outputs, i, j, 1])
     item = memoryview(inputs).itemsize
     dst = memoryview(inputs).cast("B")
-    return [(dst[j * item:(j + n) * item], memoryview(out).cast("B")[i * item:(i + n) * item])
+    return [Copy(dst[j * item:(j + n) * item], memoryview(out).cast("B")[i * item:(i + n) * item],
+                 addressof(inputs) + j * item, addressof(out) + i * item, n * item)
             for out, i, j, n in blocks]

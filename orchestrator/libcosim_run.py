@@ -114,14 +114,12 @@ class LibcosimTime(Jacobi):
 
     name = "jacobi-libcosim-time"
 
-    def step(self, ex, t: float, h: float) -> None:
+    def step_time(self, ex, t: float, h: float) -> tuple[float, float]:
         h_ns = round(ex.step_size * NS_PER_S)
         k = ex.step_index
         t0 = round(ex.start_time * NS_PER_S)
         t_k = (t0 + k * h_ns) / NS_PER_S
-        h_k = (t0 + (k + 1) * h_ns) / NS_PER_S - t_k
-        for sim in ex.simulators:
-            sim.do_step(t_k, h_k)
+        return t_k, (t0 + (k + 1) * h_ns) / NS_PER_S - t_k
 
 
 # -- in-process driver -----------------------------------------------------------------------

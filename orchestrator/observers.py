@@ -53,6 +53,7 @@ class TimeSeriesRecorder(Observer):
         self._time = np.empty(block)
         self._rows_alloc = block
         self._copies: list[tuple[memoryview, int, memoryview]] = []  # (rows as bytes, row bytes, source)
+        self._plan()
         self.rows = 0
 
     def simulator_added(self, execution, simulator) -> None:
@@ -61,6 +62,7 @@ class TimeSeriesRecorder(Observer):
         self._plan()
 
     def _plan(self) -> None:
+        self._times = memoryview(self._time)  # item assignment at half numpy's cost
         self._copies = [(memoryview(d).cast("B"), d.strides[0], memoryview(self._sources[n]).cast("B"))
                         for n, d in self._data.items()]
 
@@ -73,7 +75,7 @@ class TimeSeriesRecorder(Observer):
                 self._data[n] = np.concatenate([d, np.empty((grow, d.shape[1]))])
             self._rows_alloc += grow
             self._plan()
-        self._time[k] = execution.time
+        self._times[k] = execution.time
         for rows, stride, src in self._copies:
             rows[k * stride:(k + 1) * stride] = src
         self.rows = k + 1

@@ -25,6 +25,8 @@ from fmpy.fmi2 import (
 )
 from fmpy.fmi1 import calloc, free
 
+from orchestrator.algorithms import READ, STEP, WRITE
+
 STATUS_NAMES = ["OK", "Warning", "Discard", "Error", "Fatal", "Pending"]
 
 # The hot calls (fmi2GetReal, fmi2SetReal, fmi2DoStep) go through a prototype without argument
@@ -177,20 +179,34 @@ class Simulator:
         """Refresh ``outputs`` with one fmi2GetReal of every Real output."""
         s = self._get_real(*self._get_args)
         if s > 1:
-            self._fail("fmi2GetReal", s)
+            self.raise_error(READ, s)
 
     def write_inputs(self) -> None:
         """Send ``inputs`` with one fmi2SetReal of every Real input."""
         s = self._set_real(*self._set_args)
         if s > 1:
-            self._fail("fmi2SetReal", s)
+            self.raise_error(WRITE, s)
 
     def do_step(self, t: float, h: float) -> None:
         self._t.value = t
         self._h.value = h
         s = self._do_step(*self._step_args)
         if s > 1:
-            self._fail("fmi2DoStep", s, f" at t = {t!r} s")
+            self.raise_error(STEP, s, t)
+
+    def fmi_call(self, what: str) -> tuple[int, int, int, int, int]:
+        """Addresses of the hot call ``what`` (READ, WRITE or STEP) for the C step loop: the fmi2
+        function, the component, the value references, their count and the value buffer (the
+        same calls as read_outputs, write_inputs and do_step make)."""
+        if what == STEP:
+            return ctypes.cast(self._do_step, ctypes.c_void_p).value, self._c.value, 0, 0, 0
+        fn, (c, vr, n, values) = (self._get_real, self._get_args) if what == READ else (self._set_real, self._set_args)
+        return ctypes.cast(fn, ctypes.c_void_p).value, c.value, ctypes.addressof(vr), n.value, ctypes.addressof(values)
+
+    def raise_error(self, what: str, status: int, t: Optional[float] = None) -> None:
+        """Raise FmuError for a hot call that returned ``status``, with what the FMU logged."""
+        function = {READ: "fmi2GetReal", WRITE: "fmi2SetReal", STEP: "fmi2DoStep"}[what]
+        self._fail(function, status, "" if t is None else f" at t = {t!r} s")
 
     # -- errors -------------------------------------------------------------------------------
     def _drain(self) -> list[str]:

@@ -131,3 +131,41 @@ def test_a_master_that_sets_inputs_only_at_t0_gets_the_same_loop(fmu_dir, run):
         c.close()
     assert ours["x_d[1]"][0] == pytest.approx(ours["x[1]"][0])
     assert x == pytest.approx(list(ours["x[1]"][:200]), rel=0, abs=1e-15)
+
+
+def test_the_c_step_loop_runs_by_default_and_changes_no_number(fmu_dir, monkeypatch):
+    """One ctypes call per step (orchestrator/step_kernel.c) or the same calls from Python
+    (RPIC_MASTER_KERNEL=0): bit for bit the same run, in both algorithms."""
+    from orchestrator.runner import run_scenario
+
+    class Compiled(Observer):
+        def simulation_initialized(self, ex):
+            self.compiled = ex._program.compiled
+
+    for algorithm in ("gauss-seidel", "jacobi"):
+        scenario = Scenario(case="rpic", stop=1.0, step=2e-3, algorithm=algorithm)
+        runs = {}
+        for env in ("1", "0"):
+            monkeypatch.setenv("RPIC_MASTER_KERNEL", env)
+            probe = Compiled()
+            runs[env] = run_scenario(scenario, fmu_dir, observers=[probe])
+            assert probe.compiled is (env == "1")
+        fast, slow = runs["1"], runs["0"]
+        assert fast.completed and slow.completed
+        assert all((fast.columns[n] == slow.columns[n]).all() for n in fast.columns)
+
+
+def test_a_failure_inside_the_c_step_loop_is_reported_as_from_python(fmu_dir, monkeypatch):
+    """Which call failed, on which simulator, at what time, with the FMU's own message: the
+    same report, and the same record up to it, as when Python makes the calls."""
+    from orchestrator.runner import run_scenario
+
+    runs = {}
+    for kernel in ("1", "0"):
+        monkeypatch.setenv("RPIC_MASTER_KERNEL", kernel)
+        runs[kernel] = run_scenario(Scenario(case="ic", stop=8.0, step=1e-3), fmu_dir)
+    r = runs["1"]
+    assert not r.completed and r.error == runs["0"].error
+    assert "controller: fmi2GetReal returned Error: ImpedanceController: q = (" in r.error
+    assert "near-singular" in r.error and r.error.startswith("stopped at t = ")
+    assert r.steps > 100 and len(r.time) == r.steps + 1 and (r.time == runs["0"].time).all()
