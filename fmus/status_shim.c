@@ -401,8 +401,9 @@ __attribute__((destructor)) static void unload_real(void)
     }
 }
 
-/* Forwarding boilerplate: reset `worst`, call, merge status. */
-#define FORWARD(fn, ...)                                                 \
+/* Every exported function starts so: the instance as `s` (fmi2Error without one, or when
+   pythonfmu's library lacks the function), `worst` reset for this call. */
+#define GUARD(fn)                                                        \
     ShimInstance *s = (ShimInstance *)c;                                 \
     fmi2Status st;                                                       \
     if (s == NULL) {                                                     \
@@ -412,21 +413,16 @@ __attribute__((destructor)) static void unload_real(void)
         missing_function(s, "fmi2" #fn);                                 \
         return fmi2Error;                                                \
     }                                                                    \
-    s->worst = fmi2OK;                                                   \
+    s->worst = fmi2OK
+
+/* Forwarding boilerplate: guard, call, merge status. */
+#define FORWARD(fn, ...)                                                 \
+    GUARD(fn);                                                           \
     st = g_api.fn(s->real, __VA_ARGS__);                                 \
     return worse(st, s->worst)
 
 #define FORWARD0(fn)                                                     \
-    ShimInstance *s = (ShimInstance *)c;                                 \
-    fmi2Status st;                                                       \
-    if (s == NULL) {                                                     \
-        return fmi2Error;                                                \
-    }                                                                    \
-    if (g_api.fn == NULL) {                                              \
-        missing_function(s, "fmi2" #fn);                                 \
-        return fmi2Error;                                                \
-    }                                                                    \
-    s->worst = fmi2OK;                                                   \
+    GUARD(fn);                                                           \
     st = g_api.fn(s->real);                                              \
     return worse(st, s->worst)
 
@@ -778,17 +774,8 @@ SHIM_EXPORT fmi2Status fmi2Terminate(fmi2Component c) { FORWARD0(Terminate); }
 SHIM_EXPORT fmi2Status fmi2Reset(fmi2Component c)
 {
     /* pythonfmu builds a new slave: the old one's memory goes, the new one may attach */
-    ShimInstance *s = (ShimInstance *)c;
-    fmi2Status st;
-    if (s == NULL) {
-        return fmi2Error;
-    }
-    if (g_api.Reset == NULL) {
-        missing_function(s, "fmi2Reset");
-        return fmi2Error;
-    }
+    GUARD(Reset);
     s->fast_on = 0;
-    s->worst = fmi2OK;
     t_constructing = s;
     st = g_api.Reset(s->real);
     t_constructing = NULL;
@@ -935,16 +922,7 @@ SHIM_EXPORT fmi2Status fmi2DoStep(fmi2Component c,
                                   fmi2Real communicationStepSize,
                                   fmi2Boolean noSetFMUStatePriorToCurrentPoint)
 {
-    ShimInstance *s = (ShimInstance *)c;
-    fmi2Status st;
-    if (s == NULL) {
-        return fmi2Error;
-    }
-    if (g_api.DoStep == NULL) {
-        missing_function(s, "fmi2DoStep");
-        return fmi2Error;
-    }
-    s->worst = fmi2OK;
+    GUARD(DoStep);
     if (s->fast_on) {
         return call_slave(s, s->fast.do_step, 1, currentCommunicationPoint, communicationStepSize, "fmi2DoStep");
     }
