@@ -8,6 +8,7 @@ from __future__ import annotations
 import ctypes
 import hashlib
 import os
+import platform
 import warnings
 from pathlib import Path
 from typing import Callable, Optional
@@ -19,9 +20,9 @@ KERNEL_SOURCE: Path = Path(__file__).with_name("step_kernel.c")
 
 
 def kernel_path() -> Path:
-    """Where the compiled loop lives: one file per version of its source."""
+    """Where the compiled loop lives: one file per version of its source and machine type."""
     digest = hashlib.sha256(KERNEL_SOURCE.read_bytes()).hexdigest()[:16]
-    return cache_root() / f"step_kernel-{digest}.so"
+    return cache_root() / f"step_kernel-{platform.machine()}-{digest}.so"
 
 
 def load_kernel() -> Optional[Callable[..., int]]:
@@ -38,5 +39,8 @@ def load_kernel() -> Optional[Callable[..., int]]:
         if built is None:
             return None
         os.replace(tmp, path)  # atomic: parallel workers may compile at the same time
-    lib = ctypes.PyDLL(str(path))
+    try:
+        lib = ctypes.PyDLL(str(path))
+    except OSError:  # e.g. a cache shared with another kind of machine
+        return None
     return ctypes.PYFUNCTYPE(ctypes.c_int)(ctypes.cast(lib.rpic_run_ops, ctypes.c_void_p).value)

@@ -133,14 +133,17 @@ def test_a_master_that_sets_inputs_only_at_t0_gets_the_same_loop(fmu_dir, run):
     assert x == pytest.approx(list(ours["x[1]"][:200]), rel=0, abs=1e-15)
 
 
+class Compiled(Observer):
+    """Whether the execution's program runs in the C step loop."""
+
+    def simulation_initialized(self, ex):
+        self.compiled = ex._program.compiled
+
+
 def test_the_c_step_loop_runs_by_default_and_changes_no_number(fmu_dir, monkeypatch):
     """One ctypes call per step (orchestrator/step_kernel.c) or the same calls from Python
     (RPIC_MASTER_KERNEL=0): bit for bit the same run, in both algorithms."""
     from orchestrator.runner import run_scenario
-
-    class Compiled(Observer):
-        def simulation_initialized(self, ex):
-            self.compiled = ex._program.compiled
 
     for algorithm in ("gauss-seidel", "jacobi"):
         scenario = Scenario(case="rpic", stop=1.0, step=2e-3, algorithm=algorithm)
@@ -169,3 +172,18 @@ def test_a_failure_inside_the_c_step_loop_is_reported_as_from_python(fmu_dir, mo
     assert "controller: fmi2GetReal returned Error: ImpedanceController: q = (" in r.error
     assert "near-singular" in r.error and r.error.startswith("stopped at t = ")
     assert r.steps > 100 and len(r.time) == r.steps + 1 and (r.time == runs["0"].time).all()
+
+
+def test_without_a_c_compiler_the_python_loop_steps(fmu_dir, tmp_path, monkeypatch):
+    """No compiled loop in the cache and none can be built: Python makes the calls."""
+    from orchestrator import step_kernel
+    from orchestrator.runner import run_scenario
+
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
+    monkeypatch.setattr(step_kernel, "compile_c_library", lambda *a, **k: None)
+    assert step_kernel.load_kernel() is None and not step_kernel.kernel_path().exists()
+    probe = Compiled()
+    assert run_scenario(Scenario(stop=0.05), fmu_dir, observers=[probe]).completed and probe.compiled is False
+    monkeypatch.undo()
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
+    assert step_kernel.load_kernel() is not None and step_kernel.kernel_path().is_file()
