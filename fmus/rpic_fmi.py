@@ -165,6 +165,7 @@ def step_refused(slave) -> bool:
         slave.log(f"cannot step: {slave._rpic_error}", Fmi2Status.error)
     return True
 
+
 # ---- the status shim's fast path (FastSpec in status_shim.c) --------------------------------
 
 FAST_VERSION = 2
