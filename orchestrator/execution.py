@@ -1,4 +1,5 @@
-"""The execution: owns the FMU instances and their connections, and keeps time.
+"""The execution: owns the FMU instances and their connections, keeps time, and makes the calls
+the algorithm planned (as a Program, orchestrator/program.py).
 
 Time is t_k = t0 + k h from an integer step counter (never t += h), so a sweep over h lands on
 the stop time exactly; a stop time that is not a multiple of h ends with one shorter step.
@@ -6,8 +7,8 @@ the stop time exactly; a stop time that is not a multiple of h ends with one sho
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 from ctypes import addressof
+from dataclasses import dataclass
 from typing import Mapping, NamedTuple, Optional
 
 from orchestrator.algorithms import Algorithm, GaussSeidel
