@@ -3,15 +3,14 @@ M - J^T Md J, and a verdict. Computed from the recorded truth with the true arm 
 """
 from __future__ import annotations
 
-import math
 from dataclasses import asdict, dataclass
 
 import numpy as np
 
 from controller.energy import robust_energy, task_energy
-from controller.impedance import rpic_model_estimate, scaled_model_estimate
 from controller.params import ControllerParams, Mode
 from orchestrator.runner import RunResult
+from orchestrator.trajectory_physics import on_arrays
 from plant import arm
 from plant.params import ArmParams
 
@@ -31,10 +30,10 @@ def controller_params(values: dict[str, float]) -> ControllerParams:
     )
 
 
-def sym2_min_eig(a: arm.Mat2) -> float:
-    """Smallest eigenvalue of a symmetric 2x2 matrix."""
+def sym2_min_eig(a: arm.Mat2) -> float | np.ndarray:
+    """Smallest eigenvalue of a symmetric 2x2 matrix (of each, for arrays of entries)."""
     m, d = 0.5 * (a[0] + a[3]), 0.5 * (a[0] - a[3])
-    return m - math.hypot(d, 0.5 * (a[1] + a[2]))
+    return m - np.hypot(d, 0.5 * (a[1] + a[2]))
 
 
 @dataclass
@@ -82,43 +81,36 @@ class Summary:
 
 
 def series(result: RunResult) -> Series:
-    """The analysis quantities at every recorded point."""
+    """The analysis quantities at every recorded point (all points at once: each tuple entry
+    below is an array over the run)."""
     p = arm_params(result.parameters["plant"])
     cp = controller_params(result.parameters["controller"])
-    q, qd = result.vector("q"), result.vector("qd")
-    x, xdot, x_d = result.vector("x"), result.vector("xdot"), result.vector("x_d")
+    physics = on_arrays()
+    a, imp = physics.arm, physics.impedance
+    q, qd = tuple(result.vector("q").T), tuple(result.vector("qd").T)
+    x, xdot, x_d = tuple(result.vector("x").T), tuple(result.vector("xdot").T), tuple(result.vector("x_d").T)
     fe, tau = result.vector("fe"), result.vector("tau")
-    ke = result["kinetic_energy"]
-    n = len(result.time)
-    e4, e17, margin = np.empty(n), np.empty(n), np.empty(n)
-    f_m = np.zeros((n, 2))
-    est = cp.estimate
-    for k in range(n):
-        qk, qdk = (q[k, 0], q[k, 1]), (qd[k, 0], qd[k, 1])
-        xk, xdk, xdk_d = (x[k, 0], x[k, 1]), (xdot[k, 0], xdot[k, 1]), (x_d[k, 0], x_d[k, 1])
-        e4[k] = task_energy(cp.md, cp.kd, xdk, xk, xdk_d)
-        e17[k] = robust_energy(ke[k], cp.kd, xk, xdk_d)
-        m_true = arm.mass_matrix(p, qk[1])
-        m_r, c_r = rpic_model_estimate(p, qk, qdk, cp.md)
-        margin[k] = sym2_min_eig(tuple(a - b for a, b in zip(m_true, m_r)))
-        if not all(map(math.isfinite, qk + qdk)):
-            f_m[k] = np.nan
-            continue
-        m_hat, c_hat = (m_r, c_r) if cp.mode == Mode.RPIC else scaled_model_estimate(est, qk, qdk)
-        c_true = arm.coriolis_matrix(p, qk[1], qdk[0], qdk[1])
+    e4 = task_energy(cp.md, cp.kd, xdot, x, x_d)
+    e17 = robust_energy(result["kinetic_energy"], cp.kd, x, x_d)
+    with np.errstate(all="ignore"):  # non-finite or singular points become NaN, masked below
+        m_true = a.mass_matrix(p, q[1])
+        m_r, c_r = imp.rpic_model_estimate(p, q, qd, cp.md)
+        margin = np.broadcast_to(sym2_min_eig(tuple(u - v for u, v in zip(m_true, m_r))), q[1].shape).copy()
+        m_hat, c_hat = (m_r, c_r) if cp.mode == Mode.RPIC else imp.scaled_model_estimate(cp.estimate, q, qd)
+        c_true = a.coriolis_matrix(p, q[1], qd[0], qd[1])
         # right-limit acceleration at t_k under the torque applied from t_k on
-        qdd = arm.forward_dynamics(p, qk, qdk, (tau[k, 0], tau[k, 1]), (fe[k, 0], fe[k, 1]))
-        mt = arm.mat_vec(tuple(a - b for a, b in zip(m_true, m_hat)), *qdd)
-        ct = arm.mat_vec(tuple(a - b for a, b in zip(c_true, c_hat)), *qdk)
+        qdd = a.forward_dynamics(p, q, qd, tuple(tau.T), tuple(fe.T))
+        mt = a.mat_vec(tuple(u - v for u, v in zip(m_true, m_hat)), *qdd)
+        ct = a.mat_vec(tuple(u - v for u, v in zip(c_true, c_hat)), *qd)
         det = m_hat[0] * m_hat[3] - m_hat[1] * m_hat[2]
-        if det == 0.0:
-            f_m[k] = np.nan
-            continue
-        u = arm.solve2(m_hat, mt[0] + ct[0], mt[1] + ct[1])
-        ju = arm.mat_vec(arm.jacobian(p, *qk), *u)
-        f_m[k] = (-cp.md * ju[0], -cp.md * ju[1])
+        u = a.solve2(m_hat, mt[0] + ct[0], mt[1] + ct[1])
+        ju = a.mat_vec(a.jacobian(p, *q), *u)
+        f_m = np.column_stack(np.broadcast_arrays(-cp.md * ju[0], -cp.md * ju[1])).astype(float)
+    regular = np.isfinite(q[0]) & np.isfinite(q[1]) & np.isfinite(qd[0]) & np.isfinite(qd[1]) & (det != 0.0)
+    f_m[~regular] = np.nan
     e = e17 if cp.mode == Mode.RPIC else e4
     S = result["S"]
+    n = len(result.time)
     R = e + S - (e[0] + S[0]) + result["wall_work"] if n else e
     return Series(e4, e17, e, R, f_m, margin, np.hypot(fe[:, 0], fe[:, 1]))
 
