@@ -1,7 +1,7 @@
 """Speed-up of a study on 2 local Dask workers over the same study run serially in one process,
 and the per-run overhead of the engine. Both from one invocation; per-run figures are medians.
 
-    python benchmarks/sweep_speedup.py [--runs 8] [--stop 8] [--workers 2]
+    python benchmarks/sweep_speedup.py [--runs 8] [--stop 12] [--workers 2]
 
 The study: ``--runs`` closed-loop runs of the default scenario (cases and algorithms alternate,
 steps 2e-4 s and 2.5e-4 s), each at least 2 s of work. Both sides run the very task of
@@ -39,7 +39,7 @@ def scenarios(n: int, stop: float) -> list[Scenario]:
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--runs", type=int, default=8)
-    p.add_argument("--stop", type=float, default=8.0)
+    p.add_argument("--stop", type=float, default=12.0)
     p.add_argument("--workers", type=int, default=2)
     args = p.parse_args(argv)
 
