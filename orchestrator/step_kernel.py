@@ -1,7 +1,7 @@
 """The master's C step loop (step_kernel.c), compiled once into the user's cache and loaded.
 
 Without a C compiler, or with RPIC_MASTER_KERNEL=0 in the environment, there is none and the
-execution makes the same calls from Python: the same numbers, about 5 us more per step.
+execution makes the same calls from Python: the same numbers, about 4 us more per step.
 """
 from __future__ import annotations
 
