@@ -38,17 +38,23 @@ def _find_compiler() -> list[str] | None:
     return None
 
 
-def compile_c_library(source: Path, out: Path, libs: tuple[str, ...] = ()) -> Path | None:
+def compile_c_library(source: Path, out: Path, libs: tuple[str, ...] = (),
+                      consequence: str | None = None) -> Path | None:
     """Compile one C file into the shared library ``out`` with the system's C compiler.
 
-    Returns ``out``, or None (with a warning saying why) when not on Linux, when no C compiler
-    is found or when compilation fails.
+    Returns ``out``, or None when not on Linux, when no C compiler is found or when compilation
+    fails; then, if ``consequence`` is given, a RuntimeWarning says why and what follows.
     """
+    def give_up(why: str) -> None:
+        if consequence is not None:
+            warnings.warn(f"{why}; {consequence}", RuntimeWarning, stacklevel=3)
+
     if not sys.platform.startswith("linux"):
         return None
     compiler = _find_compiler()
+    name = Path(source).name
     if compiler is None:
-        warnings.warn(f"No C compiler found to build {Path(source).name}", RuntimeWarning, stacklevel=2)
+        give_up(f"No C compiler found to build {name}")
         return None
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
@@ -56,10 +62,10 @@ def compile_c_library(source: Path, out: Path, libs: tuple[str, ...] = ()) -> Pa
     try:
         proc = subprocess.run(cmd, capture_output=True, text=True, check=False)
     except OSError as exc:
-        warnings.warn(f"Compiling {Path(source).name} could not run ({exc})", RuntimeWarning, stacklevel=2)
+        give_up(f"Compiling {name} could not run ({exc})")
         return None
     if proc.returncode != 0 or not out.is_file():
-        warnings.warn(f"Compiling {Path(source).name} failed: {proc.stderr.strip()}", RuntimeWarning, stacklevel=2)
+        give_up(f"Compiling {name} failed: {proc.stderr.strip()}")
         return None
     return out
 
@@ -67,12 +73,7 @@ def compile_c_library(source: Path, out: Path, libs: tuple[str, ...] = ()) -> Pa
 def compile_status_shim(out_dir: Path) -> Path | None:
     """Compile ``status_shim.c`` into ``out_dir/status_shim.so``; None (with a warning) if it
     cannot be built: FMU errors then surface as fmi2Discard/fmi2Fatal instead of fmi2Error."""
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always")
-        out = compile_c_library(SHIM_SOURCE, Path(out_dir) / "status_shim.so", ("-ldl",))
-    for w in caught:
-        warnings.warn(f"{w.message}; {_FALLBACK_WARNING}", RuntimeWarning, stacklevel=2)
-    return out
+    return compile_c_library(SHIM_SOURCE, Path(out_dir) / "status_shim.so", ("-ldl",), _FALLBACK_WARNING)
 
 
 def _model_identifier(zf: zipfile.ZipFile) -> str:

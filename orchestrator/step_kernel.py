@@ -9,7 +9,6 @@ import ctypes
 import hashlib
 import os
 import platform
-import warnings
 from pathlib import Path
 from typing import Callable, Optional
 
@@ -33,10 +32,7 @@ def load_kernel() -> Optional[Callable[..., int]]:
     path = kernel_path()
     if not path.is_file():
         tmp = path.with_name(f"{path.stem}.{os.getpid()}.tmp.so")
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")  # no compiler: the Python loop does the same
-            built = compile_c_library(KERNEL_SOURCE, tmp)
-        if built is None:
+        if compile_c_library(KERNEL_SOURCE, tmp) is None:  # quietly: the Python loop does the same
             return None
         os.replace(tmp, path)  # atomic: parallel workers may compile at the same time
     try:
