@@ -95,7 +95,7 @@ def series(result: RunResult) -> Series:
     with np.errstate(all="ignore"):  # non-finite or singular points become NaN, masked below
         m_true = a.mass_matrix(p, q[1])
         m_r, c_r = imp.rpic_model_estimate(p, q, qd, cp.md)
-        margin = np.broadcast_to(sym2_min_eig(tuple(u - v for u, v in zip(m_true, m_r))), q[1].shape).copy()
+        margin = sym2_min_eig(tuple(u - v for u, v in zip(m_true, m_r)))
         m_hat, c_hat = (m_r, c_r) if cp.mode == Mode.RPIC else imp.scaled_model_estimate(cp.estimate, q, qd)
         c_true = a.coriolis_matrix(p, q[1], qd[0], qd[1])
         # right-limit acceleration at t_k under the torque applied from t_k on
@@ -105,7 +105,7 @@ def series(result: RunResult) -> Series:
         det = m_hat[0] * m_hat[3] - m_hat[1] * m_hat[2]
         u = a.solve2(m_hat, mt[0] + ct[0], mt[1] + ct[1])
         ju = a.mat_vec(a.jacobian(p, *q), *u)
-        f_m = np.column_stack(np.broadcast_arrays(-cp.md * ju[0], -cp.md * ju[1])).astype(float)
+        f_m = np.column_stack((-cp.md * ju[0], -cp.md * ju[1]))
     regular = np.isfinite(q[0]) & np.isfinite(q[1]) & np.isfinite(qd[0]) & np.isfinite(qd[1]) & (det != 0.0)
     f_m[~regular] = np.nan
     e = e17 if cp.mode == Mode.RPIC else e4
