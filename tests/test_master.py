@@ -34,15 +34,20 @@ def loop(fmu_dir, algorithm="gauss-seidel", step=1e-3):
     return ex, sims
 
 
+def wire(ex, sims):
+    """Add the simulators and the closed loop's connections."""
+    for s in sims:
+        ex.add_simulator(s)
+    for c in LOOP:
+        ex.connect(*c)
+
+
 def test_observers_hear_every_event_in_order(fmu_dir):
     ex, sims = loop(fmu_dir)
     log = EventLog()
     ex.add_observer(log)
     with ex:
-        for s in sims:
-            ex.add_simulator(s)
-        for c in LOOP:
-            ex.connect(*c)
+        wire(ex, sims)
         ex.initialize(Scenario().parameters(), stop_time=0.005)
         ex.run()
     kinds = [e[0] for e in log.events]
@@ -56,10 +61,7 @@ def test_instances_are_freed_when_a_run_fails_halfway(fmu_dir):
     ex.add_observer(log)
     with pytest.raises(FmuError, match="near-singular"):
         with ex:
-            for s in sims:
-                ex.add_simulator(s)
-            for c in LOOP:
-                ex.connect(*c)
+            wire(ex, sims)
             ex.initialize(Scenario(case="ic").parameters(), stop_time=8.0)
             ex.run()
     assert log.events[-1] == ("ended", "FmuError")
@@ -70,10 +72,7 @@ def test_instances_are_freed_when_initialization_fails(fmu_dir):
     ex, sims = loop(fmu_dir)
     with pytest.raises(FmuError, match="m2"):
         with ex:
-            for s in sims:
-                ex.add_simulator(s)
-            for c in LOOP:
-                ex.connect(*c)
+            wire(ex, sims)
             ex.initialize({"plant": {"m2": 0.0}, "controller": {}}, stop_time=1.0)
     assert all(s._fmu is None for s in sims)
 
