@@ -25,9 +25,9 @@ from pathlib import Path
 from controller import centre, law
 from controller.params import ControllerParams
 from fmus.build import ensure_fmus
-from orchestrator.observers import Observer
-from orchestrator.runner import run_scenario
-from orchestrator.scenario import Scenario
+from orchestrator.master.observers import Observer
+from orchestrator.runs.runner import run_scenario
+from orchestrator.runs.scenario import Scenario
 from plant import arm, integrator, wall
 from plant.params import ArmParams, WallParams
 
@@ -143,7 +143,7 @@ def fmi_call_floor(fmu_dir: Path, n: int = 20000) -> float:
     through ctypes, the status shim and pythonfmu's C++ wrapper into Python and back."""
     import ctypes
 
-    from orchestrator.simulator import Simulator
+    from orchestrator.master.simulator import Simulator
 
     sim = Simulator(fmu_dir / "ArmWall.fmu", "floor")
     try:

@@ -27,8 +27,8 @@ from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 from fmus.build import ensure_fmus
-from orchestrator.scenario import Scenario
-from orchestrator.sweep import DaskExecutor, FmuBundle, InProcessExecutor, dask_client, execute_run, run_key
+from orchestrator.runs.scenario import Scenario
+from orchestrator.study.sweep import DaskExecutor, FmuBundle, InProcessExecutor, dask_client, execute_run, run_key
 
 
 def scenarios(n: int, stop: float) -> list[Scenario]:

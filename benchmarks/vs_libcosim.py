@@ -15,9 +15,9 @@ import statistics
 import sys
 
 from fmus.build import ensure_fmus
-from orchestrator.libcosim_run import run_isolated
-from orchestrator.runner import run_scenario
-from orchestrator.scenario import Scenario
+from orchestrator.interop.libcosim import run_isolated
+from orchestrator.runs.runner import run_scenario
+from orchestrator.runs.scenario import Scenario
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -6,8 +6,8 @@ from pathlib import Path
 import pytest
 
 from fmus.build import build_fmus
-from orchestrator.runner import RunResult, run_scenario
-from orchestrator.scenario import Scenario
+from orchestrator.runs.runner import RunResult, run_scenario
+from orchestrator.runs.scenario import Scenario
 
 REFERENCE_DIR = Path(__file__).resolve().parent / "reference"
 

@@ -4,7 +4,7 @@ import csv
 
 import pytest
 
-from orchestrator.cli import EXIT_BAD_INPUT, EXIT_RUN_STOPPED, main
+from orchestrator.cli.main import EXIT_BAD_INPUT, EXIT_RUN_STOPPED, main
 
 
 @pytest.fixture(autouse=True)

@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 
 from controller import law
-from orchestrator import analysis
-from orchestrator.scenario import PAPER_CASES, Scenario
+from orchestrator.runs import analysis
+from orchestrator.runs.scenario import PAPER_CASES, Scenario
 
 from conftest import REFERENCE_DIR
 

@@ -24,7 +24,7 @@ from fmpy import read_model_description
 from fmpy.fmi2 import FMU2Slave
 
 from isolation import BLOCKER
-from orchestrator.scenario import Scenario
+from orchestrator.runs.scenario import Scenario
 
 HOST_SOURCE = Path(__file__).resolve().parent / "dropin_fmi2_host.c"
 SCENARIO = Scenario(case="pic_exact", stop=1.0, algorithm="jacobi")  # contact from about 0.7 s

@@ -8,13 +8,13 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from orchestrator.execution import Execution
-from orchestrator.analysis import coupling_energy
-from orchestrator.libcosim_run import EccoSettings, LibcosimTime, run_isolated
-from orchestrator.observers import TimeSeriesRecorder
-from orchestrator.runner import fmu_paths
-from orchestrator.scenario import CONTROLLER, LOOP, PLANT, Scenario
-from orchestrator.simulator import Simulator
+from orchestrator.master.execution import Execution
+from orchestrator.runs.analysis import coupling_energy
+from orchestrator.interop.libcosim import EccoSettings, LibcosimTime, run_isolated
+from orchestrator.master.observers import TimeSeriesRecorder
+from orchestrator.runs.runner import fmu_paths
+from orchestrator.runs.scenario import CONTROLLER, LOOP, PLANT, Scenario
+from orchestrator.master.simulator import Simulator
 
 SIGNALS = [f"{v}[{i}]" for v in ("q", "qd", "fe") for i in (1, 2)]
 # with contact (first contact near 0.7 s), and a case away from the defaults
@@ -93,7 +93,7 @@ def test_gauss_seidel_differs_from_libcosim_like_h(fmu_dir, run, libcosim):
 
 
 def test_exported_ssp_runs_in_libcosim_like_its_api(tmp_path, fmu_dir, libcosim):
-    from orchestrator.ssp import write_ssp
+    from orchestrator.interop.ssp import write_ssp
 
     scenario = SCENARIOS["rpic_moved"]
     path = write_ssp(scenario, fmu_dir, tmp_path / "loop.ssp")

@@ -9,10 +9,10 @@ import numpy as np
 import pytest
 from fmpy.ssp.ssd import read_ssd
 
-from orchestrator.cli import main
-from orchestrator.runner import run_scenario
-from orchestrator.scenario import Scenario
-from orchestrator.ssp import SSD_NAME, SspError, read_ssp, write_ssp
+from orchestrator.cli.main import main
+from orchestrator.runs.runner import run_scenario
+from orchestrator.runs.scenario import Scenario
+from orchestrator.interop.ssp import SSD_NAME, SspError, read_ssp, write_ssp
 
 SCENARIO = Scenario(case="rpic", step=2e-3, stop=0.4, algorithm="jacobi",
                     plant={"q0[1]": 0.05, "wall_point[1]": 0.53}, controller={"gamma": 20.0, "valve": 1})

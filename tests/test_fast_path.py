@@ -17,9 +17,9 @@ import pytest
 from fmpy import extract, read_model_description
 from fmpy.fmi2 import FMU2Slave
 
-from orchestrator.runner import run_scenario
-from orchestrator.scenario import Scenario
-from orchestrator.simulator import Simulator, _hold_gil
+from orchestrator.runs.runner import run_scenario
+from orchestrator.runs.scenario import Scenario
+from orchestrator.master.simulator import Simulator, _hold_gil
 
 
 def slaves_named(instance_name: str, modules=("armwall", "impedance_controller")) -> list:

@@ -15,7 +15,7 @@ from fmpy.validation import validate_fmu
 
 from fmus import reference
 from isolation import BLOCKER
-from orchestrator.simulator import FmuError, Simulator
+from orchestrator.master.simulator import FmuError, Simulator
 
 PLANT_PARAMETERS = ["m1", "m2", "I1", "I2", "l1", "l2", "L1", "L2", "ke", "de", "wall_point[1]", "wall_point[2]",
                     "wall_normal[1]", "wall_normal[2]", "q0[1]", "q0[2]", "qd0[1]", "qd0[2]", "max_substep"]

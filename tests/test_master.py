@@ -1,11 +1,11 @@
 """The master's separation: execution, algorithm, observers; instances freed on every path."""
 import pytest
 
-from orchestrator.algorithms import algorithm_named
-from orchestrator.execution import Execution
-from orchestrator.observers import Observer
-from orchestrator.scenario import LOOP, Scenario
-from orchestrator.simulator import FmuError, Simulator
+from orchestrator.master.algorithms import algorithm_named
+from orchestrator.master.execution import Execution
+from orchestrator.master.observers import Observer
+from orchestrator.runs.scenario import LOOP, Scenario
+from orchestrator.master.simulator import FmuError, Simulator
 
 
 class EventLog(Observer):
@@ -140,9 +140,9 @@ class Compiled(Observer):
 
 
 def test_the_c_step_loop_runs_by_default_and_changes_no_number(fmu_dir, monkeypatch):
-    """One ctypes call per step (orchestrator/step_kernel.c) or the same calls from Python
+    """One ctypes call per step (orchestrator/master/step_kernel.c) or the same calls from Python
     (RPIC_MASTER_KERNEL=0): bit for bit the same run, in both algorithms."""
-    from orchestrator.runner import run_scenario
+    from orchestrator.runs.runner import run_scenario
 
     for algorithm in ("gauss-seidel", "jacobi"):
         scenario = Scenario(case="rpic", stop=1.0, step=2e-3, algorithm=algorithm)
@@ -160,7 +160,7 @@ def test_the_c_step_loop_runs_by_default_and_changes_no_number(fmu_dir, monkeypa
 def test_a_failure_inside_the_c_step_loop_is_reported_as_from_python(fmu_dir, monkeypatch):
     """Which call failed, on which simulator, at what time, with the FMU's own message: the
     same report, and the same record up to it, as when Python makes the calls."""
-    from orchestrator.runner import run_scenario
+    from orchestrator.runs.runner import run_scenario
 
     runs = {}
     for kernel in ("1", "0"):
@@ -175,8 +175,8 @@ def test_a_failure_inside_the_c_step_loop_is_reported_as_from_python(fmu_dir, mo
 
 def test_without_a_c_compiler_the_python_loop_steps(fmu_dir, tmp_path, monkeypatch):
     """No compiled loop in the cache and none can be built: Python makes the calls."""
-    from orchestrator import step_kernel
-    from orchestrator.runner import run_scenario
+    from orchestrator.master import step_kernel
+    from orchestrator.runs.runner import run_scenario
 
     monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
     monkeypatch.setattr(step_kernel, "compile_c_library", lambda *a, **k: None)

@@ -7,12 +7,12 @@ import math
 import numpy as np
 import pytest
 
-from orchestrator import analysis
-from orchestrator import convergence as cv
-from orchestrator.scenario import Scenario
-from orchestrator.study import Study
-from orchestrator.sweep import InProcessExecutor
-from orchestrator.sweep_pipeline import find_group, run_study
+from orchestrator.runs import analysis
+from orchestrator.study import convergence as cv
+from orchestrator.runs.scenario import Scenario
+from orchestrator.study.grid import Study
+from orchestrator.study.sweep import InProcessExecutor
+from orchestrator.study.pipeline import find_group, run_study
 
 # the wall 5 m away is out of the 1 m reach: free space, a smooth trajectory
 FREE = Scenario(stop=0.5, plant={"wall_point[1]": 5.0})

@@ -13,10 +13,10 @@ from pathlib import Path
 import cloudpickle
 import pytest
 
-from orchestrator.scenario import Scenario
-from orchestrator.study import Study
-from orchestrator.sweep import DaskExecutor, InProcessExecutor, RunStore, dask_client, execute_run
-from orchestrator.sweep_pipeline import run_study
+from orchestrator.runs.scenario import Scenario
+from orchestrator.study.grid import Study
+from orchestrator.study.sweep import DaskExecutor, InProcessExecutor, RunStore, dask_client, execute_run
+from orchestrator.study.pipeline import run_study
 
 HAVE_PYARROW = importlib.util.find_spec("pyarrow") is not None
 

@@ -7,8 +7,8 @@ import socket
 
 import pytest
 
-from orchestrator.cli import main
-from orchestrator.study import Study, StudyError, load_study, log_steps, parse_steps
+from orchestrator.cli.main import main
+from orchestrator.study.grid import Study, StudyError, load_study, log_steps, parse_steps
 
 HAVE_PYARROW = importlib.util.find_spec("pyarrow") is not None
 

@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 
 from controller import impedance
-from orchestrator import analysis
-from orchestrator.trajectory_physics import on_arrays
+from orchestrator.runs import analysis
+from orchestrator.runs.trajectory_physics import on_arrays
 from plant import arm
 from plant.params import ArmParams
 
@@ -66,7 +66,7 @@ def test_the_float_modules_are_untouched():
 
 def test_series_marks_points_it_cannot_evaluate(run):
     """f_m at a non-finite state is NaN, the other points keep their values."""
-    from orchestrator.scenario import Scenario
+    from orchestrator.runs.scenario import Scenario
 
     r = run(Scenario(case="pic_mass1.8", stop=0.5, step=1e-3))
     good = analysis.series(r)

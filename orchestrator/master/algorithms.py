@@ -2,7 +2,7 @@
 
 An algorithm only decides that order, as a plan: a list of (call, simulator name) pairs, READ
 a simulator's outputs, WRITE its inputs (from its sources' last-read outputs), STEP it. The
-execution owns the simulators and the connections and makes the calls (orchestrator/program.py);
+execution owns the simulators and the connections and makes the calls (orchestrator/master/program.py);
 the observers are told by the execution, never by the algorithm.
 """
 from __future__ import annotations
@@ -10,7 +10,7 @@ from __future__ import annotations
 from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:
-    from orchestrator.execution import Execution
+    from orchestrator.master.execution import Execution
 
 READ, WRITE, STEP = "read", "write", "step"
 Plan = list[tuple[str, str]]

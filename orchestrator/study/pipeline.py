@@ -7,11 +7,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Optional, Protocol, Sequence
 
-from orchestrator import convergence as cv
-from orchestrator.runner import fmu_paths
-from orchestrator.scenario import Scenario
-from orchestrator.study import ROLE_GRID, ROLE_REFERENCE, ROLE_REFINE, RunSpec, Study, check_parameters
-from orchestrator.sweep import STATUS_OK, FmuBundle, OnDone, Progress, RunStore, run_key
+from orchestrator.study import convergence as cv
+from orchestrator.runs.runner import fmu_paths
+from orchestrator.runs.scenario import Scenario
+from orchestrator.study.grid import ROLE_GRID, ROLE_REFERENCE, ROLE_REFINE, RunSpec, Study, check_parameters
+from orchestrator.study.sweep import STATUS_OK, FmuBundle, OnDone, Progress, RunStore, run_key
 
 
 class Executor(Protocol):
@@ -147,7 +147,7 @@ def run_study(study: Study, fmu_dir: Path, out_dir: Path, executor: Executor, pr
     rows = [r for g in groups for r in [g.reference] + g.rows]
     outcome = StudyOutcome(study, rows, groups, runner.computed, runner.failed)
     if write_outputs:
-        from orchestrator import sweep_plots, sweep_report
+        from orchestrator.study import plots as sweep_plots, report as sweep_report
 
         outcome.outputs.update(sweep_report.write_tables(outcome, out_dir))
         outcome.outputs.update(sweep_plots.write_plots(outcome, out_dir))

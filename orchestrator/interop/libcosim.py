@@ -29,8 +29,8 @@ from typing import Optional, Sequence
 
 import numpy as np
 
-from orchestrator.algorithms import Jacobi
-from orchestrator.scenario import CONTROLLER, FMU_OF, LOOP, PLANT, Scenario
+from orchestrator.master.algorithms import Jacobi
+from orchestrator.runs.scenario import CONTROLLER, FMU_OF, LOOP, PLANT, Scenario
 
 NS_PER_S = 1_000_000_000
 ALGORITHMS = ("fixed-step", "ecco")
@@ -281,7 +281,7 @@ def run_isolated(scenario: Scenario, fmu_dir: Optional[Path] = None, algorithm: 
                    "ecco": asdict(ecco) if ecco else None, "ssp": str(ssp) if ssp else None}
         req, out = Path(tmp) / "request.json", Path(tmp) / "result.npz"
         req.write_text(json.dumps(request))
-        proc = subprocess.run([sys.executable, "-m", "orchestrator.libcosim_run", str(req), str(out)],
+        proc = subprocess.run([sys.executable, "-m", "orchestrator.interop.libcosim", str(req), str(out)],
                               capture_output=True, text=True, timeout=timeout)
         if proc.returncode != 0 or not out.is_file():
             tail = " | ".join(line for line in (proc.stdout + proc.stderr).strip().splitlines()[-5:])

@@ -23,7 +23,7 @@ from xml.etree import ElementTree as ET
 
 from fmpy import read_model_description
 
-from orchestrator.scenario import CASES, CONTROLLER, FMU_OF, LOOP, PLANT, Scenario, ScenarioError
+from orchestrator.runs.scenario import CASES, CONTROLLER, FMU_OF, LOOP, PLANT, Scenario, ScenarioError
 
 SSD_NAME = "SystemStructure.ssd"
 NS = {

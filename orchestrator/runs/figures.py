@@ -11,9 +11,9 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
-from orchestrator.analysis import Series, Summary  # noqa: E402
-from orchestrator.runner import RunResult  # noqa: E402
-from orchestrator.scenario import CASE_LABELS  # noqa: E402
+from orchestrator.runs.analysis import Series, Summary  # noqa: E402
+from orchestrator.runs.runner import RunResult  # noqa: E402
+from orchestrator.runs.scenario import CASE_LABELS  # noqa: E402
 
 #: The paper's figure numbers (force, energy, f_m) per case.
 PAPER_FIGURES = {"pic_exact": (3, 4, 5), "pic_mass1.8": (6, 7, 8), "rpic": (9, 10, 11)}

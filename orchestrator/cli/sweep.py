@@ -6,8 +6,8 @@ import sys
 from dataclasses import replace
 from pathlib import Path
 
-from orchestrator.scenario import Scenario, parse_assignments
-from orchestrator.study import DEFAULT_REFINE_ROUNDS, Study, check_parameters, load_study, parse_axis, \
+from orchestrator.runs.scenario import Scenario, parse_assignments
+from orchestrator.study.grid import DEFAULT_REFINE_ROUNDS, Study, check_parameters, load_study, parse_axis, \
     parse_list, parse_steps
 
 EXIT_BAD_INPUT = 2
@@ -38,11 +38,11 @@ def study_from(args: argparse.Namespace) -> Study:
 
 
 def cmd_sweep(args: argparse.Namespace) -> int:
-    from orchestrator.cli import _fmu_dir
-    from orchestrator.runner import fmu_paths
-    from orchestrator.sweep import DaskExecutor, InProcessExecutor, SweepError, dask_client
-    from orchestrator.sweep_pipeline import run_study
-    from orchestrator.sweep_report import summary_text
+    from orchestrator.cli.main import _fmu_dir
+    from orchestrator.runs.runner import fmu_paths
+    from orchestrator.study.sweep import DaskExecutor, InProcessExecutor, SweepError, dask_client
+    from orchestrator.study.pipeline import run_study
+    from orchestrator.study.report import summary_text
 
     study = study_from(args)  # every bad value is refused here, before any run
     fmu_dir = _fmu_dir(args)
@@ -87,7 +87,7 @@ def _workers(text: str) -> int:
 
 def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
     """Add ``sweep`` to the ``rpic`` command line."""
-    from orchestrator.cli import _positive  # one parser of positive numbers for every command
+    from orchestrator.cli.main import _positive  # one parser of positive numbers for every command
     s = subparsers.add_parser(
         "sweep", help="step-size study: steps x cases x algorithms x parameter axes, on Dask",
         description="Run a step-size study on Dask: every step x case x algorithm x --grid combination, "

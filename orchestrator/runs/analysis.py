@@ -9,8 +9,8 @@ import numpy as np
 
 from controller.energy import robust_energy, task_energy
 from controller.params import ControllerParams, Mode
-from orchestrator.runner import RunResult
-from orchestrator.trajectory_physics import on_arrays
+from orchestrator.runs.runner import RunResult
+from orchestrator.runs.trajectory_physics import on_arrays
 from plant import arm
 from plant.params import ArmParams
 

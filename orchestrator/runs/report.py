@@ -5,8 +5,8 @@ import csv
 from pathlib import Path
 from typing import Sequence
 
-from orchestrator.analysis import Summary
-from orchestrator.scenario import CASE_LABELS
+from orchestrator.runs.analysis import Summary
+from orchestrator.runs.scenario import CASE_LABELS
 
 HEADER = ["case", "first contact (s)", "peak |f_e| (N)", "final |f_e| (N)", "max E (J)", "E0+S0 (J)",
           "max R (J)", "min S (J)", "passive", "end"]

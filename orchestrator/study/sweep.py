@@ -29,7 +29,7 @@ from typing import Callable, Iterator, Optional, Sequence
 
 import numpy as np
 
-from orchestrator.scenario import FMU_OF, Scenario
+from orchestrator.runs.scenario import FMU_OF, Scenario
 
 #: Bump when the record's content or meaning changes: old records then no longer match.
 RECORD_VERSION = 1
@@ -109,8 +109,8 @@ def _finite_max(a: np.ndarray, absolute: bool = False) -> float:
 
 def execute_run(scenario: Scenario, bundle: FmuBundle) -> RunOutcome:
     """Run one scenario and reduce it to its record; never raises for the run's own failure."""
-    from orchestrator import analysis
-    from orchestrator.runner import run_scenario
+    from orchestrator.runs import analysis
+    from orchestrator.runs.runner import run_scenario
 
     t0 = time.perf_counter()
     record: dict = {"status": STATUS_ERROR, "completed": False, "error": "", "steps": 0, "wall_time": float("nan")}

@@ -1,5 +1,5 @@
 """The execution: owns the FMU instances and their connections, keeps time, and makes the calls
-the algorithm planned (as a Program, orchestrator/program.py).
+the algorithm planned (as a Program, orchestrator/master/program.py).
 
 Time is t_k = t0 + k h from an integer step counter (never t += h), so a sweep over h lands on
 the stop time exactly; a stop time that is not a multiple of h ends with one shorter step.
@@ -11,11 +11,11 @@ from ctypes import addressof
 from dataclasses import dataclass
 from typing import Mapping, NamedTuple, Optional
 
-from orchestrator.algorithms import Algorithm, GaussSeidel
-from orchestrator.observers import Observer
-from orchestrator.program import Program
-from orchestrator.simulator import Simulator
-from orchestrator.step_kernel import load_kernel
+from orchestrator.master.algorithms import Algorithm, GaussSeidel
+from orchestrator.master.observers import Observer
+from orchestrator.master.program import Program
+from orchestrator.master.simulator import Simulator
+from orchestrator.master.step_kernel import load_kernel
 
 
 @dataclass(frozen=True)

@@ -8,11 +8,11 @@ from typing import Optional, Sequence
 
 import numpy as np
 
-from orchestrator.algorithms import algorithm_named
-from orchestrator.execution import Execution
-from orchestrator.observers import Observer, ProgressBar, TimeSeriesRecorder
-from orchestrator.scenario import CONTROLLER, FMU_OF, LOOP, PLANT, Scenario, ScenarioError
-from orchestrator.simulator import FmuError, Simulator
+from orchestrator.master.algorithms import algorithm_named
+from orchestrator.master.execution import Execution
+from orchestrator.master.observers import Observer, ProgressBar, TimeSeriesRecorder
+from orchestrator.runs.scenario import CONTROLLER, FMU_OF, LOOP, PLANT, Scenario, ScenarioError
+from orchestrator.master.simulator import FmuError, Simulator
 
 
 @dataclass

@@ -18,7 +18,7 @@ from typing import Mapping, Sequence
 
 import numpy as np
 
-from orchestrator.study import round_sig
+from orchestrator.study.grid import round_sig
 
 ERROR_METRICS = ("x_err_max", "x_err_rms", "fe_err_max", "fe_err_rms")
 #: Local slopes may differ from the fitted order by this much inside the asymptotic range.

@@ -9,9 +9,9 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Sequence
 
-from orchestrator import analysis, figures, report
-from orchestrator.runner import RunResult, run_scenario
-from orchestrator.scenario import CASES, Scenario
+from orchestrator.runs import analysis, figures, report
+from orchestrator.runs.runner import RunResult, run_scenario
+from orchestrator.runs.scenario import CASES, Scenario
 
 
 @dataclass

@@ -1,6 +1,6 @@
 """The algorithm's plan turned into calls: what the execution runs at every communication step.
 
-With the C step loop (orchestrator/step_kernel.c) a whole step - every fmi2DoStep, then the
+With the C step loop (orchestrator/master/step_kernel.c) a whole step - every fmi2DoStep, then the
 reads, copies and writes that settle the new point - is one ctypes call; without it the same
 calls are made from Python, in the same order, with the same numbers.
 """
@@ -9,11 +9,11 @@ from __future__ import annotations
 import ctypes
 from typing import TYPE_CHECKING, Callable, Optional
 
-from orchestrator.algorithms import READ, STEP, WRITE, Plan
+from orchestrator.master.algorithms import READ, STEP, WRITE, Plan
 
 if TYPE_CHECKING:
-    from orchestrator.execution import Execution
-    from orchestrator.simulator import Simulator
+    from orchestrator.master.execution import Execution
+    from orchestrator.master.simulator import Simulator
 
 _GET, _SET, _STEP, _COPY = 0, 1, 2, 3
 _KIND = {READ: _GET, WRITE: _SET, STEP: _STEP}

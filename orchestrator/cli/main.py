@@ -9,8 +9,8 @@ import sys
 from pathlib import Path
 from typing import Optional, Sequence
 
-from orchestrator.scenario import CASES, Scenario, ScenarioError, load_toml, parse_assignments
-from orchestrator.simulator import FmuError
+from orchestrator.runs.scenario import CASES, Scenario, ScenarioError, load_toml, parse_assignments
+from orchestrator.master.simulator import FmuError
 
 EXIT_BAD_INPUT = 2
 EXIT_RUN_STOPPED = 3
@@ -62,9 +62,9 @@ def cmd_build_fmus(args: argparse.Namespace) -> int:
 
 
 def cmd_run(args: argparse.Namespace) -> int:
-    from orchestrator import analysis
-    from orchestrator.report import table
-    from orchestrator.runner import run_scenario
+    from orchestrator.runs import analysis
+    from orchestrator.runs.report import table
+    from orchestrator.runs.runner import run_scenario
 
     scenario = _scenario_from(args)
     result = run_scenario(scenario, _fmu_dir(args), progress=True)
@@ -81,8 +81,8 @@ def cmd_run(args: argparse.Namespace) -> int:
 
 
 def cmd_reproduce(args: argparse.Namespace) -> int:
-    from orchestrator.report import table
-    from orchestrator.reproduce import reproduce
+    from orchestrator.runs.report import table
+    from orchestrator.runs.reproduce import reproduce
 
     out = Path(args.out)
     outcomes = reproduce(out, _fmu_dir(args), base=_scenario_from(args), workers=args.workers)
@@ -119,10 +119,10 @@ def build_parser() -> argparse.ArgumentParser:
     rep.add_argument("--workers", type=int, default=None, help="worker processes (default: one per core)")
     rep.set_defaults(func=cmd_reproduce)
 
-    from orchestrator.ssp_cli import register as register_ssp  # export-ssp, run --ssp
+    from orchestrator.cli.ssp import register as register_ssp  # export-ssp, run --ssp
 
     register_ssp(sub)
-    from orchestrator.sweep_cli import register as register_sweep  # sweep
+    from orchestrator.cli.sweep import register as register_sweep  # sweep
 
     register_sweep(sub)
     return p

@@ -13,12 +13,12 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from orchestrator.analysis import R_TOLERANCE_FRACTION  # noqa: E402
-from orchestrator.figures import COLOURS  # noqa: E402
-from orchestrator.scenario import CASE_LABELS  # noqa: E402
+from orchestrator.runs.analysis import R_TOLERANCE_FRACTION  # noqa: E402
+from orchestrator.runs.figures import COLOURS  # noqa: E402
+from orchestrator.runs.scenario import CASE_LABELS  # noqa: E402
 
 if TYPE_CHECKING:
-    from orchestrator.sweep_pipeline import GroupResult, StudyOutcome
+    from orchestrator.study.pipeline import GroupResult, StudyOutcome
 
 STYLE = {"gauss-seidel": "-", "jacobi": "--"}
 SHORT = {"gauss-seidel": "GS", "jacobi": "Jacobi"}

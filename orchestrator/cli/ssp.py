@@ -12,12 +12,12 @@ import sys
 import tempfile
 from pathlib import Path
 
-from orchestrator.scenario import CASES, ScenarioError, parse_assignments
+from orchestrator.runs.scenario import CASES, ScenarioError, parse_assignments
 
 
 def cmd_export_ssp(args: argparse.Namespace) -> int:
-    from orchestrator.cli import _fmu_dir, _scenario_from
-    from orchestrator.ssp import write_ssp
+    from orchestrator.cli.main import _fmu_dir, _scenario_from
+    from orchestrator.interop.ssp import write_ssp
 
     scenario = _scenario_from(args)
     path = write_ssp(scenario, _fmu_dir(args), Path(args.out))
@@ -28,11 +28,11 @@ def cmd_export_ssp(args: argparse.Namespace) -> int:
 
 def cmd_run_ssp(args: argparse.Namespace) -> int:
     """rpic run --ssp FILE: the package's system, run by our master; same output as rpic run."""
-    from orchestrator import analysis
-    from orchestrator.cli import EXIT_RUN_STOPPED
-    from orchestrator.report import table
-    from orchestrator.runner import run_scenario
-    from orchestrator.ssp import read_ssp
+    from orchestrator.runs import analysis
+    from orchestrator.cli.main import EXIT_RUN_STOPPED
+    from orchestrator.runs.report import table
+    from orchestrator.runs.runner import run_scenario
+    from orchestrator.interop.ssp import read_ssp
 
     if args.scenario or args.fmu_dir:
         raise ScenarioError("--ssp takes the scenario and the FMUs from the package: "
@@ -55,7 +55,7 @@ def cmd_run_ssp(args: argparse.Namespace) -> int:
 
 def register(subparsers: "argparse._SubParsersAction") -> None:
     """Add export-ssp, and --ssp to the run command if there is one."""
-    from orchestrator.cli import _positive
+    from orchestrator.cli.main import _positive
 
     e = subparsers.add_parser("export-ssp", help="write the loop as an SSP 1.0 package (SSD + both FMUs)")
     e.add_argument("--out", default="loop.ssp", help="the .ssp file to write (default: %(default)s)")

@@ -25,7 +25,7 @@ from fmpy.fmi2 import (
 )
 from fmpy.fmi1 import calloc, free
 
-from orchestrator.algorithms import READ, STEP, WRITE
+from orchestrator.master.algorithms import READ, STEP, WRITE
 
 STATUS_NAMES = ["OK", "Warning", "Discard", "Error", "Fatal", "Pending"]
 

@@ -15,8 +15,8 @@ from typing import TYPE_CHECKING, Optional, TextIO
 import numpy as np
 
 if TYPE_CHECKING:
-    from orchestrator.execution import Connection, Execution
-    from orchestrator.simulator import Simulator
+    from orchestrator.master.execution import Connection, Execution
+    from orchestrator.master.simulator import Simulator
 
 
 class Observer:

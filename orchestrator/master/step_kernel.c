@@ -1,8 +1,8 @@
 /*
  * step_kernel.c - the master's hot loop in C: one communication step's FMI calls and copies.
  *
- * The algorithm decides the order of get, set and step (orchestrator/algorithms.py); the
- * execution turns that plan into an array of Op (orchestrator/program.py) and calls
+ * The algorithm decides the order of get, set and step (orchestrator/master/algorithms.py); the
+ * execution turns that plan into an array of Op (orchestrator/master/program.py) and calls
  * rpic_run_ops once per communication step instead of making six ctypes calls and a dozen
  * Python calls. The FMI functions are the ones fmpy resolved when it loaded each FMU.
  *
@@ -16,7 +16,7 @@ typedef int (*StepFn)(void *, double, double, int);
 
 enum { OP_GET = 0, OP_SET = 1, OP_STEP = 2, OP_COPY = 3 };
 
-/* Mirrored by orchestrator/program.py (_Op). */
+/* Mirrored by orchestrator/master/program.py (_Op). */
 typedef struct {
     int kind;
     void *fn;                 /* fmi2GetReal, fmi2SetReal or fmi2DoStep */

@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Iterable, Mapping, Optional, Sequence
 
-from orchestrator.scenario import (
+from orchestrator.runs.scenario import (
     CASES,
     CONTROLLER,
     FMU_OF,

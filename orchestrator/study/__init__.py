@@ -1,0 +1,1 @@
+"""Step-size studies: the grid of runs, running them on Dask, convergence, passivity, reports."""
