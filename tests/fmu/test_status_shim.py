@@ -38,7 +38,7 @@ from fmpy.fmi2 import (  # noqa: E402
 )
 from pythonfmu import FmuBuilder  # noqa: E402
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 from fmus.shim import REAL_LIBRARY_NAME, compile_status_shim, install_status_shim  # noqa: E402
 
 PROBE_SOURCE = textwrap.dedent(
