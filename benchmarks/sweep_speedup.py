@@ -28,7 +28,8 @@ from pathlib import Path
 
 from fmus.build import ensure_fmus
 from orchestrator.runs.scenario import Scenario
-from orchestrator.study.sweep import DaskExecutor, FmuBundle, InProcessExecutor, dask_client, execute_run, run_key
+from orchestrator.study.executors import DaskExecutor, InProcessExecutor, dask_client
+from orchestrator.study.task import FmuBundle, execute_run, run_key
 
 
 def scenarios(n: int, stop: float) -> list[Scenario]:

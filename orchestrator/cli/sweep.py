@@ -6,11 +6,10 @@ import sys
 from dataclasses import replace
 from pathlib import Path
 
+from orchestrator.cli.shared import FMU_DIR_HELP, SET_HELP, fmu_dir, positive, whole, writing
 from orchestrator.runs.scenario import Scenario, parse_assignments
 from orchestrator.study.grid import DEFAULT_REFINE_ROUNDS, Study, check_parameters, load_study, parse_axis, \
     parse_list, parse_steps
-
-EXIT_BAD_INPUT = 2
 
 
 def study_from(args: argparse.Namespace) -> Study:
@@ -38,56 +37,31 @@ def study_from(args: argparse.Namespace) -> Study:
 
 
 def cmd_sweep(args: argparse.Namespace) -> int:
-    from orchestrator.cli.main import _fmu_dir
     from orchestrator.runs.runner import fmu_paths
-    from orchestrator.study.sweep import DaskExecutor, InProcessExecutor, SweepError, dask_client
+    from orchestrator.study.executors import DaskExecutor, InProcessExecutor, dask_client
     from orchestrator.study.pipeline import run_study
     from orchestrator.study.report import summary_text
 
     study = study_from(args)  # every bad value is refused here, before any run
-    fmu_dir = _fmu_dir(args)
-    check_parameters(study, fmu_paths(fmu_dir))
+    fmus = fmu_dir(args)
+    check_parameters(study, fmu_paths(fmus))
     out = Path(args.out)
-    try:
+    with writing(out):
         if args.in_process:
-            outcome = run_study(study, fmu_dir, out, InProcessExecutor())
+            outcome = run_study(study, fmus, out, InProcessExecutor())
         else:
             with dask_client(args.scheduler, args.workers, timeout=args.connect_timeout) as client:
                 print(f"rpic sweep: Dask scheduler {client.scheduler.address}, "
                       f"{len(client.scheduler_info()['workers'])} worker(s)", file=sys.stderr)
-                outcome = run_study(study, fmu_dir, out, DaskExecutor(client))
-    except SweepError as e:
-        print(f"rpic: error: {e}", file=sys.stderr)
-        return EXIT_BAD_INPUT
+                outcome = run_study(study, fmus, out, DaskExecutor(client))
     print(summary_text(outcome))
     print(f"\n{len(outcome.rows)} runs ({outcome.computed} computed now, {len(outcome.rows) - outcome.computed} "
           f"from {out / 'runs'}); wrote {', '.join(sorted(outcome.outputs))} to {out}")
     return 0
 
 
-def _rounds(text: str) -> int:
-    try:
-        v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"--refine takes a whole number of bisection rounds, got {text!r}") from None
-    if v < 0:
-        raise argparse.ArgumentTypeError(f"--refine takes a number of rounds >= 0, got {text!r}")
-    return v
-
-
-def _workers(text: str) -> int:
-    try:
-        v = int(text)
-    except ValueError:
-        v = 0
-    if v < 1:
-        raise argparse.ArgumentTypeError(f"--workers must be a positive whole number, got {text!r}")
-    return v
-
-
 def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
     """Add ``sweep`` to the ``rpic`` command line."""
-    from orchestrator.cli.main import _positive  # one parser of positive numbers for every command
     s = subparsers.add_parser(
         "sweep", help="step-size study: steps x cases x algorithms x parameter axes, on Dask",
         description="Run a step-size study on Dask: every step x case x algorithm x --grid combination, "
@@ -100,20 +74,20 @@ def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
     s.add_argument("--algorithms", metavar="A,B", help="coupling orders (default: gauss-seidel,jacobi)")
     s.add_argument("--grid", action="append", metavar="WHO.NAME=V1,V2",
                    help="a further axis over an FMU parameter, e.g. controller.gamma=20,50,100 (repeatable)")
-    s.add_argument("--set", action="append", metavar="WHO.NAME=VALUE", help="override an FMU parameter in every run")
-    s.add_argument("--stop", type=_positive("--stop"), help="stop time in s (default 8)")
-    s.add_argument("--reference-step", type=_positive("--reference-step"),
+    s.add_argument("--set", action="append", metavar="WHO.NAME=VALUE", help=SET_HELP + " (in every run)")
+    s.add_argument("--stop", type=positive("--stop"), help="stop time in s (default 8)")
+    s.add_argument("--reference-step", type=positive("--reference-step"),
                    help="step of each group's reference run (default: the smallest step / 4)")
-    s.add_argument("--refine", type=_rounds, nargs="?", const=DEFAULT_REFINE_ROUNDS, default=None, metavar="ROUNDS",
+    s.add_argument("--refine", type=whole("--refine", 0), nargs="?", const=DEFAULT_REFINE_ROUNDS, default=None, metavar="ROUNDS",
                    help=f"bisect the largest passive step between the grid steps that bracket it "
                         f"(default {DEFAULT_REFINE_ROUNDS} rounds)")
     s.add_argument("--scheduler", metavar="tcp://HOST:PORT", help="use this existing Dask cluster")
-    s.add_argument("--workers", type=_workers, help="local cluster: worker processes (default: one per core)")
-    s.add_argument("--connect-timeout", type=_positive("--connect-timeout"), default=10.0,
+    s.add_argument("--workers", type=whole("--workers", 1), help="local cluster: worker processes (default: one per core)")
+    s.add_argument("--connect-timeout", type=positive("--connect-timeout"), default=10.0,
                    help="seconds to wait for --scheduler to answer (default %(default)s)")
     s.add_argument("--in-process", action="store_true", help="no Dask: run serially in this process")
     s.add_argument("--out", default="results/sweep", help="output folder (default: %(default)s); runs are kept "
                                                           "in OUT/runs and reused by a rerun")
-    s.add_argument("--fmu-dir", help="use or build the FMUs in this folder (default: a cache per source version)")
+    s.add_argument("--fmu-dir", help=FMU_DIR_HELP)
     s.set_defaults(func=cmd_sweep)
     return s

@@ -12,7 +12,7 @@ file. :func:`run_libcosim` is the in-process driver the child calls.
 
 libcosim's time is integer nanoseconds; it hands an FMU the step size
 ``to_double(t_k+1) - to_double(t_k)`` with ``to_double(t) = t / 1e9``, which differs from h by
-an ulp on some steps. :class:`LibcosimTime` reproduces that for our master (see the tests).
+an ulp on some steps; our master given libcosim's time points reproduces it (see the tests).
 """
 from __future__ import annotations
 
@@ -29,14 +29,14 @@ from typing import Optional, Sequence
 
 import numpy as np
 
-from orchestrator.master.algorithms import Jacobi
+from orchestrator.errors import RunFailed
 from orchestrator.runs.scenario import CONTROLLER, FMU_OF, LOOP, PLANT, Scenario
 
 NS_PER_S = 1_000_000_000
 ALGORITHMS = ("fixed-step", "ecco")
 
 
-class LibcosimError(RuntimeError):
+class LibcosimError(RunFailed):
     """libcosim refused the set-up or failed, or its process died."""
 
 
@@ -105,21 +105,6 @@ class LibcosimResult:
             t = z["time"]
         return cls(meta["algorithm"], t, cols, inputs, meta["completed"], meta["error"], meta["wall_time"],
                    EccoSettings(**meta["ecco"]) if meta["ecco"] else None)
-
-
-class LibcosimTime(Jacobi):
-    """Our Jacobi with libcosim's time representation: t_k = (k h_ns) / 1e9 and a step size of
-    t_k+1 - t_k in doubles. With it our master reproduces libcosim's fixed-step run bit for bit,
-    which shows that the ulp-level differences of the plain Jacobi come from time alone."""
-
-    name = "jacobi-libcosim-time"
-
-    def step_time(self, ex, t: float, h: float) -> tuple[float, float]:
-        h_ns = round(ex.step_size * NS_PER_S)
-        k = ex.step_index
-        t0 = round(ex.start_time * NS_PER_S)
-        t_k = (t0 + k * h_ns) / NS_PER_S
-        return t_k, (t0 + (k + 1) * h_ns) / NS_PER_S - t_k
 
 
 # -- in-process driver -----------------------------------------------------------------------

@@ -30,11 +30,6 @@ class Algorithm:
         """The steps from one communication point to the next: every simulator, in order."""
         return [(STEP, sim.name) for sim in ex.simulators]
 
-    def step_time(self, ex: "Execution", t: float, h: float) -> tuple[float, float]:
-        """The (t, h) the simulators get for the step from the execution's point t by h; an
-        algorithm may hand them another representation of time (see LibcosimTime)."""
-        return t, h
-
 
 class GaussSeidel(Algorithm):
     """Outputs are read in the simulators' order; each simulator's inputs are written from the

@@ -1,14 +1,14 @@
 """The execution: owns the FMU instances and their connections, keeps time, and makes the calls
 the algorithm planned (as a Program, orchestrator/master/program.py).
 
-Time is t_k = t0 + k h from an integer step counter (never t += h), so a sweep over h lands on
-the stop time exactly; a stop time that is not a multiple of h ends with one shorter step.
+Time comes from the run's TimeGrid (orchestrator/master/timegrid.py): t_k from an integer step
+counter, never t += h, with an optional grid phase; the last step lands on the stop time.
 """
 from __future__ import annotations
 
 import math
 from ctypes import addressof
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Mapping, NamedTuple, Optional
 
 from orchestrator.master.algorithms import Algorithm, GaussSeidel
@@ -16,6 +16,7 @@ from orchestrator.master.observers import Observer
 from orchestrator.master.program import Program
 from orchestrator.master.simulator import Simulator
 from orchestrator.master.step_kernel import load_kernel
+from orchestrator.master.timegrid import TimeGrid
 
 
 @dataclass(frozen=True)
@@ -31,27 +32,25 @@ class Connection:
 class Execution:
     """Simulators, connections and observers, stepped by an algorithm at a fixed step."""
 
-    def __init__(self, step_size: float, start_time: float = 0.0, algorithm: Optional[Algorithm] = None):
-        if not (math.isfinite(step_size) and step_size > 0.0):
-            raise ValueError(f"step size must be a finite positive number, got {step_size!r}")
-        if not math.isfinite(start_time):
-            raise ValueError(f"start time must be finite, got {start_time!r}")
-        self.step_size = float(step_size)
-        self.start_time = float(start_time)
+    def __init__(self, step_size: float, start_time: float = 0.0, algorithm: Optional[Algorithm] = None,
+                 phase: float = 0.0):
+        self.grid = TimeGrid(float(start_time), float(step_size), float(phase))
+        self.step_size = self.grid.step
+        self.start_time = self.grid.start
         self.algorithm = algorithm or GaussSeidel()
         self.simulators: list[Simulator] = []
         self.by_name: dict[str, Simulator] = {}
-        self.connections: list[Connection] = []
         self.sources: dict[str, set[str]] = {}
         self._transfers: dict[str, list] = {}
         self._moves: dict[str, list[Copy]] = {}
         self._program: Optional[Program] = None
-        self._own_time = True
         self.observers: list[Observer] = []
         self.step_index = 0
-        self.stop_time = math.inf
-        self._n_steps = 0
         self.time = self.start_time
+
+    @property
+    def stop_time(self) -> float:
+        return self.grid.stop
 
     # -- building ---------------------------------------------------------------------------
     def add_observer(self, observer: Observer) -> None:
@@ -80,7 +79,6 @@ class Execution:
         if input not in dst.input_index:
             raise KeyError(f"{target} has no input {input!r}")
         conn = Connection(source, output, target, input)
-        self.connections.append(conn)
         self.sources[target].add(source)
         self._transfers[target].append((src.outputs, src.output_index[output], dst.input_index[input]))
         self._moves[target] = _coalesce(self._transfers[target], dst.inputs)
@@ -109,10 +107,7 @@ class Execution:
         settled and observed.
         """
         if stop_time is not None:
-            if not stop_time > self.start_time:
-                raise ValueError(f"stop time must be after the start time {self.start_time!r}, got {stop_time!r}")
-            self.stop_time = float(stop_time)
-            self._n_steps = self.steps_to(self.stop_time)
+            self.grid = replace(self.grid, stop=float(stop_time))
         unknown = set(parameters) - set(self.by_name)
         if unknown:
             raise KeyError(f"parameters given for unknown simulator(s) {sorted(unknown)}")
@@ -124,8 +119,6 @@ class Execution:
         self._alias_whole_blocks()
         program = self._program = Program(self, self.algorithm.step_plan(self), self.algorithm.exchange_plan(self),
                                           load_kernel())
-        # only an algorithm with its own time representation is asked at every step
-        self._own_time = type(self.algorithm).step_time is Algorithm.step_time
         program.exchange(self.start_time)
         for sim in self.simulators:
             sim.exit_initialization_mode()
@@ -151,23 +144,19 @@ class Execution:
     def step(self) -> None:
         """Advance by one communication step and settle the values at the new point."""
         t, k = self.time, self.step_index + 1
-        # the last step ends on the stop time exactly, whatever the rounding of t0 + k h
-        t_next = self.stop_time if 0 < self._n_steps <= k else self.start_time + k * self.step_size
-        if self._own_time:
-            self._program.step(t, t_next - t)
-        else:
-            self._program.step(*self.algorithm.step_time(self, t, t_next - t))
+        t_next = self.grid.point(k)
+        self._program.step(t, t_next - t)
         self.step_index, self.time = k, t_next
         for obs in self.observers:
             obs.step_complete(self)
 
     def steps_to(self, stop_time: float) -> int:
         """Number of communication steps from t0 to stop_time (the last one may be shorter)."""
-        return max(0, math.ceil((stop_time - self.start_time) / self.step_size - 1e-9))
+        return replace(self.grid, stop=float(stop_time)).steps
 
     def run(self) -> None:
         """Step until the stop time; observers hear simulation_ended on every path."""
-        n = self._n_steps
+        n = self.grid.steps
         error: Optional[BaseException] = None
         try:
             while self.step_index < n:

@@ -25,6 +25,7 @@ from fmpy.fmi2 import (
 )
 from fmpy.fmi1 import calloc, free
 
+from orchestrator.errors import RunFailed
 from orchestrator.master.algorithms import READ, STEP, WRITE
 
 STATUS_NAMES = ["OK", "Warning", "Discard", "Error", "Fatal", "Pending"]
@@ -40,7 +41,7 @@ def _hold_gil(function):
     return _RAW_CALL(ctypes.cast(function, ctypes.c_void_p).value)
 
 
-class FmuError(RuntimeError):
+class FmuError(RunFailed):
     """An FMI call returned Discard, Error or Fatal; carries the FMU's own log messages."""
 
     def __init__(self, instance: str, function: str, status: int, messages: Sequence[str]):

@@ -12,6 +12,8 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Mapping, Sequence
 
+from orchestrator.errors import BadInput
+
 PLANT, CONTROLLER = "plant", "controller"
 FMU_OF = {PLANT: "ArmWall", CONTROLLER: "ImpedanceController"}
 
@@ -36,7 +38,7 @@ LOOP = [(PLANT, f"{v}[{i}]", CONTROLLER, f"{v}[{i}]") for v in ("q", "qd", "fe")
 ]
 
 
-class ScenarioError(ValueError):
+class ScenarioError(BadInput):
     """A scenario that cannot be run, with a message that says what to fix."""
 
 

@@ -3,52 +3,22 @@ measure errors against each group's reference, fit orders, and write the table a
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Optional, Protocol, Sequence
+from typing import Protocol, Sequence
 
-from orchestrator.study import convergence as cv
 from orchestrator.runs.runner import fmu_paths
 from orchestrator.runs.scenario import Scenario
+from orchestrator.study import convergence as cv
+from orchestrator.study import plots, report
 from orchestrator.study.grid import ROLE_GRID, ROLE_REFERENCE, ROLE_REFINE, RunSpec, Study, check_parameters
-from orchestrator.study.sweep import STATUS_OK, FmuBundle, OnDone, Progress, RunStore, run_key
+from orchestrator.study.outcome import GroupResult, StudyOutcome
+from orchestrator.study.executors import OnDone, Progress
+from orchestrator.study.store import RunStore
+from orchestrator.study.task import STATUS_OK, FmuBundle, run_key
 
 
 class Executor(Protocol):
     def map(self, jobs: Sequence[tuple[str, Scenario]], bundle: FmuBundle, on_done: OnDone) -> None: ...
-
-
-@dataclass
-class GroupResult:
-    """One (case, algorithm, axes) group: its rows by step, fitted orders, largest passive step."""
-
-    group: tuple
-    rows: list[dict]  # grid and refine runs, ascending step (the reference is not among them)
-    reference: dict
-    fits: dict[str, cv.OrderFit]
-    passive: cv.PassiveStep
-
-    @property
-    def case(self) -> str:
-        return self.group[0]
-
-    @property
-    def algorithm(self) -> str:
-        return self.group[1]
-
-    @property
-    def axes(self) -> tuple:
-        return self.group[2]
-
-
-@dataclass
-class StudyOutcome:
-    study: Study
-    rows: list[dict]  # every run, one flat dict each
-    groups: list[GroupResult]
-    computed: int  # runs computed by this call (the rest came from the store)
-    failed: int  # of those, how many did not end well
-    outputs: dict[str, Path] = field(default_factory=dict)
 
 
 def fmu_defaults(fmu_dir: Path) -> dict[str, dict[str, float]]:
@@ -147,10 +117,8 @@ def run_study(study: Study, fmu_dir: Path, out_dir: Path, executor: Executor, pr
     rows = [r for g in groups for r in [g.reference] + g.rows]
     outcome = StudyOutcome(study, rows, groups, runner.computed, runner.failed)
     if write_outputs:
-        from orchestrator.study import plots as sweep_plots, report as sweep_report
-
-        outcome.outputs.update(sweep_report.write_tables(outcome, out_dir))
-        outcome.outputs.update(sweep_plots.write_plots(outcome, out_dir))
+        outcome.outputs.update(report.write_tables(outcome, out_dir))
+        outcome.outputs.update(plots.write_plots(outcome, out_dir))
     return outcome
 
 
@@ -168,10 +136,3 @@ def _row(key: str, spec: RunSpec, record: dict, defaults: dict[str, dict[str, fl
     for who, values in sc.parameters().items():
         row.update({f"{who}.{k}": float(v) for k, v in {**defaults[who], **values}.items()})
     return row
-
-
-def find_group(outcome: StudyOutcome, case: str, algorithm: str, axes: tuple = ()) -> Optional[GroupResult]:
-    for g in outcome.groups:
-        if g.group == (case, algorithm, tuple(axes)):
-            return g
-    return None

@@ -18,7 +18,7 @@ from orchestrator.runs.figures import COLOURS  # noqa: E402
 from orchestrator.runs.scenario import CASE_LABELS  # noqa: E402
 
 if TYPE_CHECKING:
-    from orchestrator.study.pipeline import GroupResult, StudyOutcome
+    from orchestrator.study.outcome import GroupResult, StudyOutcome
 
 STYLE = {"gauss-seidel": "-", "jacobi": "--"}
 SHORT = {"gauss-seidel": "GS", "jacobi": "Jacobi"}

@@ -12,7 +12,7 @@ from orchestrator.study.convergence import ERROR_METRICS
 from orchestrator.runs.scenario import CASE_LABELS
 
 if TYPE_CHECKING:
-    from orchestrator.study.pipeline import GroupResult, StudyOutcome
+    from orchestrator.study.outcome import GroupResult, StudyOutcome
 
 FIRST = ["key", "role", "case", "algorithm", "step", "stop", "start", "status", "completed", "error", "passive",
          "steps", "wall_time", "analysis_time", "task_time", "stopped_at", "first_contact", "peak_fe", "final_fe", "E0_plus_S0",

@@ -4,7 +4,8 @@ import csv
 
 import pytest
 
-from orchestrator.cli.main import EXIT_BAD_INPUT, EXIT_RUN_STOPPED, main
+from orchestrator.cli.main import main
+from orchestrator.errors import EXIT_BAD_INPUT, EXIT_RUN_FAILED as EXIT_RUN_STOPPED
 
 
 @pytest.fixture(autouse=True)

@@ -10,11 +10,24 @@ import pytest
 
 from orchestrator.master.execution import Execution
 from orchestrator.runs.analysis import coupling_energy
-from orchestrator.interop.libcosim import EccoSettings, LibcosimTime, run_isolated
+from orchestrator.interop.libcosim import NS_PER_S, EccoSettings, run_isolated
+from orchestrator.master.algorithms import Jacobi
+from orchestrator.master.timegrid import TimeGrid
 from orchestrator.master.observers import TimeSeriesRecorder
 from orchestrator.runs.runner import fmu_paths
 from orchestrator.runs.scenario import CONTROLLER, LOOP, PLANT, Scenario
 from orchestrator.master.simulator import Simulator
+
+class LibcosimTime(TimeGrid):
+    """libcosim's time points: t_k = (t0 + k h) / 1e9 in integer nanoseconds. With them our Jacobi
+    reproduces libcosim's fixed-step run bit for bit, which shows that the ulp-level differences
+    of the plain Jacobi come from the representation of time alone."""
+
+    def point(self, k: int) -> float:
+        if 0 < self.steps <= k:
+            return self.stop
+        return (round(self.start * NS_PER_S) + k * round(self.step * NS_PER_S)) / NS_PER_S
+
 
 SIGNALS = [f"{v}[{i}]" for v in ("q", "qd", "fe") for i in (1, 2)]
 # with contact (first contact near 0.7 s), and a case away from the defaults
@@ -63,7 +76,8 @@ def test_libcosim_time_representation_explains_the_rest(fmu_dir, libcosim):
     ulp on some steps; our Jacobi given the same doubles reproduces it bit for bit."""
     scenario = SCENARIOS["pic_exact"]
     sims = {who: Simulator(p, who) for who, p in fmu_paths(fmu_dir).items()}
-    ex = Execution(scenario.step, 0.0, LibcosimTime())
+    ex = Execution(scenario.step, 0.0, Jacobi())
+    ex.grid = LibcosimTime(ex.grid.start, ex.grid.step)
     rec = TimeSeriesRecorder()
     ex.add_observer(rec)
     with ex:

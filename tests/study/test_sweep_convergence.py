@@ -11,8 +11,8 @@ from orchestrator.runs import analysis
 from orchestrator.study import convergence as cv
 from orchestrator.runs.scenario import Scenario
 from orchestrator.study.grid import Study
-from orchestrator.study.sweep import InProcessExecutor
-from orchestrator.study.pipeline import find_group, run_study
+from orchestrator.study.executors import InProcessExecutor
+from orchestrator.study.pipeline import run_study
 
 # the wall 5 m away is out of the 1 m reach: free space, a smooth trajectory
 FREE = Scenario(stop=0.5, plant={"wall_point[1]": 5.0})
@@ -98,3 +98,8 @@ def test_coupling_energy_is_the_zoh_residual_and_vanishes_with_h(run):
     by_hand = r["actuator_work"][-1] - sum(tau[k] @ qd[k] * (r.time[k + 1] - r.time[k]) for k in range(len(r.time) - 1))
     assert e[2e-3][0] == 0.0 and e[2e-3][-1] == pytest.approx(by_hand, rel=1e-9, abs=1e-15)
     assert 1.6 < e[4e-3][-1] / e[2e-3][-1] < 2.4  # first order in h
+
+
+def find_group(outcome, case: str, algorithm: str, axes: tuple = ()):
+    """The group of (case, algorithm, axes) in a study's outcome, or None."""
+    return next((g for g in outcome.groups if g.group == (case, algorithm, tuple(axes))), None)

@@ -15,7 +15,9 @@ import pytest
 
 from orchestrator.runs.scenario import Scenario
 from orchestrator.study.grid import Study
-from orchestrator.study.sweep import DaskExecutor, InProcessExecutor, RunStore, dask_client, execute_run
+from orchestrator.study.executors import DaskExecutor, InProcessExecutor, dask_client
+from orchestrator.study.store import RunStore
+from orchestrator.study.task import execute_run
 from orchestrator.study.pipeline import run_study
 
 HAVE_PYARROW = importlib.util.find_spec("pyarrow") is not None

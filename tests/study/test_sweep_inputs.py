@@ -7,6 +7,8 @@ import socket
 
 import pytest
 
+from orchestrator.errors import EXIT_ENVIRONMENT
+
 from orchestrator.cli.main import main
 from orchestrator.study.grid import Study, StudyError, load_study, log_steps, parse_steps
 
@@ -66,11 +68,13 @@ def _free_port() -> int:
 
 
 def test_a_scheduler_that_does_not_answer_is_an_error_before_any_run(tmp_path, fmu_dir, capsys):
+    """No scheduler at the address is the environment's problem (exit 4); a malformed address or
+    contradictory options are the user's (exit 2)."""
     address = f"tcp://127.0.0.1:{_free_port()}"
     code = main(["sweep", "--scheduler", address, "--connect-timeout", "1", "--out", str(tmp_path / "out"),
                  "--fmu-dir", str(fmu_dir), *TINY, "--steps", "1e-2,2e-2"])
     err = capsys.readouterr().err
-    assert code == 2 and "no Dask scheduler answers at " + address in err, err
+    assert code == EXIT_ENVIRONMENT and "no Dask scheduler answers at " + address in err, err
     assert not (tmp_path / "out" / "runs").exists()
     code = main(["sweep", "--scheduler", "localhost:8786", "--out", str(tmp_path / "out"), "--fmu-dir",
                  str(fmu_dir), *TINY])

@@ -1,0 +1,122 @@
+"""What the command groups share: the one-line parser, option parsers, the scenario options,
+the FMUs, and how a finished run is reported."""
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+from typing import Callable
+
+from orchestrator.errors import EXIT_BAD_INPUT, EnvironmentProblem
+from orchestrator.master.algorithms import ALGORITHMS
+from orchestrator.runs.scenario import CASES, Scenario, load_toml, parse_assignments
+
+CASE_HELP = "pic_exact (default), pic_mass1.8, rpic or ic"
+SET_HELP = "override an FMU parameter, e.g. controller.gamma=50 or plant.wall_point[1]=0.57"
+FMU_DIR_HELP = "use or build the FMUs in this folder (default: a cache per source version)"
+
+
+class OneLineParser(argparse.ArgumentParser):
+    """argparse that reports a usage error in one line (what to fix), not the whole usage."""
+
+    def error(self, message: str):
+        self.exit(EXIT_BAD_INPUT, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
+def positive(name: str) -> Callable[[str], float]:
+    """An argparse type: a finite positive number, refused in one line naming ``name``."""
+
+    def parse(text: str) -> float:
+        try:
+            v = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{name} must be a number, got {text!r}") from None
+        if not v > 0.0 or v != v or v == float("inf"):
+            raise argparse.ArgumentTypeError(f"{name} must be a finite positive number, got {text!r}")
+        return v
+
+    return parse
+
+
+def whole(name: str, minimum: int) -> Callable[[str], int]:
+    """An argparse type: a whole number >= ``minimum``, refused in one line naming ``name``."""
+
+    def parse(text: str) -> int:
+        try:
+            v = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{name} must be a whole number, got {text!r}") from None
+        if v < minimum:
+            raise argparse.ArgumentTypeError(f"{name} must be at least {minimum}, got {text!r}")
+        return v
+
+    return parse
+
+
+def add_scenario_options(q: argparse.ArgumentParser, *, case: bool = True,
+                         algorithm_help: str = "coupling order (default gauss-seidel)") -> None:
+    """--case, --step, --stop, --algorithm, --set, --scenario and --fmu-dir."""
+    if case:
+        q.add_argument("--case", choices=list(CASES), help=CASE_HELP)
+    q.add_argument("--step", type=positive("--step"), help="communication step h in s (default 1e-3)")
+    q.add_argument("--stop", type=positive("--stop"), help="stop time in s (default 8)")
+    q.add_argument("--algorithm", choices=list(ALGORITHMS), help=algorithm_help)
+    q.add_argument("--set", action="append", metavar="WHO.NAME=VALUE", help=SET_HELP)
+    q.add_argument("--scenario", metavar="FILE.toml",
+                   help="scenario file (case, step, stop, algorithm, [plant], [controller])")
+    q.add_argument("--fmu-dir", help=FMU_DIR_HELP)
+
+
+def fmu_dir(args: argparse.Namespace) -> Path:
+    """The folder of the FMUs, built there (or in the cache) when missing."""
+    from fmus.build import ensure_fmus
+
+    folder = Path(args.fmu_dir) if getattr(args, "fmu_dir", None) else None
+    try:
+        paths = ensure_fmus(folder)
+    except OSError as e:
+        raise EnvironmentProblem(f"cannot build the FMUs ({e}); give --fmu-dir or RPIC_FMU_DIR a writable "
+                                 f"folder") from None
+    return next(iter(paths.values())).parent
+
+
+def scenario_from(args: argparse.Namespace) -> Scenario:
+    """The scenario file (if any), then --case, --step, --stop, --algorithm and --set on top."""
+    base = load_toml(Path(args.scenario)) if getattr(args, "scenario", None) else Scenario()
+    fields = {k: getattr(args, k) for k in ("case", "step", "stop", "algorithm") if getattr(args, k, None) is not None}
+    scenario = Scenario(case=fields.get("case", base.case), plant=base.plant, controller=base.controller,
+                        step=fields.get("step", base.step), stop=fields.get("stop", base.stop),
+                        start=base.start, algorithm=fields.get("algorithm", base.algorithm))
+    return scenario.with_overrides(parse_assignments(getattr(args, "set", None) or []))
+
+
+def writing(out: Path):
+    """Context: an OSError while writing under ``out`` is the environment's, said as such."""
+    import contextlib
+
+    @contextlib.contextmanager
+    def guard():
+        try:
+            yield
+        except OSError as e:
+            raise EnvironmentProblem(f"cannot write the results to {str(out)!r} ({e}); choose a writable "
+                                     f"--out") from None
+
+    return guard()
+
+
+def report_run(result, out: Path, source: str = "") -> int:
+    """Analyse a finished run, write its CSV, print its table row; 3 when it stopped early."""
+    from orchestrator.errors import EXIT_RUN_FAILED
+    from orchestrator.runs import analysis
+    from orchestrator.runs.report import table
+
+    s = analysis.series(result)
+    with writing(out):
+        csv_path = result.write_csv(Path(out) / f"{result.scenario.case}.csv", extra=s.columns())
+    print(table([analysis.summarize(result, s)]))
+    print(f"wrote {csv_path} ({len(result.time)} rows, {result.wall_time:.2f} s wall time){source}")
+    if not result.completed:
+        print(f"rpic: run {result.error}; the CSV keeps everything recorded until then", file=sys.stderr)
+        return EXIT_RUN_FAILED
+    return 0

@@ -1,0 +1,173 @@
+"""Where a study's tasks run: in this process, or on Dask (a LocalCluster by default, or an
+existing scheduler), with a progress bar of done / failed / remaining runs.
+
+A worker that dies mid-run (segfault, OOM kill) is the scheduler's business: the LocalCluster
+made here allows one retry (``distributed.scheduler.allowed-failures = 1``), then the run is
+recorded as ``lost``. Dask's ``retries=`` only re-runs tasks that *raise*, which ours do not.
+"""
+from __future__ import annotations
+
+import contextlib
+import os
+import re
+import sys
+import time
+from typing import Callable, Iterator, Optional, Sequence
+
+from orchestrator.errors import BadInput, EnvironmentProblem
+from orchestrator.runs.scenario import Scenario
+from orchestrator.study.task import STATUS_ERROR, STATUS_LOST, FmuBundle, RunOutcome, Task, execute_run, \
+    failed_outcome
+
+
+class Progress:
+    """A bar of done / failed / remaining runs (tqdm on stderr), or nothing."""
+
+    def __init__(self, total: int, enabled: bool, label: str = "sweep"):
+        self.total, self.done, self.failed = total, 0, 0
+        self._bar = None
+        if enabled and total:
+            from tqdm import tqdm
+
+            self._bar = tqdm(total=total, desc=label, unit="run", file=sys.stderr, dynamic_ncols=True)
+            self._show()
+
+    def _show(self) -> None:
+        if self._bar is not None:
+            self._bar.set_postfix_str(f"done {self.done}, failed {self.failed}, remaining "
+                                      f"{self.total - self.done - self.failed}", refresh=True)
+
+    def update(self, ok: bool) -> None:
+        if ok:
+            self.done += 1
+        else:
+            self.failed += 1
+        if self._bar is not None:
+            self._bar.update(1)
+            self._show()
+
+    def close(self) -> None:
+        if self._bar is not None:
+            self._bar.close()
+
+
+# -- executors ------------------------------------------------------------------------------------
+OnDone = Callable[[str, RunOutcome], None]
+
+
+class InProcessExecutor:
+    """Runs the tasks one after the other in this process (the serial baseline)."""
+
+    def __init__(self, task: Task = execute_run):
+        self.task = task
+
+    def map(self, jobs: Sequence[tuple[str, Scenario]], bundle: FmuBundle, on_done: OnDone) -> None:
+        for key, scenario in jobs:
+            try:
+                outcome = self.task(scenario, bundle)
+            except Exception as e:
+                outcome = failed_outcome(STATUS_ERROR, f"{type(e).__name__}: {e}")
+            on_done(key, outcome)
+
+
+class DaskExecutor:
+    """One Dask task per run on a distributed Client; outcomes are handed over as they finish.
+
+    At most one task per worker thread is in the scheduler's hands at a time. The scheduler
+    counts a dead worker against every task assigned to it, queued ones included, so with more
+    in flight one run that kills its worker twice would take innocent queued runs down with it.
+    The FMU bytes go inside each task (1.5 MB) rather than scattered once: scattered data
+    lives on workers, and when the workers holding it die, every task that needs it is
+    cancelled.
+    """
+
+    def __init__(self, client, task: Task = execute_run):
+        self.client = client
+        self.task = task
+        #: (key, submitted, received) in time.perf_counter() seconds, for overhead measurements
+        self.timeline: list[tuple[str, float, float]] = []
+
+    def map(self, jobs: Sequence[tuple[str, Scenario]], bundle: FmuBundle, on_done: OnDone) -> None:
+        from distributed import KilledWorker, as_completed
+
+        if not jobs:
+            return
+        # longest runs first, so that the last to finish are short ones
+        pending = sorted(jobs, key=lambda j: -(j[1].stop - j[1].start) / j[1].step)
+        pending.reverse()  # pop() from the end
+        slots = max(1, sum(self.client.nthreads().values()))
+        futures: dict = {}
+
+        def submit() -> None:
+            key, scenario = pending.pop()
+            fut = self.client.submit(self.task, scenario, bundle, key=f"rpic-run-{key}", pure=False)
+            futures[fut] = (key, time.perf_counter())
+            done.add(fut)
+
+        done = as_completed()
+        try:
+            while pending and len(futures) < slots:
+                submit()
+            for fut in done:
+                key, submitted = futures.pop(fut)
+                try:
+                    outcome = fut.result()
+                except KilledWorker as e:  # its worker died, again after the allowed retry
+                    outcome = failed_outcome(STATUS_LOST, f"{type(e).__name__}: {e}")
+                except Exception as e:  # noqa: BLE001 - the task itself raised: that run's error
+                    outcome = failed_outcome(STATUS_ERROR, f"{type(e).__name__}: {e}")
+                fut.release()
+                self.timeline.append((key, submitted, time.perf_counter()))
+                if pending:
+                    submit()
+                on_done(key, outcome)
+        finally:
+            for fut in futures:
+                fut.release()
+
+
+_ADDRESS = re.compile(r"^(tcp|tls|ws|wss|inproc|ucx)://[^\s:/]+(:\d+)?$")
+
+
+@contextlib.contextmanager
+def dask_client(scheduler: Optional[str] = None, workers: Optional[int] = None,
+                timeout: float = 10.0) -> Iterator[object]:
+    """A distributed Client: on the scheduler at ``scheduler`` (which must answer within
+    ``timeout`` s and have at least one worker), or on a new LocalCluster of ``workers``
+    single-threaded worker processes (default: one per core) that allows one retry of a run
+    whose worker died."""
+    import dask
+    from distributed import Client, LocalCluster
+
+    if workers is not None and (isinstance(workers, bool) or workers < 1):
+        raise BadInput(f"--workers must be a positive number of worker processes, got {workers!r}")
+    if scheduler is not None:
+        if workers is not None:
+            raise BadInput("--workers starts a local cluster; it cannot be combined with --scheduler")
+        if not _ADDRESS.match(scheduler):
+            raise BadInput(f"--scheduler {scheduler!r} is not an address like tcp://HOST:PORT")
+        try:
+            client = Client(scheduler, timeout=timeout)
+        except (OSError, TimeoutError) as e:
+            raise EnvironmentProblem(f"no Dask scheduler answers at {scheduler} ({e}); start one or check "
+                                     f"the address") from None
+        try:
+            if not client.scheduler_info().get("workers"):
+                try:
+                    client.wait_for_workers(1, timeout=timeout)
+                except (TimeoutError, OSError):
+                    raise EnvironmentProblem(f"the Dask scheduler at {scheduler} has no workers; start "
+                                             f"dask worker {scheduler}") from None
+            yield client
+        finally:
+            client.close()
+        return
+    n = workers or os.cpu_count() or 1
+    # one retry for a run whose worker died; no statistical profiler sampling every worker's
+    # thread every 10 ms (it costs a CPU-bound run several per cent and nothing here reads it)
+    with dask.config.set({"distributed.scheduler.allowed-failures": 1, "distributed.worker.profile.enabled": False}):
+        import logging
+
+        with LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None,
+                          silence_logs=logging.ERROR) as cluster, Client(cluster) as client:
+            yield client

@@ -1,0 +1,42 @@
+"""What a study gives: per group (case, algorithm, axes) its rows, orders and largest passive
+step, and the whole table of runs."""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from orchestrator.study import convergence as cv
+from orchestrator.study.grid import Study
+
+
+@dataclass
+class GroupResult:
+    """One (case, algorithm, axes) group: its rows by step, fitted orders, largest passive step."""
+
+    group: tuple
+    rows: list[dict]  # grid and refine runs, ascending step (the reference is not among them)
+    reference: dict
+    fits: dict[str, cv.OrderFit]
+    passive: cv.PassiveStep
+
+    @property
+    def case(self) -> str:
+        return self.group[0]
+
+    @property
+    def algorithm(self) -> str:
+        return self.group[1]
+
+    @property
+    def axes(self) -> tuple:
+        return self.group[2]
+
+
+@dataclass
+class StudyOutcome:
+    study: Study
+    rows: list[dict]  # every run, one flat dict each
+    groups: list[GroupResult]
+    computed: int  # runs computed by this call (the rest came from the store)
+    failed: int  # of those, how many did not end well
+    outputs: dict[str, Path] = field(default_factory=dict)

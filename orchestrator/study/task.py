@@ -1,0 +1,142 @@
+"""One run of a study as a self-contained task: the FMUs travel as bytes, the result comes back
+as a flat record and the trajectory (t, x, f_e) that errors against the reference need.
+
+The task never raises for a run's own failure: an FMU error, a bad value the FMU refused or
+NaN become the record's status and error, so one bad run cannot take others down.
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import tempfile
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable, Optional
+
+import numpy as np
+
+from orchestrator.runs.runner import fmu_paths
+from orchestrator.runs.scenario import Scenario
+
+#: Bump when the record's content or meaning changes: old records then no longer match.
+RECORD_VERSION = 1
+STATUS_OK, STATUS_STOPPED, STATUS_ERROR, STATUS_NAN, STATUS_LOST = "ok", "stopped", "error", "nan", "lost"
+#: A lost run (its worker died twice) is not a result: a rerun tries it again.
+RETRY_ON_RERUN = {STATUS_LOST}
+TRAJECTORY = ("t", "x[1]", "x[2]", "fe[1]", "fe[2]")
+
+# -- the FMUs as bytes ----------------------------------------------------------------------------
+@dataclass(frozen=True)
+class FmuBundle:
+    """The FMU files' bytes, so a task needs no shared file system."""
+
+    files: tuple[tuple[str, bytes], ...]  # (file name, bytes)
+    digest: str = ""
+
+    @classmethod
+    def from_dir(cls, fmu_dir: Path) -> "FmuBundle":
+        files = []
+        h = hashlib.sha256()
+        for path in fmu_paths(fmu_dir).values():
+            name = path.stem
+            if not path.is_file():
+                raise FileNotFoundError(f"no FMU at {path}")
+            data = path.read_bytes()
+            h.update(name.encode())
+            h.update(data)
+            files.append((path.name, data))
+        return cls(tuple(files), h.hexdigest()[:20])
+
+    def materialize(self, root: Optional[Path] = None) -> Path:
+        """Write the FMUs into a folder named by their digest (once per machine) and return it."""
+        folder = Path(root or tempfile.gettempdir()) / f"rpic-fmus-{self.digest}"
+        for name, data in self.files:
+            path = folder / name
+            if path.is_file() and path.stat().st_size == len(data):
+                continue
+            folder.mkdir(parents=True, exist_ok=True)
+            # several worker processes may race here: each writes its own file, then renames
+            fd, tmp = tempfile.mkstemp(dir=folder, prefix=f".{name}.")
+            with os.fdopen(fd, "wb") as fh:
+                fh.write(data)
+            os.replace(tmp, path)
+        return folder
+
+
+def run_key(scenario: Scenario, fmu_digest: str) -> str:
+    """A hash of everything that decides a run's outcome."""
+    config = {
+        "version": RECORD_VERSION, "case": scenario.case, "algorithm": scenario.algorithm,
+        "step": repr(float(scenario.step)), "stop": repr(float(scenario.stop)), "start": repr(float(scenario.start)),
+        "parameters": {who: {k: repr(float(v)) for k, v in sorted(vals.items())}
+                       for who, vals in sorted(scenario.parameters().items())},
+        "fmus": fmu_digest,
+    }
+    return hashlib.sha256(json.dumps(config, sort_keys=True).encode()).hexdigest()[:24]
+
+
+# -- the task -------------------------------------------------------------------------------------
+@dataclass
+class RunOutcome:
+    """What one run gives back: a flat record and the trajectory (t, x, f_e) it recorded."""
+
+    record: dict
+    trajectory: dict[str, np.ndarray] = field(default_factory=dict)
+
+
+def _finite_max(a: np.ndarray, absolute: bool = False) -> float:
+    a = np.abs(a) if absolute else a
+    return float(np.nanmax(a)) if len(a) and np.isfinite(a).any() else float("nan")
+
+
+def execute_run(scenario: Scenario, bundle: FmuBundle) -> RunOutcome:
+    """Run one scenario and reduce it to its record; never raises for the run's own failure."""
+    from orchestrator.runs import analysis
+    from orchestrator.runs.runner import run_scenario
+
+    t0 = time.perf_counter()
+    record: dict = {"status": STATUS_ERROR, "completed": False, "error": "", "steps": 0, "wall_time": float("nan")}
+    try:
+        result = run_scenario(scenario, bundle.materialize())
+    except Exception as e:  # a bad value the FMU refused at initialization, or anything else
+        record["error"] = f"{type(e).__name__}: {e}"
+        record["task_time"] = time.perf_counter() - t0
+        return RunOutcome(record)
+    t_analysis = time.perf_counter()
+    s = analysis.series(result)
+    summary = analysis.summarize(result, s)
+    coupling = analysis.coupling_energy(result)
+    record.update(
+        completed=result.completed, error=result.error or "", steps=result.steps, wall_time=result.wall_time,
+        stopped_at=result.stopped_at, first_contact=summary.first_contact, peak_fe=summary.peak_fe,
+        final_fe=summary.final_fe, E0_plus_S0=summary.E0_plus_S0, max_E=summary.max_E, max_R=summary.max_R,
+        min_S=summary.min_S, max_wall_work=summary.max_wall_work,
+        coupling_energy=float(coupling[-1]) if len(coupling) else float("nan"),
+        max_abs_coupling_energy=_finite_max(coupling, absolute=True), passive=summary.passive,
+    )
+    watched = [result[n] for n in ("x[1]", "x[2]", "fe[1]", "fe[2]", "S", "kinetic_energy")] + [s.E, s.R]
+    bad = [int(np.argmax(~np.isfinite(a))) for a in watched if not np.isfinite(a).all()]
+    if not result.completed:
+        record["status"] = STATUS_STOPPED
+    elif bad:
+        record["status"] = STATUS_NAN
+        record["error"] = f"non-finite values from t = {result.time[min(bad)]:.6g} s"
+        record["passive"] = False
+    else:
+        record["status"] = STATUS_OK
+    traj = {"t": result.time.copy(), **{n: result[n].copy() for n in TRAJECTORY[1:]}}
+    record["analysis_time"] = time.perf_counter() - t_analysis
+    record["task_time"] = time.perf_counter() - t0
+    return RunOutcome(record, traj)
+
+
+Task = Callable[[Scenario, FmuBundle], RunOutcome]
+
+
+def failed_outcome(status: str, error: str) -> RunOutcome:
+    return RunOutcome({"status": status, "completed": False, "error": error, "steps": 0,
+                       "wall_time": float("nan"), "passive": False})
+
+
