@@ -4,7 +4,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from orchestrator.cli.shared import add_scenario_options, fmu_dir, report_run, scenario_from, whole, writing
+from orchestrator.cli.shared import add_scenario_options, fmu_dir, fraction, report_run, scenario_from, whole, \
+    writing
 
 
 def cmd_build_fmus(args: argparse.Namespace) -> int:
@@ -48,6 +49,8 @@ def register(sub: "argparse._SubParsersAction") -> None:
 
     r = sub.add_parser("run", help="run one case with any FMU parameter set")
     add_scenario_options(r)
+    r.add_argument("--phase", type=fraction("--phase"), metavar="THETA",
+                   help="grid phase in [0, 1): the first communication step is THETA*h long (default 0)")
     r.add_argument("--out", default="results/run", help="output folder (default: %(default)s)")
     r.add_argument("--ssp", metavar="FILE.ssp",
                    help="run the system of an SSP package (its FMUs, parameters, connections, step and stop)")

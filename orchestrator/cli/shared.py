@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+from dataclasses import replace
 from pathlib import Path
 from typing import Callable
 
@@ -33,6 +34,21 @@ def positive(name: str) -> Callable[[str], float]:
             raise argparse.ArgumentTypeError(f"{name} must be a number, got {text!r}") from None
         if not v > 0.0 or v != v or v == float("inf"):
             raise argparse.ArgumentTypeError(f"{name} must be a finite positive number, got {text!r}")
+        return v
+
+    return parse
+
+
+def fraction(name: str) -> Callable[[str], float]:
+    """An argparse type: a number in [0, 1), refused in one line naming ``name``."""
+
+    def parse(text: str) -> float:
+        try:
+            v = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{name} must be a number in [0, 1), got {text!r}") from None
+        if not 0.0 <= v < 1.0:
+            raise argparse.ArgumentTypeError(f"{name} must be in [0, 1), got {text!r}")
         return v
 
     return parse
@@ -83,10 +99,9 @@ def fmu_dir(args: argparse.Namespace) -> Path:
 def scenario_from(args: argparse.Namespace) -> Scenario:
     """The scenario file (if any), then --case, --step, --stop, --algorithm and --set on top."""
     base = load_toml(Path(args.scenario)) if getattr(args, "scenario", None) else Scenario()
-    fields = {k: getattr(args, k) for k in ("case", "step", "stop", "algorithm") if getattr(args, k, None) is not None}
-    scenario = Scenario(case=fields.get("case", base.case), plant=base.plant, controller=base.controller,
-                        step=fields.get("step", base.step), stop=fields.get("stop", base.stop),
-                        start=base.start, algorithm=fields.get("algorithm", base.algorithm))
+    fields = {k: getattr(args, k) for k in ("case", "step", "stop", "algorithm", "phase")
+              if getattr(args, k, None) is not None}
+    scenario = replace(base, **fields)
     return scenario.with_overrides(parse_assignments(getattr(args, "set", None) or []))
 
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import os
 import sys
 from concurrent.futures import ProcessPoolExecutor, as_completed
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Sequence
 
@@ -38,8 +38,7 @@ def reproduce(out_dir: Path, fmu_dir: Path, base: Scenario = Scenario(),
     """Run ``cases`` of ``base`` (default: all four) and write everything under out_dir."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    scenarios = [Scenario(case=c, plant=base.plant, controller=base.controller, step=base.step,
-                          stop=base.stop, start=base.start, algorithm=base.algorithm) for c in cases]
+    scenarios = [replace(base, case=c) for c in cases]
     workers = workers or min(len(scenarios), os.cpu_count() or 1)
     outcomes: list[CaseOutcome] = []
 

@@ -88,7 +88,7 @@ def run_scenario(scenario: Scenario, fmu_dir: Path, progress: bool = False,
     paths = fmu_paths(fmu_dir)
     sims = {who: Simulator(p, who) for who, p in paths.items()}
     params = effective_parameters(sims, scenario)
-    ex = Execution(scenario.step, scenario.start, algorithm_named(scenario.algorithm))
+    ex = Execution(scenario.step, scenario.start, algorithm_named(scenario.algorithm), scenario.phase)
     recorder = TimeSeriesRecorder(block=min(1 << 16, ex.steps_to(scenario.stop) + 1))
     ex.add_observer(recorder)
     if progress:

@@ -53,16 +53,20 @@ class Scenario:
     stop: float = 8.0
     start: float = 0.0
     algorithm: str = "gauss-seidel"
+    #: grid phase theta in [0, 1): the first communication step is theta h long (0: none)
+    phase: float = 0.0
 
     def __post_init__(self) -> None:
         if self.case not in CASES:
             raise ScenarioError(f"unknown case {self.case!r}; choose one of {', '.join(CASES)}")
-        for name in ("step", "stop", "start"):
+        for name in ("step", "stop", "start", "phase"):
             v = getattr(self, name)
             if not isinstance(v, (int, float)) or not math.isfinite(v):
                 raise ScenarioError(f"{name} must be a finite number, got {v!r}")
         if not self.step > 0.0:
             raise ScenarioError(f"step must be positive, got {self.step!r}")
+        if not 0.0 <= self.phase < 1.0:
+            raise ScenarioError(f"phase must be in [0, 1), got {self.phase!r}")
         if not self.stop > self.start:
             raise ScenarioError(f"stop ({self.stop!r}) must be after start ({self.start!r})")
         if self.algorithm not in ("gauss-seidel", "jacobi"):
@@ -124,8 +128,8 @@ def read_toml(path: Path, what: str, known: set[str], error: type[ScenarioError]
 
 
 def load_toml(path: Path) -> Scenario:
-    """A scenario file: top-level case, step, stop, start, algorithm; tables [plant], [controller]."""
-    data = read_toml(path, "scenario file", {"case", "step", "stop", "start", "algorithm", PLANT, CONTROLLER})
+    """A scenario file: top-level case, step, stop, start, algorithm, phase; tables [plant], [controller]."""
+    data = read_toml(path, "scenario file", {"case", "step", "stop", "start", "algorithm", "phase", PLANT, CONTROLLER})
     tables = {}
     for who in (PLANT, CONTROLLER):
         table = data.get(who, {})
@@ -135,5 +139,5 @@ def load_toml(path: Path) -> Scenario:
             if isinstance(v, bool) or not isinstance(v, (int, float)):
                 raise ScenarioError(f"scenario file {str(path)!r}: {who}.{k} = {v!r} is not a number")
         tables[who] = {k: float(v) for k, v in table.items()}
-    kwargs = {k: data[k] for k in ("case", "step", "stop", "start", "algorithm") if k in data}
+    kwargs = {k: data[k] for k in ("case", "step", "stop", "start", "algorithm", "phase") if k in data}
     return Scenario(plant=tables[PLANT], controller=tables[CONTROLLER], **kwargs)

@@ -74,6 +74,8 @@ def run_key(scenario: Scenario, fmu_digest: str) -> str:
                        for who, vals in sorted(scenario.parameters().items())},
         "fmus": fmu_digest,
     }
+    if scenario.phase:  # phase 0 keeps the keys of the runs stored before phases existed
+        config["phase"] = repr(float(scenario.phase))
     return hashlib.sha256(json.dumps(config, sort_keys=True).encode()).hexdigest()[:24]
 
 
