@@ -1,11 +1,14 @@
-"""Controller settings: mode, valve, model estimate and gains, validated on construction."""
+"""The controller's parameters: one table (name, unit, description, default, valid range) that
+the FMU, the master's runs, the SSP writer, the studies and the analysis all read, and the
+validated settings built from it."""
 from __future__ import annotations
 
-from dataclasses import dataclass, field
-from functools import cached_property
+from dataclasses import dataclass, field, replace
 from enum import IntEnum
+from functools import cached_property
+from typing import Mapping
 
-from plant.params import ArmParams, require_finite, require_positive
+from plant.params import ARM_TABLE, ArmParams, Parameter, table
 
 #: Smallest c for which Eq. (12) satisfies condition (11): max_u 2u / (1 + e^u) (NOTES 2.3).
 C_MIN = 0.5569
@@ -26,9 +29,31 @@ class Valve(IntEnum):
     SATURATING = 1  #: alpha = 1 while (11) allows it, else the bound of (11)
 
 
+def _positive(name, unit, description, default, maximum):
+    return Parameter(name, unit, description, default, 0.0, maximum, exclusive=True)
+
+
+#: ImpedanceController.fmu's parameters (NOTES 5): the paper's gains and NOTES 3's valve.
+CONTROLLER_PARAMETERS: dict[str, Parameter] = table((
+    Parameter("mode", "1", "0 = IC (alpha = 1), 1 = PIC, 2 = RPIC", 1, choices={0: "IC", 1: "PIC", 2: "RPIC"}),
+    Parameter("valve", "1", "0 = Eq. (12), 1 = saturating", 0, choices={0: "Eq. 12", 1: "saturating"}),
+    _positive("mass_scale", "1", "model estimate: m_hat = s m, I_hat = s I (IC and PIC)", 1.0, 1e3),
+    *(replace(p, description=f"model: {p.description}") for p in ARM_TABLE),
+    _positive("md", "kg", "desired inertia, Md = md I", 1.0, 1e6),
+    _positive("dd", "N.s/m", "desired damping, Dd = dd I", 10.0, 1e6),
+    _positive("kd", "N/m", "desired stiffness, Kd = kd I", 25.0, 1e6),
+    _positive("S0", "J", "initial storage S(0)", 0.02, 1e6),
+    _positive("gamma", "1/s", "storage decay bound of the valve, Eq. (11)", 50.0, 1e6),
+    Parameter("c", "1/W", f"valve slope of Eq. (12), at least {C_MIN}", 1.0, C_MIN, 1e6),
+    Parameter("V[1]", "m/s", "nominal velocity of the impedance centre, x", 1.0, -1e3, 1e3),
+    Parameter("V[2]", "m/s", "nominal velocity of the impedance centre, y", 0.0, -1e3, 1e3),
+))
+_SCALARS = ("mass_scale", "md", "dd", "kd", "S0", "gamma")
+
+
 @dataclass(frozen=True)
 class ControllerParams:
-    """Everything the controller needs; defaults are the paper's and NOTES 3's scenario."""
+    """Everything the controller needs, each value checked against CONTROLLER_PARAMETERS."""
 
     mode: Mode = Mode.PIC
     valve: Valve = Valve.EQ12
@@ -43,23 +68,21 @@ class ControllerParams:
     V: tuple[float, float] = (1.0, 0.0)
 
     def __post_init__(self) -> None:
-        try:
-            object.__setattr__(self, "mode", Mode(int(self.mode)))
-        except ValueError:
-            raise ValueError(f"mode must be 0 (IC), 1 (PIC) or 2 (RPIC), got {self.mode!r}") from None
-        try:
-            object.__setattr__(self, "valve", Valve(int(self.valve)))
-        except ValueError:
-            raise ValueError(f"valve must be 0 (Eq. 12) or 1 (saturating), got {self.valve!r}") from None
-        for name in ("mass_scale", "md", "dd", "kd", "S0", "gamma"):
-            object.__setattr__(self, name, require_positive(name, getattr(self, name)))
-        c = require_finite("c", self.c)
-        if c < C_MIN:
-            raise ValueError(
-                f"c must be at least {C_MIN} 1/W for Eq. (12) to satisfy condition (11), got {self.c!r}"
-            )
-        object.__setattr__(self, "c", c)
-        object.__setattr__(self, "V", (require_finite("V[1]", self.V[0]), require_finite("V[2]", self.V[1])))
+        t = CONTROLLER_PARAMETERS
+        object.__setattr__(self, "mode", Mode(t["mode"].check(self.mode)))
+        object.__setattr__(self, "valve", Valve(t["valve"].check(self.valve)))
+        for name in _SCALARS:
+            object.__setattr__(self, name, t[name].check(getattr(self, name)))
+        if not self.c >= C_MIN:  # said in the words of NOTES 2.3 (also false for NaN)
+            raise ValueError(f"c must be at least {C_MIN} 1/W for Eq. (12) to satisfy condition (11), got {self.c!r}")
+        object.__setattr__(self, "c", t["c"].check(self.c))
+        object.__setattr__(self, "V", (t["V[1]"].check(self.V[0]), t["V[2]"].check(self.V[1])))
+
+    @classmethod
+    def from_values(cls, values: Mapping[str, float]) -> "ControllerParams":
+        """The settings of a parameter mapping with every name of CONTROLLER_PARAMETERS."""
+        return cls(mode=values["mode"], valve=values["valve"], model=ArmParams.from_values(values),
+                   c=values["c"], V=(values["V[1]"], values["V[2]"]), **{n: values[n] for n in _SCALARS})
 
     @cached_property
     def estimate(self) -> ArmParams:

@@ -9,36 +9,11 @@ from __future__ import annotations
 
 import math
 
-import rpic_fmi
 from rpic_fmi import ContractSlave as Fmi2Slave  # the name pythonfmu's binary looks for
 from rpic_fmi import Var, vector
 
 from plant import arm, integrator, wall
-from plant.params import ArmParams, WallParams
-
-_ARM, _WALL = ArmParams(), WallParams()  # Table 1 and NOTES 3: the one place defaults live
-
-PARAMETERS = [
-    ("m1", _ARM.m1, "kg", "mass of link 1"),
-    ("m2", _ARM.m2, "kg", "mass of link 2"),
-    ("I1", _ARM.I1, "kg.m2", "inertia of link 1 about its centre of mass"),
-    ("I2", _ARM.I2, "kg.m2", "inertia of link 2 about its centre of mass"),
-    ("l1", _ARM.l1, "m", "joint 1 to centre of mass of link 1"),
-    ("l2", _ARM.l2, "m", "joint 2 to centre of mass of link 2"),
-    ("L1", _ARM.L1, "m", "length of link 1"),
-    ("L2", _ARM.L2, "m", "length of link 2"),
-    ("ke", _WALL.ke, "N/m", "wall stiffness"),
-    ("de", _WALL.de, "N.s/m", "wall damping"),
-    ("wall_point[1]", _WALL.point[0], "m", "a point on the wall, x"),
-    ("wall_point[2]", _WALL.point[1], "m", "a point on the wall, y"),
-    ("wall_normal[1]", _WALL.normal[0], "1", "wall normal into free space, x"),
-    ("wall_normal[2]", _WALL.normal[1], "1", "wall normal into free space, y"),
-    ("q0[1]", 0.0, "rad", "initial joint angle 1"),
-    ("q0[2]", math.pi / 2, "rad", "initial joint angle 2 (end effector at (0.5, 0.5) m)"),
-    ("qd0[1]", 0.0, "rad/s", "initial joint velocity 1"),
-    ("qd0[2]", 0.0, "rad/s", "initial joint velocity 2"),
-    ("max_substep", 2.5e-4, "s", "longest RK4 substep inside a communication step"),
-]
+from plant.params import PLANT_PARAMETERS, ArmParams, WallParams
 
 OUTPUTS = [
     ("q", "rad", "joint angle"),
@@ -57,24 +32,19 @@ SCALAR_OUTPUTS = [
 
 class ArmWall(Fmi2Slave):
     description = "Planar 2-link arm (Table 1) in contact with a unilateral Kelvin-Voigt wall"
+    parameters = PLANT_PARAMETERS
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
-        self._rpic_error = None
-        self.par = {name: start for name, start, _, _ in PARAMETERS}
         self.model = None
         self.y = None
         self.contact = False
         self.tau_held = (0.0, 0.0)
 
-        variables = [
-            Var(name, "parameter", unit, desc, start=start,
-                getter=(lambda n=name: self.par[n]), setter=(lambda v, n=name: self._set_par(n, v)))
-            for name, start, unit, desc in PARAMETERS
-        ]
+        variables = self.parameter_variables()
         variables += [Var(n, "input", "N.m", f"joint torque {i + 1}", start=0.0, slot=i)
                       for i, n in enumerate(vector("tau"))]
-        params = [name for name, _, _, _ in PARAMETERS]
+        params = list(self.parameters)
         slot = 0
         for prefix, unit, desc in OUTPUTS:
             for i, n in enumerate(vector(prefix)):
@@ -85,9 +55,9 @@ class ArmWall(Fmi2Slave):
         for n, unit, desc in SCALAR_OUTPUTS:
             variables.append(Var(n, "output", unit, desc, slot=slot, initial_depends_on=params))
             slot += 1
-        rpic_fmi.register(self, variables)  # u: tau(2); out: q qd fe x xdot qdd (2 each), ke ww wa
+        self.declare(variables)  # u: tau(2); out: q qd fe x xdot qdd (2 each), ke ww wa
         self._start()
-        rpic_fmi.attach_fast_path(self)
+        self.attach_fast_path()
 
     def outputs_now(self) -> list[float]:
         return self.out
@@ -97,18 +67,13 @@ class ArmWall(Fmi2Slave):
 
     def _start(self) -> bool:
         """Build the model from the parameters and put the arm at (q0, qd0); False on bad values."""
-        p = self.par
         try:
-            a = ArmParams(p["m1"], p["m2"], p["I1"], p["I2"], p["l1"], p["l2"], p["L1"], p["L2"])
-            w = WallParams(p["ke"], p["de"], (p["wall_point[1]"], p["wall_point[2]"]),
-                           (p["wall_normal[1]"], p["wall_normal[2]"]))
-            if not (math.isfinite(p["max_substep"]) and p["max_substep"] > 0.0):
-                raise ValueError(f"max_substep must be a finite positive number, got {p['max_substep']!r}")
-            q0 = (p["q0[1]"], p["q0[2]"])
-            qd0 = (p["qd0[1]"], p["qd0[2]"])
+            p = self.built_from = {n: self.parameters[n].check(v) for n, v in self.par.items()}
+            a, w = ArmParams.from_values(p), WallParams.from_values(p)
         except ValueError as e:
-            rpic_fmi.fail(self, f"ArmWall: {e}")
+            self.fail(f"ArmWall: {e}")
             return False
+        q0, qd0 = (p["q0[1]"], p["q0[2]"]), (p["qd0[1]"], p["qd0[2]"])
         self.model = integrator.PlantModel(a, w)
         self.y = (q0[0], q0[1], qd0[0], qd0[1], 0.0, 0.0)
         self.contact = integrator.switching_value(self.model, self.y) > 0.0
@@ -139,22 +104,22 @@ class ArmWall(Fmi2Slave):
                        arm.kinetic_energy(m.arm, y[1], y[2], y[3]), y[5], y[4]]
 
     def do_step(self, current_time: float, step_size: float) -> bool:
-        if self._rpic_error is not None and rpic_fmi.step_refused(self):
+        if self._rpic_error is not None and self.step_refused():
             return False
         if not 0.0 < step_size < math.inf:  # also false for NaN
-            rpic_fmi.fail(self, f"ArmWall: communication step size must be positive, got {step_size!r}")
+            self.fail(f"ArmWall: communication step size must be positive, got {step_size!r}")
             return False
         u = self.u
         tau = self.tau_held = (u[0], u[1])
         try:
             y, contact = integrator.advance(self.model, self.y, self.contact, tau[0], tau[1], step_size,
-                                            self.par["max_substep"])
+                                            self.built_from["max_substep"])
             total = y[0] + y[1] + y[2] + y[3] + y[4] + y[5]
             finite = total - total == 0.0  # false when any entry is NaN or infinite
         except (ArithmeticError, ValueError) as e:  # overflow of a runaway state
             finite, y = False, str(e)
         if not finite:
-            rpic_fmi.fail(self, f"ArmWall: the state became non-finite in the step from t = {current_time!r} s "
+            self.fail(f"ArmWall: the state became non-finite in the step from t = {current_time!r} s "
                                 f"(q = ({self.y[0]!r}, {self.y[1]!r}) rad, tau = {self.tau_held!r} N m: {y})")
             return False
         self.y, self.contact = y, contact

@@ -11,7 +11,7 @@ import os
 import sys
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable, Optional, Sequence
+from typing import Callable, Mapping, Optional, Sequence
 from xml.etree.ElementTree import Element, SubElement
 
 from pythonfmu import Fmi2Causality, Fmi2Slave, Fmi2Variability, Integer, Real
@@ -60,112 +60,6 @@ class Var:
     slot: Optional[int] = None
 
 
-def register(slave, variables: Sequence[Var]) -> None:
-    """Register the variables with pythonfmu and build the tables that ``get_real`` etc. use.
-
-    Inputs and outputs with a ``slot`` live in ``slave.u`` and ``slave.out``, C arrays of
-    doubles (so that the status shim can serve fmi2GetReal and fmi2SetReal from them, see
-    ``attach_fast_path``); ``slave.valid[0]`` is nonzero while ``out`` belongs to the current
-    inputs. The slave calls ``inputs_changed()`` after a set through Python.
-    """
-    slave._rpic_vars = list(variables)
-    inputs = sorted((v for v in variables if v.slot is not None and v.causality == "input"), key=lambda v: v.slot)
-    outputs = sorted((v for v in variables if v.slot is not None and v.causality == "output"), key=lambda v: v.slot)
-    if [v.slot for v in inputs] != list(range(len(inputs))) or [v.slot for v in outputs] != list(range(len(outputs))):
-        raise ValueError("input and output slots must be 0, 1, 2, ... without gaps")
-    slave.u = (ctypes.c_double * len(inputs))(*[v.start or 0.0 for v in inputs])
-    slave.out = (ctypes.c_double * len(outputs))()
-    slave.valid = (ctypes.c_int * 1)(0)
-    for v in variables:
-        kind = Integer if v.integer else Real
-        getter, setter = v.getter, v.setter
-        if v.slot is not None and v.causality == "input":
-            getter = getter or (lambda j=v.slot: slave.u[j])
-            setter = setter or (lambda x, vr=len(slave.vars): set_real(slave, (vr,), (x,)))
-        elif v.slot is not None:
-            getter = getter or (lambda j=v.slot: slave.outputs_now()[j])
-        kwargs = dict(description=v.description, getter=getter, setter=setter)
-        if v.causality == "parameter":
-            kwargs.update(causality=Fmi2Causality.parameter, variability=Fmi2Variability.fixed,
-                          initial=Fmi2Initial.exact, start=v.start)
-        elif v.causality == "input":
-            kwargs.update(causality=Fmi2Causality.input, start=v.start)
-        else:
-            kwargs.update(causality=Fmi2Causality.output, initial=Fmi2Initial.calculated)
-        slave.register_variable(kind(v.name, **kwargs))
-    pv = list(slave.vars.values())
-    slave._real_get = [None if isinstance(x, Integer) else x.getter for x in pv]
-    slave._real_set = [None if isinstance(x, Integer) else x.setter for x in pv]
-    slave._in_slot = [v.slot if v.slot is not None and v.causality == "input" else -1 for v in variables]
-    slave._out_slot = [v.slot if v.slot is not None and v.causality == "output" else -1 for v in variables]
-    # a master that moves every input or every output in slot order (ours does, each step)
-    # gets the whole block at once
-    slave._all_inputs = sorted((i for i, j in enumerate(slave._in_slot) if j >= 0), key=slave._in_slot.__getitem__)
-    slave._all_outputs = sorted((i for i, j in enumerate(slave._out_slot) if j >= 0), key=slave._out_slot.__getitem__)
-
-
-def get_real(slave, vrs: Sequence[int]) -> list[float]:
-    """Fast replacement of Fmi2Slave.get_real: outputs by slot, the rest through their getters."""
-    if not vrs:  # the status shim's call to hand over queued messages: no side effects
-        return []
-    out = slave.outputs_now()
-    if vrs == slave._all_outputs:
-        return out[:]
-    slots, g = slave._out_slot, slave._real_get
-    return [out[j] if j >= 0 else g[i]() for i, j in zip(vrs, map(slots.__getitem__, vrs))]
-
-
-def set_real(slave, vrs: Sequence[int], values: Sequence[float]) -> None:
-    """Fast replacement of Fmi2Slave.set_real; a non-finite input is refused and logged."""
-    if vrs == slave._all_inputs:
-        total = sum(values)
-        if total - total == 0.0:  # all finite
-            slave.u[:] = values
-            slave.inputs_changed()
-            return
-    slots, s, u = slave._in_slot, slave._real_set, slave.u
-    changed = False
-    for i, v in zip(vrs, values):
-        j = slots[i]
-        if j < 0:
-            s[i](v)
-        elif v - v == 0.0:  # false for NaN and +-inf
-            u[j] = v
-            changed = True
-        else:
-            fail(slave, f"{slave._rpic_vars[i].name} = {v!r} is not finite")
-    if changed:
-        slave.inputs_changed()
-
-
-def checked(slave, name: str, value: float) -> Optional[float]:
-    """``value`` if it is finite; otherwise log an fmi2Error naming the variable and return None."""
-    if math.isfinite(value):
-        return value
-    fail(slave, f"{name} = {value!r} is not finite")
-    return None
-
-
-def fail(slave, message: str) -> None:
-    """Log an error; the FMU's status shim turns the call that logged it into fmi2Error.
-
-    The first error is kept: after it every fmi2DoStep fails with the same message, since the
-    instance is no longer in a valid state (FMI 2.0 allows only terminate/free after an error).
-    """
-    if slave._rpic_error is None:
-        slave._rpic_error = message
-    slave.log(message, Fmi2Status.error)
-
-
-def step_refused(slave) -> bool:
-    """True (and the error logged again) when an earlier error makes stepping impossible."""
-    if slave._rpic_error is None:
-        return False
-    if not slave.log_queue:  # not already said during this very call
-        slave.log(f"cannot step: {slave._rpic_error}", Fmi2Status.error)
-    return True
-
-
 # ---- the status shim's fast path (FastSpec in status_shim.c) --------------------------------
 
 FAST_VERSION = 2
@@ -195,48 +89,6 @@ def shim_library(slave) -> Optional[Path]:
         return None
     path = Path(slave.resources).parent / "binaries" / "linux64" / f"{type(slave).__name__}.so"
     return path if path.is_file() else None
-
-
-def attach_fast_path(slave) -> bool:
-    """Offer the status shim ``slave.u``, ``slave.out`` and the slave's do_step (and refresh);
-    True if it took them.
-
-    Then fmi2SetReal of finite inputs and fmi2GetReal of outputs never enter Python, and
-    fmi2DoStep calls ``do_step`` straight from C instead of through pythonfmu's wrapper. False
-    (and nothing changes) when the binary is pythonfmu's own or this process did not load it
-    (pythonfmu instantiating the class to write the model description), or when the
-    environment sets RPIC_FMU_FAST_PATH=0 (everything then goes through pythonfmu's wrapper,
-    with the same results: a way to rule the fast path out when hunting a problem).
-    """
-    import _ctypes
-
-    path = shim_library(slave)
-    if path is None or os.environ.get("RPIC_FMU_FAST_PATH", "1") == "0":
-        return False
-    try:  # the library the host loaded, not a second copy
-        lib = ctypes.PyDLL(str(path), mode=os.RTLD_NOLOAD | os.RTLD_NOW)
-    except OSError:
-        return False
-    try:
-        attach = getattr(lib, "rpic_shim_attach", None)
-        if attach is None:
-            return False
-        in_vr = (ctypes.c_uint * len(slave.u))(*slave._all_inputs)
-        out_vr = (ctypes.c_uint * len(slave.out))(*slave._all_outputs)
-        spec = FastSpec(FAST_VERSION, len(slave.u), len(slave.out), in_vr, out_vr,
-                        ctypes.cast(slave.u, ctypes.POINTER(ctypes.c_double)),
-                        ctypes.cast(slave.out, ctypes.POINTER(ctypes.c_double)),
-                        ctypes.cast(slave.valid, ctypes.POINTER(ctypes.c_int)),
-                        ctypes.py_object(slave.do_step), log_queue=ctypes.py_object(slave.log_queue))
-        if slave.lazy_outputs:
-            spec.refresh = ctypes.py_object(slave.refresh)
-        attach.restype = ctypes.c_int
-        taken = attach(ctypes.byref(spec)) == 0
-    finally:
-        _ctypes.dlclose(lib._handle)  # drop our reference: the host's decides when it goes
-    if taken:
-        slave._fast_keep = (spec, in_vr, out_vr)  # the shim holds pointers into these
-    return taken
 
 
 def model_description(slave, root: Element) -> Element:
@@ -285,15 +137,19 @@ def vector(prefix: str, n: int = 2) -> list[str]:
 
 
 class ContractSlave(Fmi2Slave):
-    """What both slaves do alike: fast get/set by slot, the full model description, checked
-    parameters. A slave script imports it *as* ``Fmi2Slave``: pythonfmu's binary finds the
-    model class with the regex ``class X(Fmi2Slave):``, so the base must carry that name there.
+    """What both slaves do alike: variables declared from the contract with fast get/set by slot,
+    the full model description, checked parameters, errors that stick, the status shim's fast
+    path. A slave script imports it *as* ``Fmi2Slave``: pythonfmu's binary finds the model class
+    with the regex ``class X(Fmi2Slave):``, so the base must carry that name there.
 
-    Subclasses call ``register`` (which makes ``u``, ``out`` and ``valid``) and then
-    ``attach_fast_path``, and provide ``par`` (parameter values), ``outputs_now()`` and
-    ``inputs_changed()`` (called after an input or parameter is set through Python).
+    A subclass sets ``parameters`` (its table from plant/params.py or controller/params.py),
+    calls ``declare`` with its variables and then ``attach_fast_path``, and provides
+    ``outputs_now()`` and ``inputs_changed()`` (called after an input or parameter is set
+    through Python).
     """
 
+    #: name -> plant.params.Parameter: the FMU's parameters, their units, defaults and ranges
+    parameters: Mapping[str, object] = {}
     #: True when outputs depend directly on the inputs and are computed when read: the status
     #: shim then calls ``refresh()`` before serving ``out`` while ``valid[0]`` is 0
     lazy_outputs = False
@@ -303,17 +159,166 @@ class ContractSlave(Fmi2Slave):
     license = "MIT"
     default_experiment = DefaultExperiment(start_time=0.0, stop_time=8.0, step_size=1e-3)
 
-    get_real = get_real
-    set_real = set_real
+    def __init__(self, **kwargs):
+        super().__init__(**kwargs)
+        self._rpic_error: Optional[str] = None  # the first error; every later step refuses with it
+        self.par = {name: p.default for name, p in self.parameters.items()}
+
+    # -- declaring the contract ----------------------------------------------------------------
+    def parameter_variables(self) -> list[Var]:
+        """A Var per row of ``parameters``, read from and written to ``par``."""
+        return [Var(name, "parameter", p.unit, p.description, start=p.default, integer=p.integer,
+                    getter=(lambda n=name: self.par[n]), setter=(lambda v, n=name: self._set_par(n, v)))
+                for name, p in self.parameters.items()]
+
+    def declare(self, variables: Sequence[Var]) -> None:
+        """Register the variables with pythonfmu and build the tables that ``get_real`` etc. use.
+
+        Inputs and outputs with a ``slot`` live in ``u`` and ``out``, C arrays of doubles (so
+        that the status shim can serve fmi2GetReal and fmi2SetReal from them, see
+        ``attach_fast_path``); ``valid[0]`` is nonzero while ``out`` belongs to the current inputs.
+        """
+        self._rpic_vars = list(variables)
+        inputs = sorted((v for v in variables if v.slot is not None and v.causality == "input"), key=lambda v: v.slot)
+        outputs = sorted((v for v in variables if v.slot is not None and v.causality == "output"), key=lambda v: v.slot)
+        if [v.slot for v in inputs] != list(range(len(inputs))) or [v.slot for v in outputs] != list(range(len(outputs))):
+            raise ValueError("input and output slots must be 0, 1, 2, ... without gaps")
+        self.u = (ctypes.c_double * len(inputs))(*[v.start or 0.0 for v in inputs])
+        self.out = (ctypes.c_double * len(outputs))()
+        self.valid = (ctypes.c_int * 1)(0)
+        for v in variables:
+            kind = Integer if v.integer else Real
+            getter, setter = v.getter, v.setter
+            if v.slot is not None and v.causality == "input":
+                getter = getter or (lambda j=v.slot: self.u[j])
+                setter = setter or (lambda x, vr=len(self.vars): self.set_real((vr,), (x,)))
+            elif v.slot is not None:
+                getter = getter or (lambda j=v.slot: self.outputs_now()[j])
+            kwargs = dict(description=v.description, getter=getter, setter=setter)
+            if v.causality == "parameter":
+                kwargs.update(causality=Fmi2Causality.parameter, variability=Fmi2Variability.fixed,
+                              initial=Fmi2Initial.exact, start=v.start)
+            elif v.causality == "input":
+                kwargs.update(causality=Fmi2Causality.input, start=v.start)
+            else:
+                kwargs.update(causality=Fmi2Causality.output, initial=Fmi2Initial.calculated)
+            self.register_variable(kind(v.name, **kwargs))
+        pv = list(self.vars.values())
+        self._real_get = [None if isinstance(x, Integer) else x.getter for x in pv]
+        self._real_set = [None if isinstance(x, Integer) else x.setter for x in pv]
+        self._in_slot = [v.slot if v.slot is not None and v.causality == "input" else -1 for v in variables]
+        self._out_slot = [v.slot if v.slot is not None and v.causality == "output" else -1 for v in variables]
+        # a master that moves every input or every output in slot order (ours does, each step)
+        # gets the whole block at once
+        self._all_inputs = sorted((i for i, j in enumerate(self._in_slot) if j >= 0), key=self._in_slot.__getitem__)
+        self._all_outputs = sorted((i for i, j in enumerate(self._out_slot) if j >= 0), key=self._out_slot.__getitem__)
 
     def to_xml(self, model_options=dict()):
         return model_description(self, super().to_xml(model_options))
+
+    # -- values ----------------------------------------------------------------------------------
+    def get_real(self, vrs: Sequence[int]) -> list[float]:
+        """Outputs by slot, the rest through their getters (replaces Fmi2Slave.get_real)."""
+        if not vrs:  # the status shim's call to hand over queued messages: no side effects
+            return []
+        out = self.outputs_now()
+        if vrs == self._all_outputs:
+            return out[:]
+        slots, g = self._out_slot, self._real_get
+        return [out[j] if j >= 0 else g[i]() for i, j in zip(vrs, map(slots.__getitem__, vrs))]
+
+    def set_real(self, vrs: Sequence[int], values: Sequence[float]) -> None:
+        """Inputs by slot, the rest through their setters; a non-finite input is refused and logged."""
+        if vrs == self._all_inputs:
+            total = sum(values)
+            if total - total == 0.0:  # all finite
+                self.u[:] = values
+                self.inputs_changed()
+                return
+        slots, s, u = self._in_slot, self._real_set, self.u
+        changed = False
+        for i, v in zip(vrs, values):
+            j = slots[i]
+            if j < 0:
+                s[i](v)
+            elif v - v == 0.0:  # false for NaN and +-inf
+                u[j] = v
+                changed = True
+            else:
+                self.fail(f"{self._rpic_vars[i].name} = {v!r} is not finite")
+        if changed:
+            self.inputs_changed()
 
     def refresh(self):
         """Lazy slaves: compute ``out`` for the current inputs and state, set ``valid[0]``."""
         raise NotImplementedError
 
     def _set_par(self, name: str, value: float) -> None:
-        if checked(self, name, value) is not None:
+        """A parameter set by the host: kept when finite (its range is checked when the model is
+        built, at initialization), refused with an fmi2Error naming it otherwise."""
+        if math.isfinite(value):
             self.par[name] = value
             self.inputs_changed()
+        else:
+            self.fail(f"{name} = {value!r} is not finite")
+
+    # -- errors ----------------------------------------------------------------------------------
+    def fail(self, message: str, category: Optional[str] = None) -> None:
+        """Log an error; the FMU's status shim turns the call that logged it into fmi2Error.
+
+        The first error is kept: after it every fmi2DoStep fails with the same message, since the
+        instance is no longer in a valid state (FMI 2.0 allows only terminate/free after an error).
+        """
+        if self._rpic_error is None:
+            self._rpic_error = message
+        self.log(message, Fmi2Status.error, category)
+
+    def step_refused(self) -> bool:
+        """True (and the error logged again) when an earlier error makes stepping impossible."""
+        if self._rpic_error is None:
+            return False
+        if not self.log_queue:  # not already said during this very call
+            self.log(f"cannot step: {self._rpic_error}", Fmi2Status.error)
+        return True
+
+    # -- the status shim's fast path --------------------------------------------------------------
+    def attach_fast_path(self) -> bool:
+        """Offer the status shim ``u``, ``out`` and the slave's do_step (and refresh); True if it
+        took them.
+
+        Then fmi2SetReal of finite inputs and fmi2GetReal of outputs never enter Python, and
+        fmi2DoStep calls ``do_step`` straight from C instead of through pythonfmu's wrapper. False
+        (and nothing changes) when the binary is pythonfmu's own or this process did not load it
+        (pythonfmu instantiating the class to write the model description), or when the
+        environment sets RPIC_FMU_FAST_PATH=0 (everything then goes through pythonfmu's wrapper,
+        with the same results: a way to rule the fast path out when hunting a problem).
+        """
+        import _ctypes
+
+        path = shim_library(self)
+        if path is None or os.environ.get("RPIC_FMU_FAST_PATH", "1") == "0":
+            return False
+        try:  # the library the host loaded, not a second copy
+            lib = ctypes.PyDLL(str(path), mode=os.RTLD_NOLOAD | os.RTLD_NOW)
+        except OSError:
+            return False
+        try:
+            attach = getattr(lib, "rpic_shim_attach", None)
+            if attach is None:
+                return False
+            in_vr = (ctypes.c_uint * len(self.u))(*self._all_inputs)
+            out_vr = (ctypes.c_uint * len(self.out))(*self._all_outputs)
+            spec = FastSpec(FAST_VERSION, len(self.u), len(self.out), in_vr, out_vr,
+                            ctypes.cast(self.u, ctypes.POINTER(ctypes.c_double)),
+                            ctypes.cast(self.out, ctypes.POINTER(ctypes.c_double)),
+                            ctypes.cast(self.valid, ctypes.POINTER(ctypes.c_int)),
+                            ctypes.py_object(self.do_step), log_queue=ctypes.py_object(self.log_queue))
+            if self.lazy_outputs:
+                spec.refresh = ctypes.py_object(self.refresh)
+            attach.restype = ctypes.c_int
+            taken = attach(ctypes.byref(spec)) == 0
+        finally:
+            _ctypes.dlclose(lib._handle)  # drop our reference: the host's decides when it goes
+        if taken:
+            self._fast_keep = (spec, in_vr, out_vr)  # the shim holds pointers into these
+        return taken

@@ -1,8 +1,108 @@
-"""Parameter sets of the arm and the wall, validated on construction."""
+"""The plant's parameters: one table (name, unit, description, default, valid range) that the
+FMU, the master's runs, the SSP writer, the studies and the analysis all read, and the
+validated parameter sets built from it.
+
+The ranges are generous physical bounds, not tuning advice: a value outside them is a typo or a
+unit mistake (a mass of 1e200 kg), and refusing it up front keeps the numerics from overflowing.
+"""
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, fields, replace
+from dataclasses import dataclass, replace
+from typing import Mapping, Optional, Sequence
+
+
+@dataclass(frozen=True)
+class Parameter:
+    """One FMU parameter: its contract name, unit, description, default and valid range.
+
+    The range is [minimum, maximum], with the lower end excluded when ``exclusive`` (a mass > 0);
+    ``choices`` lists the valid values of an Integer parameter (with a meaning each).
+    """
+
+    name: str
+    unit: str
+    description: str
+    default: float
+    minimum: float = -math.inf
+    maximum: float = math.inf
+    exclusive: bool = False
+    choices: Optional[Mapping[int, str]] = None
+
+    @property
+    def integer(self) -> bool:
+        return self.choices is not None
+
+    def check(self, value: float) -> float:
+        """``value`` as the parameter's type; ValueError naming the parameter when it is out of range."""
+        if self.choices is not None:
+            v = float(value)
+            if not v.is_integer() or int(v) not in self.choices:
+                raise ValueError(f"{self.name} must be {self.range_text()}, got {value!r}")
+            return int(v)
+        v = float(value)
+        low_ok = v > self.minimum if self.exclusive else v >= self.minimum
+        if not (low_ok and v <= self.maximum):  # also false for NaN
+            raise ValueError(f"{self.name} must be {self.range_text()}, got {value!r}")
+        return v
+
+    def range_text(self) -> str:
+        """The valid range in words: "in (0, 1e+04]", "in [-1000, 1000]", "one of 0 (IC), 1 (PIC)"."""
+        if self.choices is not None:
+            return "one of " + ", ".join(f"{k} ({v})" for k, v in self.choices.items())
+        return f"in {'(' if self.exclusive else '['}{self.minimum:g}, {self.maximum:g}]"
+
+
+def table(parameters: Sequence[Parameter]) -> dict[str, Parameter]:
+    """Name -> Parameter, in the FMU's order."""
+    return {p.name: p for p in parameters}
+
+
+def checked(parameters: Mapping[str, Parameter], values: Mapping[str, float]) -> dict[str, float]:
+    """Every parameter of the table with ``values`` over the defaults, each checked; ValueError
+    naming an unknown name or the first value out of range."""
+    unknown = [n for n in values if n not in parameters]
+    if unknown:
+        raise ValueError(f"unknown parameter {', '.join(repr(u) for u in unknown)}; known: {', '.join(parameters)}")
+    return {n: p.check(values.get(n, p.default)) for n, p in parameters.items()}
+
+
+def _positive(name, unit, description, default, maximum):
+    return Parameter(name, unit, description, default, 0.0, maximum, exclusive=True)
+
+
+def _between(name, unit, description, default, bound):
+    return Parameter(name, unit, description, default, -bound, bound)
+
+
+#: Table 1 of the paper (NOTES 1): I_i about the centre of mass. The controller's model estimate
+#: has the same rows (controller/params.py).
+ARM_TABLE: tuple[Parameter, ...] = (
+    _positive("m1", "kg", "mass of link 1", 5.0, 1e4),
+    _positive("m2", "kg", "mass of link 2", 5.0, 1e4),
+    _positive("I1", "kg.m2", "inertia of link 1 about its centre of mass", 0.3125, 1e4),
+    _positive("I2", "kg.m2", "inertia of link 2 about its centre of mass", 0.3125, 1e4),
+    _positive("l1", "m", "joint 1 to centre of mass of link 1", 0.25, 100.0),
+    _positive("l2", "m", "joint 2 to centre of mass of link 2", 0.25, 100.0),
+    _positive("L1", "m", "length of link 1", 0.5, 100.0),
+    _positive("L2", "m", "length of link 2", 0.5, 100.0),
+)
+ARM_NAMES = tuple(p.name for p in ARM_TABLE)
+
+#: ArmWall.fmu's parameters (NOTES 5), defaults of NOTES 3's scenario.
+PLANT_PARAMETERS: dict[str, Parameter] = table(ARM_TABLE + (
+    _positive("ke", "N/m", "wall stiffness", 375.0, 1e9),
+    Parameter("de", "N.s/m", "wall damping", 200.0, 0.0, 1e9),
+    _between("wall_point[1]", "m", "a point on the wall, x", 0.55, 1e3),
+    _between("wall_point[2]", "m", "a point on the wall, y", 0.0, 1e3),
+    _between("wall_normal[1]", "1", "wall normal into free space, x", -1.0, 1e3),
+    _between("wall_normal[2]", "1", "wall normal into free space, y", 0.0, 1e3),
+    _between("q0[1]", "rad", "initial joint angle 1", 0.0, 1e3),
+    _between("q0[2]", "rad", "initial joint angle 2 (end effector at (0.5, 0.5) m)", math.pi / 2, 1e3),
+    _between("qd0[1]", "rad/s", "initial joint velocity 1", 0.0, 1e3),
+    _between("qd0[2]", "rad/s", "initial joint velocity 2", 0.0, 1e3),
+    Parameter("max_substep", "s", "longest RK4 substep inside a communication step", 2.5e-4, 1e-7, 1.0),
+))
 
 
 def require_positive(name: str, value: float) -> float:
@@ -10,14 +110,6 @@ def require_positive(name: str, value: float) -> float:
     v = float(value)
     if not math.isfinite(v) or v <= 0.0:
         raise ValueError(f"{name} must be a finite positive number, got {value!r}")
-    return v
-
-
-def require_nonnegative(name: str, value: float) -> float:
-    """Return ``value`` as a float, or raise ValueError naming it when it is not finite and >= 0."""
-    v = float(value)
-    if not math.isfinite(v) or v < 0.0:
-        raise ValueError(f"{name} must be a finite non-negative number, got {value!r}")
     return v
 
 
@@ -32,7 +124,7 @@ def require_finite(name: str, value: float) -> float:
 @dataclass(frozen=True)
 class ArmParams:
     """Table 1: masses (kg), inertias about the centres of mass (kg m^2), centre-of-mass
-    distances l (m) and link lengths L (m)."""
+    distances l (m) and link lengths L (m); each checked against ARM_TABLE."""
 
     m1: float = 5.0
     m2: float = 5.0
@@ -44,8 +136,13 @@ class ArmParams:
     L2: float = 0.5
 
     def __post_init__(self) -> None:
-        for f in fields(self):
-            object.__setattr__(self, f.name, require_positive(f.name, getattr(self, f.name)))
+        for p in ARM_TABLE:
+            object.__setattr__(self, p.name, p.check(getattr(self, p.name)))
+
+    @classmethod
+    def from_values(cls, values: Mapping[str, float]) -> "ArmParams":
+        """The arm of a parameter mapping that holds (at least) m1 .. L2."""
+        return cls(*(values[n] for n in ARM_NAMES))
 
     def scaled(self, mass_scale: float) -> "ArmParams":
         """The estimate m_hat = s m, I_hat = s I of Section 5 (lengths are known exactly)."""
@@ -64,14 +161,18 @@ class WallParams:
     normal: tuple[float, float] = (-1.0, 0.0)
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "ke", require_positive("ke", self.ke))
-        object.__setattr__(self, "de", require_nonnegative("de", self.de))
-        px = require_finite("wall_point[1]", self.point[0])
-        py = require_finite("wall_point[2]", self.point[1])
-        nx = require_finite("wall_normal[1]", self.normal[0])
-        ny = require_finite("wall_normal[2]", self.normal[1])
+        t = PLANT_PARAMETERS
+        object.__setattr__(self, "ke", t["ke"].check(self.ke))
+        object.__setattr__(self, "de", t["de"].check(self.de))
+        px, py = t["wall_point[1]"].check(self.point[0]), t["wall_point[2]"].check(self.point[1])
+        nx, ny = t["wall_normal[1]"].check(self.normal[0]), t["wall_normal[2]"].check(self.normal[1])
         norm = math.hypot(nx, ny)
         if norm < 1e-12:
             raise ValueError(f"wall_normal must be non-zero, got ({nx!r}, {ny!r})")
         object.__setattr__(self, "point", (px, py))
         object.__setattr__(self, "normal", (nx / norm, ny / norm))
+
+    @classmethod
+    def from_values(cls, values: Mapping[str, float]) -> "WallParams":
+        return cls(values["ke"], values["de"], (values["wall_point[1]"], values["wall_point[2]"]),
+                   (values["wall_normal[1]"], values["wall_normal[2]"]))

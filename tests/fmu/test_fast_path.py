@@ -107,11 +107,10 @@ class FastProbe(Fmi2Slave):
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
-        self._rpic_error = None
-        rpic_fmi.register(self, [Var("u", "input", "1", "input", start=0.0, slot=0),
-                                 Var("mode", "input", "1", "1 raise, 2 return False, 3 warn", start=0.0, slot=1),
-                                 Var("y", "output", "1", "u + t + h", slot=0)])
-        rpic_fmi.attach_fast_path(self)
+        self.declare([Var("u", "input", "1", "input", start=0.0, slot=0),
+                      Var("mode", "input", "1", "1 raise, 2 return False, 3 warn", start=0.0, slot=1),
+                      Var("y", "output", "1", "u + t + h", slot=0)])
+        self.attach_fast_path()
 
     def outputs_now(self):
         return self.out
