@@ -44,11 +44,12 @@ CONTROLLER_PARAMETERS: dict[str, Parameter] = table((
     _positive("kd", "N/m", "desired stiffness, Kd = kd I", 25.0, 1e6),
     _positive("S0", "J", "initial storage S(0)", 0.02, 1e6),
     _positive("gamma", "1/s", "storage decay bound of the valve, Eq. (11)", 50.0, 1e6),
-    Parameter("c", "1/W", f"valve slope of Eq. (12), at least {C_MIN}", 1.0, C_MIN, 1e6),
+    Parameter("c", "1/W", f"valve slope of Eq. (12), at least {C_MIN}", 1.0, C_MIN, 1e6,
+              minimum_reason="for Eq. (12) to satisfy condition (11)"),
     Parameter("V[1]", "m/s", "nominal velocity of the impedance centre, x", 1.0, -1e3, 1e3),
     Parameter("V[2]", "m/s", "nominal velocity of the impedance centre, y", 0.0, -1e3, 1e3),
 ))
-_SCALARS = ("mass_scale", "md", "dd", "kd", "S0", "gamma")
+_SCALARS = ("mass_scale", "md", "dd", "kd", "S0", "gamma", "c")
 
 
 @dataclass(frozen=True)
@@ -73,16 +74,13 @@ class ControllerParams:
         object.__setattr__(self, "valve", Valve(t["valve"].check(self.valve)))
         for name in _SCALARS:
             object.__setattr__(self, name, t[name].check(getattr(self, name)))
-        if not self.c >= C_MIN:  # said in the words of NOTES 2.3 (also false for NaN)
-            raise ValueError(f"c must be at least {C_MIN} 1/W for Eq. (12) to satisfy condition (11), got {self.c!r}")
-        object.__setattr__(self, "c", t["c"].check(self.c))
         object.__setattr__(self, "V", (t["V[1]"].check(self.V[0]), t["V[2]"].check(self.V[1])))
 
     @classmethod
     def from_values(cls, values: Mapping[str, float]) -> "ControllerParams":
         """The settings of a parameter mapping with every name of CONTROLLER_PARAMETERS."""
         return cls(mode=values["mode"], valve=values["valve"], model=ArmParams.from_values(values),
-                   c=values["c"], V=(values["V[1]"], values["V[2]"]), **{n: values[n] for n in _SCALARS})
+                   V=(values["V[1]"], values["V[2]"]), **{n: values[n] for n in _SCALARS})
 
     @cached_property
     def estimate(self) -> ArmParams:

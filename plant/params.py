@@ -28,6 +28,8 @@ class Parameter:
     maximum: float = math.inf
     exclusive: bool = False
     choices: Optional[Mapping[int, str]] = None
+    #: why the lower bound is where it is, said when a value falls below it
+    minimum_reason: str = ""
 
     @property
     def integer(self) -> bool:
@@ -42,6 +44,9 @@ class Parameter:
             return int(v)
         v = float(value)
         low_ok = v > self.minimum if self.exclusive else v >= self.minimum
+        if self.minimum_reason and v < self.minimum:
+            raise ValueError(f"{self.name} must be at least {self.minimum:g} {self.unit} {self.minimum_reason}, "
+                             f"got {value!r}")
         if not (low_ok and v <= self.maximum):  # also false for NaN
             raise ValueError(f"{self.name} must be {self.range_text()}, got {value!r}")
         return v

@@ -37,14 +37,13 @@ def study_from(args: argparse.Namespace) -> Study:
 
 
 def cmd_sweep(args: argparse.Namespace) -> int:
-    from orchestrator.runs.runner import fmu_paths
     from orchestrator.study.executors import DaskExecutor, InProcessExecutor, dask_client
     from orchestrator.study.pipeline import run_study
     from orchestrator.study.report import summary_text
 
     study = study_from(args)  # every bad value is refused here, before any run
     fmus = fmu_dir(args)
-    check_parameters(study, fmu_paths(fmus))
+    check_parameters(study)
     out = Path(args.out)
     with writing(out):
         if args.in_process:

@@ -30,7 +30,8 @@ from typing import Optional, Sequence
 import numpy as np
 
 from orchestrator.errors import RunFailed
-from orchestrator.runs.scenario import CONTROLLER, FMU_OF, LOOP, PLANT, Scenario
+from orchestrator.runs.runner import fmu_paths
+from orchestrator.runs.scenario import CONTROLLER, LOOP, PLANT, Scenario
 
 NS_PER_S = 1_000_000_000
 ALGORITHMS = ("fixed-step", "ecco")
@@ -127,14 +128,6 @@ def _samples(observer, slave: int, ref: int, max_samples: int) -> tuple[np.ndarr
     return np.array(times[:n], dtype=np.int64), np.array(vals[:n])
 
 
-def _check_fmus(fmu_dir: Path) -> dict[str, Path]:
-    paths = {who: Path(fmu_dir) / f"{name}.fmu" for who, name in FMU_OF.items()}
-    for p in paths.values():
-        if not p.is_file():  # a CosimLocalSlave of a missing file segfaults in add_local_slave
-            raise FileNotFoundError(f"no FMU at {p}")
-    return paths
-
-
 def run_libcosim(scenario: Scenario, fmu_dir: Optional[Path] = None, algorithm: str = "fixed-step",
                  ecco: Optional[EccoSettings] = None, ssp: Optional[Path] = None) -> LibcosimResult:
     """Run the scenario's loop under libcosim in this process and record every point.
@@ -176,7 +169,7 @@ def run_libcosim(scenario: Scenario, fmu_dir: Optional[Path] = None, algorithm: 
         idx = {who: ex.slave_index_from_instance_name(who) for who in (PLANT, CONTROLLER)}
         algo = None
     else:
-        paths = _check_fmus(fmu_dir)
+        paths = fmu_paths(fmu_dir)
         if algorithm == "ecco":
             algo = CosimAlgorithm.create_ecco_algorithm(EccoParams(**asdict(ecco)))
             ex = CosimExecution.from_algorithm(algo)

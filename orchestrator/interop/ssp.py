@@ -23,6 +23,7 @@ from xml.etree import ElementTree as ET
 
 from fmpy import read_model_description
 
+from orchestrator.runs.runner import fmu_paths
 from orchestrator.runs.scenario import CASES, CONTROLLER, FMU_OF, LOOP, PLANT, Scenario, ScenarioError
 
 SSD_NAME = "SystemStructure.ssd"
@@ -134,15 +135,8 @@ def parameter_values(scenario: Scenario, fmus: Mapping[str, FmuInterface]) -> di
     name raises ScenarioError naming it. The others keep the FMU's own defaults: writing the
     modelDescription's start values instead would round some of them (pi/2 has 16 digits
     there), and the run would no longer be bit for bit the scenario's."""
-    out = {}
-    for role, values in scenario.parameters().items():
-        known = fmus[role].parameters()
-        unknown = [n for n in values if n not in known]
-        if unknown:
-            raise ScenarioError(f"{role} ({FMU_OF[role]}.fmu) has no parameter "
-                                f"{', '.join(repr(u) for u in unknown)}; known: {', '.join(known)}")
-        out[role] = {k: float(v) for k, v in values.items()}
-    return out
+    scenario.effective_parameters()  # refuses unknown names and values out of range
+    return {role: {k: float(v) for k, v in values.items()} for role, values in scenario.parameters().items()}
 
 
 def system_structure(scenario: Scenario, fmus: Mapping[str, FmuInterface],
@@ -196,10 +190,7 @@ def write_ssp(scenario: Scenario, fmu_dir: Path, out: Path) -> Path:
     out = Path(out)
     if out.suffix != ".ssp":
         raise ScenarioError(f"--out {str(out)!r}: an SSP package must end in .ssp")
-    paths = {role: Path(fmu_dir) / f"{name}.fmu" for role, name in FMU_OF.items()}
-    for role, p in paths.items():
-        if not p.is_file():
-            raise FileNotFoundError(f"no {p.name} in {fmu_dir} (run rpic build-fmus)")
+    paths = fmu_paths(fmu_dir)
     fmus = {role: FmuInterface.read(str(p)) for role, p in paths.items()}
     values = parameter_values(scenario, fmus)
     text = system_structure(scenario, fmus, values)

@@ -7,33 +7,21 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
+from controller import impedance as imp
 from controller.energy import robust_energy, task_energy
 from controller.params import ControllerParams, Mode
 from orchestrator.runs.runner import RunResult
-from orchestrator.runs.trajectory_physics import on_arrays
-from plant import arm
+from plant import arm as a
 from plant.params import ArmParams
 
 #: R above this fraction of E0 + S0 counts as energy the loop generated, not round-off.
 R_TOLERANCE_FRACTION = 0.05
 
 
-def arm_params(values: dict[str, float]) -> ArmParams:
-    return ArmParams(*(values[k] for k in ("m1", "m2", "I1", "I2", "l1", "l2", "L1", "L2")))
-
-
-def controller_params(values: dict[str, float]) -> ControllerParams:
-    return ControllerParams(
-        mode=int(values["mode"]), valve=int(values["valve"]), mass_scale=values["mass_scale"],
-        model=arm_params(values), md=values["md"], dd=values["dd"], kd=values["kd"], S0=values["S0"],
-        gamma=values["gamma"], c=values["c"], V=(values["V[1]"], values["V[2]"]),
-    )
-
-
-def sym2_min_eig(a: arm.Mat2) -> float | np.ndarray:
+def sym2_min_eig(m: a.Mat2) -> float | np.ndarray:
     """Smallest eigenvalue of a symmetric 2x2 matrix (of each, for arrays of entries)."""
-    m, d = 0.5 * (a[0] + a[3]), 0.5 * (a[0] - a[3])
-    return m - np.hypot(d, 0.5 * (a[1] + a[2]))
+    mean, half = 0.5 * (m[0] + m[3]), 0.5 * (m[0] - m[3])
+    return mean - np.hypot(half, 0.5 * (m[1] + m[2]))
 
 
 @dataclass
@@ -81,12 +69,10 @@ class Summary:
 
 
 def series(result: RunResult) -> Series:
-    """The analysis quantities at every recorded point (all points at once: each tuple entry
-    below is an array over the run)."""
-    p = arm_params(result.parameters["plant"])
-    cp = controller_params(result.parameters["controller"])
-    physics = on_arrays()
-    a, imp = physics.arm, physics.impedance
+    """The analysis quantities at every recorded point, all points at once: plant/arm.py and
+    controller/impedance.py take an array over the run in place of each float."""
+    p = ArmParams.from_values(result.parameters["plant"])
+    cp = ControllerParams.from_values(result.parameters["controller"])
     q, qd = tuple(result.vector("q").T), tuple(result.vector("qd").T)
     x, xdot, x_d = tuple(result.vector("x").T), tuple(result.vector("xdot").T), tuple(result.vector("x_d").T)
     fe, tau = result.vector("fe"), result.vector("tau")

@@ -54,27 +54,12 @@ class RunResult:
 
 
 def fmu_paths(fmu_dir: Path) -> dict[str, Path]:
-    return {who: Path(fmu_dir) / f"{name}.fmu" for who, name in FMU_OF.items()}
-
-
-def effective_parameters(sims: dict[str, Simulator], scenario: Scenario) -> dict[str, dict[str, float]]:
-    """Every parameter's value for the run: FMU start values overridden by the scenario.
-
-    Raises ScenarioError naming any parameter the FMU does not have.
-    """
-    out = {}
-    for who, values in scenario.parameters().items():
-        sim = sims[who]
-        params = {n: float(v.start) for n, v in sim.variables.items() if v.causality == "parameter"}
-        unknown = [n for n in values if n not in params]
-        if unknown:
-            raise ScenarioError(
-                f"{who} ({FMU_OF[who]}.fmu) has no parameter {', '.join(repr(u) for u in unknown)}; "
-                f"known: {', '.join(params)}"
-            )
-        params.update(values)
-        out[who] = params
-    return out
+    """The loop's FMU files in ``fmu_dir``, by simulator; FileNotFoundError when one is missing."""
+    paths = {who: Path(fmu_dir) / f"{name}.fmu" for who, name in FMU_OF.items()}
+    for p in paths.values():
+        if not p.is_file():
+            raise FileNotFoundError(f"no {p.name} in {fmu_dir} (rpic build-fmus --out DIR writes them)")
+    return paths
 
 
 def run_scenario(scenario: Scenario, fmu_dir: Path, progress: bool = False,
@@ -85,9 +70,8 @@ def run_scenario(scenario: Scenario, fmu_dir: Path, progress: bool = False,
     up to the last communication point and says at what time and why it stopped. Errors before
     the first step (bad parameters) are raised.
     """
-    paths = fmu_paths(fmu_dir)
-    sims = {who: Simulator(p, who) for who, p in paths.items()}
-    params = effective_parameters(sims, scenario)
+    params = scenario.effective_parameters()  # bad names and values are refused before any FMU is loaded
+    sims = {who: Simulator(p, who) for who, p in fmu_paths(fmu_dir).items()}
     ex = Execution(scenario.step, scenario.start, algorithm_named(scenario.algorithm), scenario.phase)
     recorder = TimeSeriesRecorder(block=min(1 << 16, ex.steps_to(scenario.stop) + 1))
     ex.add_observer(recorder)

@@ -1,7 +1,7 @@
 """Scenarios: which case, which parameter overrides, which step, stop time and algorithm.
 
-The default scenario is NOTES 3's: its values are the FMUs' parameter defaults (one place,
-``fmus/armwall.py`` and ``fmus/impedance_controller.py``), so a scenario only records overrides.
+The default scenario is NOTES 3's: its values are the FMUs' parameter defaults (one place, the
+tables of plant/params.py and controller/params.py), so a scenario only records overrides.
 """
 from __future__ import annotations
 
@@ -10,12 +10,17 @@ import re
 import tomllib
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Mapping, Sequence
+from typing import Iterable, Mapping, Sequence
 
+from controller.params import CONTROLLER_PARAMETERS
 from orchestrator.errors import BadInput
+from orchestrator.master.algorithms import ALGORITHMS
+from plant.params import PLANT_PARAMETERS, Parameter
 
 PLANT, CONTROLLER = "plant", "controller"
 FMU_OF = {PLANT: "ArmWall", CONTROLLER: "ImpedanceController"}
+#: Each FMU's parameter table (plant/params.py, controller/params.py), by simulator.
+PARAMETERS_OF: dict[str, Mapping[str, Parameter]] = {PLANT: PLANT_PARAMETERS, CONTROLLER: CONTROLLER_PARAMETERS}
 
 #: The paper's three cases (Section 5) and the non-passive IC baseline.
 CASES: dict[str, dict[str, float]] = {
@@ -69,12 +74,27 @@ class Scenario:
             raise ScenarioError(f"phase must be in [0, 1), got {self.phase!r}")
         if not self.stop > self.start:
             raise ScenarioError(f"stop ({self.stop!r}) must be after start ({self.start!r})")
-        if self.algorithm not in ("gauss-seidel", "jacobi"):
-            raise ScenarioError(f"unknown algorithm {self.algorithm!r}; choose gauss-seidel or jacobi")
+        if self.algorithm not in ALGORITHMS:
+            raise ScenarioError(f"unknown algorithm {self.algorithm!r}; choose {' or '.join(ALGORITHMS)}")
 
     def parameters(self) -> dict[str, dict[str, float]]:
         """FMU parameters to set, by simulator: the case's, then the overrides."""
         return {PLANT: dict(self.plant), CONTROLLER: {**CASES[self.case], **self.controller}}
+
+    def effective_parameters(self) -> dict[str, dict[str, float]]:
+        """Every parameter's value for the run, by simulator: the defaults, then the case's and
+        the overrides. Raises ScenarioError naming an unknown parameter or a value out of its range."""
+        out = {}
+        for who, values in self.parameters().items():
+            check_names(who, values)
+            table = PARAMETERS_OF[who]
+            try:
+                for name, v in values.items():
+                    table[name].check(v)
+            except ValueError as e:
+                raise ScenarioError(f"{who}.{e}") from None
+            out[who] = {n: float(values.get(n, p.default)) for n, p in table.items()}
+        return out
 
     def with_overrides(self, assignments: Mapping[str, Mapping[str, float]]) -> "Scenario":
         return replace(
@@ -82,6 +102,15 @@ class Scenario:
             plant={**self.plant, **assignments.get(PLANT, {})},
             controller={**self.controller, **assignments.get(CONTROLLER, {})},
         )
+
+
+def check_names(who: str, names: Iterable[str]) -> None:
+    """Raise ScenarioError naming every name that is not a parameter of ``who``'s FMU."""
+    known = PARAMETERS_OF[who]
+    unknown = [n for n in names if n not in known]
+    if unknown:
+        raise ScenarioError(f"{who} ({FMU_OF[who]}.fmu) has no parameter {', '.join(repr(u) for u in unknown)}; "
+                            f"known: {', '.join(known)}")
 
 
 _ASSIGNMENT = re.compile(r"^\s*(plant|controller)\.([A-Za-z_][A-Za-z0-9_]*(?:\[[0-9]+\])?)\s*=\s*(.+?)\s*$")

@@ -15,6 +15,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Iterable, Mapping, Optional, Sequence
 
+from orchestrator.master.algorithms import ALGORITHMS
 from orchestrator.runs.scenario import (
     CASES,
     CONTROLLER,
@@ -22,11 +23,11 @@ from orchestrator.runs.scenario import (
     PLANT,
     Scenario,
     ScenarioError,
+    check_names,
     parse_assignment,
     read_toml,
 )
 
-ALGORITHMS = ("gauss-seidel", "jacobi")
 #: The default grid: 13 steps log-spaced from 1e-4 s to 2e-2 s (3 significant digits).
 DEFAULT_STEP_RANGE = (1e-4, 2e-2, 13)
 #: The reference run's step is the smallest step divided by this.
@@ -121,7 +122,7 @@ class Study:
 
     steps: tuple[float, ...] = field(default_factory=lambda: log_steps(*DEFAULT_STEP_RANGE))
     cases: tuple[str, ...] = tuple(CASES)
-    algorithms: tuple[str, ...] = ALGORITHMS
+    algorithms: tuple[str, ...] = tuple(ALGORITHMS)
     grid: tuple[tuple[str, tuple[float, ...]], ...] = ()
     base: Scenario = field(default_factory=Scenario)  # plant/controller overrides, stop, start
     reference_step: Optional[float] = None  # default: min(steps) / REFERENCE_DIVISOR
@@ -221,18 +222,13 @@ def _check_members(items: Sequence[str], known: Iterable[str], what: str) -> Non
         raise StudyError(f"a {what} is given twice: {list(items)}")
 
 
-def check_parameters(study: Study, fmu_paths: Mapping[str, Path]) -> None:
-    """Raise StudyError naming any parameter that the FMUs do not have (reads the model
-    descriptions only, so it costs no run)."""
-    from fmpy import read_model_description
-
+def check_parameters(study: Study) -> None:
+    """Raise StudyError naming any parameter that the FMUs do not have (costs no run)."""
     for who, names in study.parameter_names().items():
-        md = read_model_description(str(fmu_paths[who]))
-        known = [v.name for v in md.modelVariables if v.causality == "parameter"]
-        unknown = sorted(n for n in names if n not in known)
-        if unknown:
-            raise StudyError(f"{who} ({FMU_OF[who]}.fmu) has no parameter {', '.join(map(repr, unknown))}; "
-                             f"known: {', '.join(known)}")
+        try:
+            check_names(who, sorted(names))
+        except ScenarioError as e:
+            raise StudyError(str(e)) from None
 
 
 # -- the study file -----------------------------------------------------------------------------

@@ -6,8 +6,7 @@ import math
 from pathlib import Path
 from typing import Protocol, Sequence
 
-from orchestrator.runs.runner import fmu_paths
-from orchestrator.runs.scenario import Scenario
+from orchestrator.runs.scenario import PARAMETERS_OF, Scenario
 from orchestrator.study import convergence as cv
 from orchestrator.study import plots, report
 from orchestrator.study.grid import ROLE_GRID, ROLE_REFERENCE, ROLE_REFINE, RunSpec, Study, check_parameters
@@ -19,17 +18,6 @@ from orchestrator.study.task import STATUS_OK, FmuBundle, run_key
 
 class Executor(Protocol):
     def map(self, jobs: Sequence[tuple[str, Scenario]], bundle: FmuBundle, on_done: OnDone) -> None: ...
-
-
-def fmu_defaults(fmu_dir: Path) -> dict[str, dict[str, float]]:
-    """Every parameter's start value, by simulator (for the parameter columns of the table)."""
-    from fmpy import read_model_description
-
-    out = {}
-    for who, path in fmu_paths(fmu_dir).items():
-        md = read_model_description(str(path))
-        out[who] = {v.name: float(v.start) for v in md.modelVariables if v.causality == "parameter"}
-    return out
 
 
 class _Runner:
@@ -64,7 +52,7 @@ def run_study(study: Study, fmu_dir: Path, out_dir: Path, executor: Executor, pr
               write_outputs: bool = True) -> StudyOutcome:
     """Run ``study`` (only what ``out_dir/runs`` lacks), analyse it and write its outputs."""
     fmu_dir, out_dir = Path(fmu_dir), Path(out_dir)
-    check_parameters(study, fmu_paths(fmu_dir))  # before any run
+    check_parameters(study)  # before any run
     bundle = FmuBundle.from_dir(fmu_dir)
     store = RunStore(out_dir / "runs")
     runner = _Runner(executor, store, bundle, progress)
@@ -92,9 +80,8 @@ def run_study(study: Study, fmu_dir: Path, out_dir: Path, executor: Executor, pr
             break
         runner(new, f"refine {rnd + 1}/{study.refine}")
 
-    defaults = fmu_defaults(fmu_dir)
     all_jobs = keyed + [j for g in study.groups() for j in refine[g]]
-    rows_by_key = {k: _row(k, s, store.record(k) or {}, defaults) for k, s in all_jobs}
+    rows_by_key = {k: _row(k, s, store.record(k) or {}) for k, s in all_jobs}
     groups = []
     for group in study.groups():
         ref_key = next(k for k, s in keyed if s.group == group and s.role == ROLE_REFERENCE)
@@ -125,7 +112,7 @@ def run_study(study: Study, fmu_dir: Path, out_dir: Path, executor: Executor, pr
 IDENTITY = ("key", "role", "case", "algorithm", "step", "stop", "start")
 
 
-def _row(key: str, spec: RunSpec, record: dict, defaults: dict[str, dict[str, float]]) -> dict:
+def _row(key: str, spec: RunSpec, record: dict) -> dict:
     """The table row of a run: who it is, its grid axes, its record, then every parameter."""
     sc = spec.scenario
     row = {"key": key, "role": spec.role, "case": sc.case, "algorithm": sc.algorithm, "step": sc.step,
@@ -133,6 +120,7 @@ def _row(key: str, spec: RunSpec, record: dict, defaults: dict[str, dict[str, fl
     row.update({name: value for name, value in spec.axes})
     row.update({"status": "missing", "completed": False, "error": "", "passive": False})
     row.update(record)
-    for who, values in sc.parameters().items():
-        row.update({f"{who}.{k}": float(v) for k, v in {**defaults[who], **values}.items()})
+    for who, values in sc.parameters().items():  # as given: a value the FMU refused is that run's error
+        defaults = {n: p.default for n, p in PARAMETERS_OF[who].items()}
+        row.update({f"{who}.{k}": float(v) for k, v in {**defaults, **values}.items()})
     return row

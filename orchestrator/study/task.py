@@ -41,8 +41,6 @@ class FmuBundle:
         h = hashlib.sha256()
         for path in fmu_paths(fmu_dir).values():
             name = path.stem
-            if not path.is_file():
-                raise FileNotFoundError(f"no FMU at {path}")
             data = path.read_bytes()
             h.update(name.encode())
             h.update(data)

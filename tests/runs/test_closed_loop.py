@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 from controller import law
+from controller.params import ControllerParams
 from orchestrator.runs import analysis
 from orchestrator.runs.scenario import PAPER_CASES, Scenario
 
@@ -107,7 +108,7 @@ def test_exact_pic_in_free_space_follows_eq3_at_small_h(run):
 
 def test_gauss_seidel_reads_tau_from_the_current_measurement(run):
     r = run(free_space(step=1e-3))
-    prm = analysis.controller_params(r.parameters["controller"])
+    prm = ControllerParams.from_values(r.parameters["controller"])
     for k in (0, 1, 250, 999):
         o = law.evaluate(prm, tuple(r.vector("q")[k]), tuple(r.vector("qd")[k]), tuple(r.vector("fe")[k]),
                          (r["x_d[1]"][k], r["x_d[2]"][k], r["S"][k]))
@@ -116,7 +117,7 @@ def test_gauss_seidel_reads_tau_from_the_current_measurement(run):
 
 def test_jacobi_tau_lags_the_measurement_by_one_step(run):
     r = run(free_space(step=1e-3, algorithm="jacobi"))
-    prm = analysis.controller_params(r.parameters["controller"])
+    prm = ControllerParams.from_values(r.parameters["controller"])
     for k in (1, 250, 999):
         o = law.evaluate(prm, tuple(r.vector("q")[k - 1]), tuple(r.vector("qd")[k - 1]),
                          tuple(r.vector("fe")[k - 1]), (r["x_d[1]"][k], r["x_d[2]"][k], r["S"][k]))

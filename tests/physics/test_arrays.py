@@ -1,14 +1,12 @@
-"""orchestrator/trajectory_physics.py: plant/arm.py and controller/impedance.py run on arrays
-give, point by point, what the float versions give; and the analysis built on them."""
+"""plant/arm.py and controller/impedance.py given arrays (one entry per instant, as the
+analysis calls them) give, point by point, what they give on floats; and the analysis built on
+them."""
 import dataclasses
-import math
-
 import numpy as np
 import pytest
 
 from controller import impedance
 from orchestrator.runs import analysis
-from orchestrator.runs.trajectory_physics import on_arrays
 from plant import arm
 from plant.params import ArmParams
 
@@ -48,20 +46,20 @@ CASES = {
 @pytest.mark.parametrize("name", list(CASES))
 def test_arm_on_arrays_is_arm_on_floats(name):
     on_array, on_float = CASES[name]
-    close(on_array(on_arrays().arm), [on_float(k) for k in range(N)])
+    close(on_array(arm), [on_float(k) for k in range(N)])
 
 
 def test_impedance_estimates_on_arrays_are_the_float_ones():
-    imp = on_arrays().impedance
+    imp = impedance
     m, c = imp.rpic_model_estimate(P, Q, QD, 2.5)
     close(m + c, [sum(impedance.rpic_model_estimate(P, at(Q, k), at(QD, k), 2.5), ()) for k in range(N)])
     m, c = imp.scaled_model_estimate(P.scaled(1.8), Q, QD)
     close(m + c, [sum(impedance.scaled_model_estimate(P.scaled(1.8), at(Q, k), at(QD, k)), ()) for k in range(N)])
 
 
-def test_the_float_modules_are_untouched():
-    on_arrays()
-    assert arm.cos is math.cos and arm.sin is math.sin and impedance.arm is arm
+def test_floats_stay_floats():
+    """On floats the arm model never touches numpy (the controller calls it every step)."""
+    assert all(type(v) is float for v in arm.mass_matrix(P, 0.7) + arm.jacobian_dot(P, 0.1, 0.7, 0.3, -0.2))
 
 
 def test_series_marks_points_it_cannot_evaluate(run):
