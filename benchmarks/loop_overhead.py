@@ -16,6 +16,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import statistics
 import subprocess
 import sys
@@ -162,14 +163,25 @@ def fmi_call_floor(fmu_dir: Path, n: int = 20000) -> float:
         sim.close()
 
 
+def python_loop(fmu_dir: Path) -> float:
+    """Stepping time of the same co-simulation with the master's calls made from Python (no C
+    step loop), in s."""
+    os.environ["RPIC_MASTER_KERNEL"] = "0"  # read when each execution is initialized
+    try:
+        return cosim_loop(fmu_dir)[0]
+    finally:
+        del os.environ["RPIC_MASTER_KERNEL"]
+
+
 def measure(repeats: int) -> dict[str, float]:
     """One process's medians, in us per step (fmi_call in us per call, whole_run in s)."""
     fmu_dir = next(iter(ensure_fmus().values())).parent
-    cosim, whole, direct, plant, ctrl = [], [], [], [], []
-    for _ in range(repeats):  # alternate, so both see the same machine noise
+    cosim, whole, direct, plant, ctrl, nokernel = [], [], [], [], [], []
+    for _ in range(repeats):  # alternate, so all see the same machine noise
         stepping, run = cosim_loop(fmu_dir)
         cosim.append(stepping)
         whole.append(run)
+        nokernel.append(python_loop(fmu_dir))
         t, p, c = direct_loop()
         direct.append(t)
         plant.append(p)
@@ -183,6 +195,7 @@ def measure(repeats: int) -> dict[str, float]:
         "overhead": (med(cosim) - med(plant) - med(ctrl)) * us, "ratio": med(cosim) / med(direct),
         "whole_run": med(whole), "in_fmu_plant": sp * us, "in_fmu_controller": sc * us,
         "in_fmu_left": (st - sp - sc) * us, "fmi_call": fmi_call_floor(fmu_dir) * 1e6,
+        "kernel_saving": (med(nokernel) - med(cosim)) * us, "kernel_ratio": med(nokernel) / med(cosim),
     }
 
 
@@ -222,6 +235,8 @@ def main() -> None:
     print(f"    master + FMI, what is left    {fig('in_fmu_left')} us/step")
     print(f"  floor: one single-value fmi2GetReal costs {fig('fmi_call', '.2f')} us; a Gauss-Seidel step makes 6 FMI "
           f"calls (2 get, 2 set, 2 doStep)")
+    print(f"  the master's C step loop saves {fig('kernel_saving', '.1f')} us/step: co-simulation without it / "
+          f"with it {fig('kernel_ratio', '.3f')}")
     print(f"  ratio co-simulation / direct: {fig('ratio', '.2f')}  (target <= 1.5)")
     print(f"  overhead: {fig('overhead', '.1f')} us/step  (target < 15)")
     print(f"  one 10 s run, instantiation included: {fig('whole_run', '.3f')} s  (target < 1 s)")

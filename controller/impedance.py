@@ -15,6 +15,11 @@ from plant.params import ArmParams
 SINGULARITY_TOLERANCE = 1e-2
 
 
+#: The FMI log category under which ImpedanceController.fmu reports a SingularJacobianError, so a
+#: host can tell the arm's stretched or folded pose from other failures without reading text.
+SINGULAR_POSE_CATEGORY = "logSingularPose"
+
+
 class SingularJacobianError(ValueError):
     """J(q) is too close to singular to invert (the arm is stretched or folded)."""
 

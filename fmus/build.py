@@ -8,6 +8,7 @@ from pathlib import Path
 
 from pythonfmu import FmuBuilder
 
+from fmus.native import cache_root
 from fmus.shim import compile_status_shim, install_status_shim
 
 HERE = Path(__file__).resolve().parent
@@ -22,7 +23,8 @@ PROJECT_FILES = {
 
 def source_files() -> list[Path]:
     """Every file whose content decides what the FMUs do (for staleness checks)."""
-    files = [HERE / "rpic_fmi.py", HERE / "status_shim.c", HERE / "build.py", *SLAVES.values()]
+    files = [HERE / "rpic_fmi.py", HERE / "status_shim.c", HERE / "build.py", HERE / "shim.py", HERE / "native.py",
+             *SLAVES.values()]
     for pkg in ("plant", "controller"):
         files += sorted((ROOT / pkg).glob("*.py"))
     return files
@@ -58,13 +60,6 @@ def source_digest() -> str:
         h.update(f.name.encode())
         h.update(f.read_bytes())
     return h.hexdigest()[:16]
-
-
-def cache_root() -> Path:
-    """The project's per-user cache: $XDG_CACHE_HOME/rpic (default ~/.cache/rpic)."""
-    import os
-
-    return Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache")) / "rpic"
 
 
 def default_fmu_dir() -> Path:

@@ -14,12 +14,9 @@ from rpic_fmi import ContractSlave as Fmi2Slave  # the name pythonfmu's binary l
 from rpic_fmi import Var, vector
 
 from controller import centre, law
-from controller.impedance import SingularJacobianError
+from controller.impedance import SINGULAR_POSE_CATEGORY, SingularJacobianError
 from controller.params import CONTROLLER_PARAMETERS, ControllerParams
 from plant import arm
-
-#: the log category of the error at the stretched or folded pose (a host can tell it apart)
-SINGULAR_POSE = "logSingularPose"
 
 INPUTS = [
     ("q", "rad", "measured joint angle", (0.0, math.pi / 2)),
@@ -33,7 +30,7 @@ class ImpedanceController(Fmi2Slave):
     lazy_outputs = True
     parameters = CONTROLLER_PARAMETERS
     log_categories = {**Fmi2Slave.log_categories,
-                      SINGULAR_POSE: "J(q) is near-singular: the arm reached its stretched or folded pose"}
+                      SINGULAR_POSE_CATEGORY: "J(q) is near-singular: the arm reached its stretched or folded pose"}
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
@@ -121,7 +118,7 @@ class ImpedanceController(Fmi2Slave):
             except Exception as e:  # noqa: BLE001 - a getter must never raise
                 why = str(e) if isinstance(e, (SingularJacobianError, ValueError)) else f"{type(e).__name__}: {e}"
                 self.fail(f"ImpedanceController: q = ({u[0]!r}, {u[1]!r}) rad: {why}",
-                          SINGULAR_POSE if isinstance(e, SingularJacobianError) else None)
+                          SINGULAR_POSE_CATEGORY if isinstance(e, SingularJacobianError) else None)
         self.out[:] = out
         self.valid[0] = 1
         return self.out

@@ -7,15 +7,12 @@ The shim wraps it so that a Python slave which logs with
 
 from __future__ import annotations
 
-import shutil
-import subprocess
-import sys
-import sysconfig
 import tempfile
-import warnings
 import xml.etree.ElementTree as ET
 import zipfile
 from pathlib import Path
+
+from fmus.native import compile_c_library
 
 SHIM_SOURCE: Path = Path(__file__).with_name("status_shim.c")
 REAL_LIBRARY_NAME: str = "pythonfmu_export.so"
@@ -23,51 +20,6 @@ _BINARY_DIR: str = "binaries/linux64"
 _FALLBACK_WARNING: str = (
     "FMU errors will surface as fmi2Discard/fmi2Fatal instead of fmi2Error"
 )
-
-
-def _find_compiler() -> list[str] | None:
-    """Return the C compiler command (possibly with flags), or None."""
-    configured = sysconfig.get_config_var("CC")
-    candidates: list[list[str]] = []
-    if configured:
-        candidates.append(str(configured).split())
-    candidates += [["cc"], ["gcc"]]
-    for cmd in candidates:
-        if cmd and shutil.which(cmd[0]):
-            return cmd
-    return None
-
-
-def compile_c_library(source: Path, out: Path, libs: tuple[str, ...] = (),
-                      consequence: str | None = None) -> Path | None:
-    """Compile one C file into the shared library ``out`` with the system's C compiler.
-
-    Returns ``out``, or None when not on Linux, when no C compiler is found or when compilation
-    fails; then, if ``consequence`` is given, a RuntimeWarning says why and what follows.
-    """
-    def give_up(why: str) -> None:
-        if consequence is not None:
-            warnings.warn(f"{why}; {consequence}", RuntimeWarning, stacklevel=3)
-
-    if not sys.platform.startswith("linux"):
-        return None
-    compiler = _find_compiler()
-    name = Path(source).name
-    if compiler is None:
-        give_up(f"No C compiler found to build {name}")
-        return None
-    out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    cmd = [*compiler, "-std=c99", "-O2", "-fPIC", "-shared", "-Wall", "-Wextra", str(source), "-o", str(out), *libs]
-    try:
-        proc = subprocess.run(cmd, capture_output=True, text=True, check=False)
-    except OSError as exc:
-        give_up(f"Compiling {name} could not run ({exc})")
-        return None
-    if proc.returncode != 0 or not out.is_file():
-        give_up(f"Compiling {name} failed: {proc.stderr.strip()}")
-        return None
-    return out
 
 
 def compile_status_shim(out_dir: Path) -> Path | None:

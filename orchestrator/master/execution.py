@@ -92,12 +92,6 @@ class Execution:
         return list(self._moves[sim.name])
 
     # -- running ----------------------------------------------------------------------------
-    @property
-    def progress(self) -> float:
-        if not math.isfinite(self.stop_time) or self.stop_time <= self.start_time:
-            return 0.0
-        return min(1.0, (self.time - self.start_time) / (self.stop_time - self.start_time))
-
     def initialize(self, parameters: Mapping[str, Mapping[str, float]], stop_time: Optional[float] = None) -> None:
         """Instantiate every simulator and run the initialization protocol (NOTES 4).
 

@@ -8,8 +8,8 @@ watching costs no FMI call.
 from __future__ import annotations
 
 import ctypes
+import math
 import sys
-import time
 from typing import TYPE_CHECKING, Optional, TextIO
 
 import numpy as np
@@ -93,38 +93,30 @@ class TimeSeriesRecorder(Observer):
 
 
 class ProgressBar(Observer):
-    """A text progress bar on stderr for runs that last longer than ``after`` seconds."""
+    """A progress bar of simulated time (tqdm, on stderr), shown once a run has taken longer than
+    ``after`` seconds; redrawn every 256 steps at most, so it costs the loop nothing measurable."""
 
-    def __init__(self, label: str = "", after: float = 2.0, stream: TextIO = sys.stderr, width: int = 30):
-        self.label, self.after, self.stream, self.width = label, after, stream, width
-        self._t0 = 0.0
-        self._next = 0.0
-        self._shown = False
+    def __init__(self, label: str = "", after: float = 2.0, stream: TextIO = sys.stderr):
+        self.label, self.after, self.stream = label, after, stream
+        self._bar = None
+        self._shown = 0.0
 
     def simulation_initialized(self, execution) -> None:
-        self._t0 = time.perf_counter()
-        self._next = self._t0 + self.after
+        from tqdm import tqdm
+
+        span = execution.stop_time - execution.start_time
+        self._bar = tqdm(total=span if math.isfinite(span) else None, desc=self.label, unit="s", delay=self.after,
+                         file=self.stream, dynamic_ncols=True, bar_format="{l_bar}{bar}| t = {n:.3f} s [{remaining}]")
+        self._shown = execution.start_time
 
     def step_complete(self, execution) -> None:
-        if execution.step_index & 255:
+        if execution.step_index & 255 or self._bar is None:
             return
-        now = time.perf_counter()
-        if now >= self._next:
-            self._next = now + 0.25
-            self._draw(execution, now)
-
-    def _draw(self, execution, now: float) -> None:
-        done = execution.progress
-        filled = int(self.width * done)
-        rate = (now - self._t0) / max(done, 1e-9)
-        eta = rate * (1.0 - done)
-        self.stream.write(f"\r{self.label} [{'#' * filled}{'.' * (self.width - filled)}] "
-                          f"{100 * done:5.1f}%  t = {execution.time:.3f} s  eta {eta:4.1f} s")
-        self.stream.flush()
-        self._shown = True
+        self._bar.update(execution.time - self._shown)
+        self._shown = execution.time
 
     def simulation_ended(self, execution, error) -> None:
-        if self._shown:
-            self._draw(execution, time.perf_counter())
-            self.stream.write("\n")
-            self.stream.flush()
+        if self._bar is not None:
+            self._bar.update(execution.time - self._shown)
+            self._bar.close()
+            self._bar = None

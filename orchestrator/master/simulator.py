@@ -11,7 +11,7 @@ import ctypes
 import shutil
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Optional, Sequence
+from typing import NamedTuple, Optional, Sequence
 
 from fmpy import extract, read_model_description
 from fmpy.fmi2 import (
@@ -41,12 +41,21 @@ def _hold_gil(function):
     return _RAW_CALL(ctypes.cast(function, ctypes.c_void_p).value)
 
 
-class FmuError(RunFailed):
-    """An FMI call returned Discard, Error or Fatal; carries the FMU's own log messages."""
+class LogEntry(NamedTuple):
+    """One message an FMU logged: its status, its category and its text."""
 
-    def __init__(self, instance: str, function: str, status: int, messages: Sequence[str]):
+    status: int
+    category: str
+    message: str
+
+
+class FmuError(RunFailed):
+    """An FMI call returned Discard, Error or Fatal; carries the FMU's own log entries."""
+
+    def __init__(self, instance: str, function: str, status: int, entries: Sequence[LogEntry]):
         self.instance, self.function, self.status = instance, function, status
-        self.messages = list(messages)
+        self.entries = list(entries)
+        self.messages = [e.message for e in self.entries]
         detail = "; ".join(self.messages) if self.messages else "no message logged"
         super().__init__(f"{instance}: {function} returned {STATUS_NAMES[status]}: {detail}")
 
@@ -62,11 +71,12 @@ class VariableInfo:
     start: Optional[str]
 
 
-def _make_callbacks(sink: list[tuple[int, str]]) -> fmi2CallbackFunctions:
-    """fmi2 callbacks whose logger appends (status, message) to ``sink``."""
+def _make_callbacks(sink: list[LogEntry]) -> fmi2CallbackFunctions:
+    """fmi2 callbacks whose logger appends a LogEntry to ``sink``."""
 
     def log(component, instance_name, status, category, message):
-        sink.append((int(status), message.decode("utf-8", "replace").replace("%%", "%")))
+        sink.append(LogEntry(int(status), (category or b"").decode("utf-8", "replace"),
+                             message.decode("utf-8", "replace").replace("%%", "%")))
 
     callbacks = fmi2CallbackFunctions()
     # No fmpy.logging.addLoggerProxy here: it keeps one logger for the whole process, so with
@@ -91,7 +101,7 @@ class Simulator:
             v.name: VariableInfo(v.name, v.valueReference, v.causality, v.type, v.start)
             for v in self.model_description.modelVariables
         }
-        self.log: list[tuple[int, str]] = []
+        self.log: list[LogEntry] = []
         self._callbacks = _make_callbacks(self.log)
         self._unzip_dir = extract(str(self.fmu_path))
         self._fmu: Optional[FMU2Slave] = None
@@ -118,7 +128,7 @@ class Simulator:
             fmu.instantiate(callbacks=self._callbacks, loggingOn=True)
         except Exception as e:  # fmpy raises a bare Exception when fmi2Instantiate returns NULL
             self._fmu = None
-            raise FmuError(self.name, "fmi2Instantiate", 3, self._drain() or [str(e)]) from None
+            raise FmuError(self.name, "fmi2Instantiate", 3, self._drain() or [LogEntry(3, "", str(e))]) from None
         self._c = ctypes.c_void_p(fmu.component)
         f = fmu._functions
         # The hot calls keep the GIL: the FMU's Python slave takes it right back anyway
@@ -210,10 +220,10 @@ class Simulator:
         self._fail(function, status, "" if t is None else f" at t = {t!r} s")
 
     # -- errors -------------------------------------------------------------------------------
-    def _drain(self) -> list[str]:
-        msgs = [m for st, m in self.log if st >= 1]
+    def _drain(self) -> list[LogEntry]:
+        entries = [e for e in self.log if e.status >= 1]
         self.log.clear()
-        return msgs
+        return entries
 
     def _fail(self, function: str, status: int, where: str = "") -> None:
         raise FmuError(self.name, function + where, status, self._drain())

@@ -12,8 +12,7 @@ import platform
 from pathlib import Path
 from typing import Callable, Optional
 
-from fmus.build import cache_root
-from fmus.shim import compile_c_library
+from fmus.native import cache_root, compile_c_library
 
 KERNEL_SOURCE: Path = Path(__file__).with_name("step_kernel.c")
 

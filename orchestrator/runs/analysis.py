@@ -8,6 +8,7 @@ from dataclasses import asdict, dataclass
 import numpy as np
 
 from controller import impedance as imp
+from controller.impedance import SINGULAR_POSE_CATEGORY
 from controller.energy import robust_energy, task_energy
 from controller.params import ControllerParams, Mode
 from orchestrator.runs.runner import RunResult
@@ -51,6 +52,7 @@ class Summary:
     completed: bool
     stopped_at: float
     error: str
+    reason: str  # why it stopped early, in a few words ("" when it completed)
     first_contact: float
     peak_fe: float
     final_fe: float
@@ -101,6 +103,18 @@ def series(result: RunResult) -> Series:
     return Series(e4, e17, e, R, f_m, margin, np.hypot(fe[:, 0], fe[:, 1]))
 
 
+#: Short words for the log categories whose failures a table names without quoting them.
+REASONS = {SINGULAR_POSE_CATEGORY: "J(q) near-singular (stretched arm)"}
+
+
+def stop_reason(result: RunResult) -> str:
+    """Why the run stopped early, in a few words: the words for its FMU's log category, or the
+    FMU's own message; "" for a completed run."""
+    if result.completed:
+        return ""
+    return REASONS.get(result.reason_category, result.reason)
+
+
 def passivity_verdict(max_R: float, min_S: float, bound: float, completed: bool) -> bool:
     """Passive: the loop generated no energy beyond round-off (R <= 5 % of E0 + S0), the storage
     stayed positive, and the run got to its end."""
@@ -120,6 +134,7 @@ def summarize(result: RunResult, s: Series | None = None) -> Summary:
     return Summary(
         case=result.scenario.case, algorithm=result.scenario.algorithm, step=result.scenario.step,
         completed=result.completed, stopped_at=result.stopped_at, error=result.error or "",
+        reason=stop_reason(result),
         first_contact=float(t[touching[0]]) if len(touching) else float("nan"),
         peak_fe=peak(s.fe_norm), final_fe=float(s.fe_norm[-1]) if len(t) else float("nan"),
         E0_plus_S0=bound, max_E=peak(s.E), max_E4=peak(s.E4), max_E17=peak(s.E17),

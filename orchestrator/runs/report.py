@@ -13,17 +13,11 @@ HEADER = ["case", "first contact (s)", "peak |f_e| (N)", "final |f_e| (N)", "max
 
 
 def _row(s: Summary) -> list[str]:
-    end = "completed" if s.completed else f"stopped at {s.stopped_at:.3f} s: {short_reason(s.error)}"
+    end = "completed" if s.completed else f"stopped at {s.stopped_at:.3f} s: {s.reason}"
     contact = "none" if s.first_contact != s.first_contact else f"{s.first_contact:.3f}"
     return [CASE_LABELS.get(s.case, s.case), contact, f"{s.peak_fe:.2f}", f"{s.final_fe:.3f}",
             f"{s.max_E:.5f}", f"{s.E0_plus_S0:.5f}", f"{s.max_R:.2e}", f"{s.min_S:.2e}",
             "yes" if s.passive else "NO", end]
-
-
-def short_reason(error: str) -> str:
-    """The FMU's own words, without the master's prefixes."""
-    reason = error.split(": ", 3)[-1] if error else ""
-    return reason.split(":")[-1].strip() if "near-singular" not in reason else "J(q) near-singular (stretched arm)"
 
 
 def table(summaries: Sequence[Summary]) -> str:

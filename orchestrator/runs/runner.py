@@ -12,7 +12,7 @@ from orchestrator.master.algorithms import algorithm_named
 from orchestrator.master.execution import Execution
 from orchestrator.master.observers import Observer, ProgressBar, TimeSeriesRecorder
 from orchestrator.runs.scenario import CONTROLLER, FMU_OF, LOOP, PLANT, Scenario, ScenarioError
-from orchestrator.master.simulator import FmuError, Simulator
+from orchestrator.master.simulator import FmuError, LogEntry, Simulator
 
 
 @dataclass
@@ -27,6 +27,9 @@ class RunResult:
     error: Optional[str]
     wall_time: float
     steps: int  # communication steps completed and recorded
+    #: why a run stopped early: the last message the failing FMU logged, and its log category
+    reason: str = ""
+    reason_category: str = ""
 
     @property
     def stopped_at(self) -> float:
@@ -80,6 +83,7 @@ def run_scenario(scenario: Scenario, fmu_dir: Path, progress: bool = False,
     for obs in observers:
         ex.add_observer(obs)
     error: Optional[str] = None
+    last = LogEntry(0, "", "")
     t0 = time.perf_counter()
     with ex:
         for who in (PLANT, CONTROLLER):
@@ -94,6 +98,7 @@ def run_scenario(scenario: Scenario, fmu_dir: Path, progress: bool = False,
             ex.run()
         except FmuError as e:
             error = f"stopped at t = {ex.time:.6g} s: {e}"
+            last = e.entries[-1] if e.entries else LogEntry(e.status, "", f"{e.function} returned {e.status}")
     wall = time.perf_counter() - t0
     columns = {}
     for who in (PLANT, CONTROLLER):
@@ -102,4 +107,5 @@ def run_scenario(scenario: Scenario, fmu_dir: Path, progress: bool = False,
             columns[name] = data[:, i].copy()
     # steps whose end point was settled and recorded (a failure may strike while settling one)
     steps = max(0, recorder.rows - 1)
-    return RunResult(scenario, recorder.time.copy(), columns, params, error is None, error, wall, steps)
+    return RunResult(scenario, recorder.time.copy(), columns, params, error is None, error, wall, steps,
+                     last.message, last.category)
