@@ -8,7 +8,7 @@ from enum import IntEnum
 from functools import cached_property
 from typing import Mapping
 
-from plant.params import ARM_TABLE, ArmParams, Parameter, table
+from plant.params import ARM_TABLE, ArmParams, Parameter, bounded, positive, table
 
 #: Smallest c for which Eq. (12) satisfies condition (11): max_u 2u / (1 + e^u) (NOTES 2.3).
 C_MIN = 0.5569
@@ -29,25 +29,21 @@ class Valve(IntEnum):
     SATURATING = 1  #: alpha = 1 while (11) allows it, else the bound of (11)
 
 
-def _positive(name, unit, description, default, maximum):
-    return Parameter(name, unit, description, default, 0.0, maximum, exclusive=True)
-
-
 #: ImpedanceController.fmu's parameters (NOTES 5): the paper's gains and NOTES 3's valve.
 CONTROLLER_PARAMETERS: dict[str, Parameter] = table((
     Parameter("mode", "1", "0 = IC (alpha = 1), 1 = PIC, 2 = RPIC", 1, choices={0: "IC", 1: "PIC", 2: "RPIC"}),
     Parameter("valve", "1", "0 = Eq. (12), 1 = saturating", 0, choices={0: "Eq. 12", 1: "saturating"}),
-    _positive("mass_scale", "1", "model estimate: m_hat = s m, I_hat = s I (IC and PIC)", 1.0, 1e3),
+    positive("mass_scale", "1", "model estimate: m_hat = s m, I_hat = s I (IC and PIC)", 1.0, 1e3),
     *(replace(p, description=f"model: {p.description}") for p in ARM_TABLE),
-    _positive("md", "kg", "desired inertia, Md = md I", 1.0, 1e6),
-    _positive("dd", "N.s/m", "desired damping, Dd = dd I", 10.0, 1e6),
-    _positive("kd", "N/m", "desired stiffness, Kd = kd I", 25.0, 1e6),
-    _positive("S0", "J", "initial storage S(0)", 0.02, 1e6),
-    _positive("gamma", "1/s", "storage decay bound of the valve, Eq. (11)", 50.0, 1e6),
+    positive("md", "kg", "desired inertia, Md = md I", 1.0, 1e6),
+    positive("dd", "N.s/m", "desired damping, Dd = dd I", 10.0, 1e6),
+    positive("kd", "N/m", "desired stiffness, Kd = kd I", 25.0, 1e6),
+    positive("S0", "J", "initial storage S(0)", 0.02, 1e6),
+    positive("gamma", "1/s", "storage decay bound of the valve, Eq. (11)", 50.0, 1e6),
     Parameter("c", "1/W", f"valve slope of Eq. (12), at least {C_MIN}", 1.0, C_MIN, 1e6,
               minimum_reason="for Eq. (12) to satisfy condition (11)"),
-    Parameter("V[1]", "m/s", "nominal velocity of the impedance centre, x", 1.0, -1e3, 1e3),
-    Parameter("V[2]", "m/s", "nominal velocity of the impedance centre, y", 0.0, -1e3, 1e3),
+    bounded("V[1]", "m/s", "nominal velocity of the impedance centre, x", 1.0, 1e3),
+    bounded("V[2]", "m/s", "nominal velocity of the impedance centre, y", 0.0, 1e3),
 ))
 _SCALARS = ("mass_scale", "md", "dd", "kd", "S0", "gamma", "c")
 

@@ -72,45 +72,47 @@ def checked(parameters: Mapping[str, Parameter], values: Mapping[str, float]) ->
     return {n: p.check(values.get(n, p.default)) for n, p in parameters.items()}
 
 
-def _positive(name, unit, description, default, maximum):
+def positive(name: str, unit: str, description: str, default: float, maximum: float) -> Parameter:
+    """A parameter in (0, maximum]."""
     return Parameter(name, unit, description, default, 0.0, maximum, exclusive=True)
 
 
-def _between(name, unit, description, default, bound):
+def bounded(name: str, unit: str, description: str, default: float, bound: float) -> Parameter:
+    """A parameter in [-bound, bound]."""
     return Parameter(name, unit, description, default, -bound, bound)
 
 
 #: Table 1 of the paper (NOTES 1): I_i about the centre of mass. The controller's model estimate
 #: has the same rows (controller/params.py).
 ARM_TABLE: tuple[Parameter, ...] = (
-    _positive("m1", "kg", "mass of link 1", 5.0, 1e4),
-    _positive("m2", "kg", "mass of link 2", 5.0, 1e4),
-    _positive("I1", "kg.m2", "inertia of link 1 about its centre of mass", 0.3125, 1e4),
-    _positive("I2", "kg.m2", "inertia of link 2 about its centre of mass", 0.3125, 1e4),
-    _positive("l1", "m", "joint 1 to centre of mass of link 1", 0.25, 100.0),
-    _positive("l2", "m", "joint 2 to centre of mass of link 2", 0.25, 100.0),
-    _positive("L1", "m", "length of link 1", 0.5, 100.0),
-    _positive("L2", "m", "length of link 2", 0.5, 100.0),
+    positive("m1", "kg", "mass of link 1", 5.0, 1e4),
+    positive("m2", "kg", "mass of link 2", 5.0, 1e4),
+    positive("I1", "kg.m2", "inertia of link 1 about its centre of mass", 0.3125, 1e4),
+    positive("I2", "kg.m2", "inertia of link 2 about its centre of mass", 0.3125, 1e4),
+    positive("l1", "m", "joint 1 to centre of mass of link 1", 0.25, 100.0),
+    positive("l2", "m", "joint 2 to centre of mass of link 2", 0.25, 100.0),
+    positive("L1", "m", "length of link 1", 0.5, 100.0),
+    positive("L2", "m", "length of link 2", 0.5, 100.0),
 )
 ARM_NAMES = tuple(p.name for p in ARM_TABLE)
 
 #: ArmWall.fmu's parameters (NOTES 5), defaults of NOTES 3's scenario.
 PLANT_PARAMETERS: dict[str, Parameter] = table(ARM_TABLE + (
-    _positive("ke", "N/m", "wall stiffness", 375.0, 1e9),
+    positive("ke", "N/m", "wall stiffness", 375.0, 1e9),
     Parameter("de", "N.s/m", "wall damping", 200.0, 0.0, 1e9),
-    _between("wall_point[1]", "m", "a point on the wall, x", 0.55, 1e3),
-    _between("wall_point[2]", "m", "a point on the wall, y", 0.0, 1e3),
-    _between("wall_normal[1]", "1", "wall normal into free space, x", -1.0, 1e3),
-    _between("wall_normal[2]", "1", "wall normal into free space, y", 0.0, 1e3),
-    _between("q0[1]", "rad", "initial joint angle 1", 0.0, 1e3),
-    _between("q0[2]", "rad", "initial joint angle 2 (end effector at (0.5, 0.5) m)", math.pi / 2, 1e3),
-    _between("qd0[1]", "rad/s", "initial joint velocity 1", 0.0, 1e3),
-    _between("qd0[2]", "rad/s", "initial joint velocity 2", 0.0, 1e3),
+    bounded("wall_point[1]", "m", "a point on the wall, x", 0.55, 1e3),
+    bounded("wall_point[2]", "m", "a point on the wall, y", 0.0, 1e3),
+    bounded("wall_normal[1]", "1", "wall normal into free space, x", -1.0, 1e3),
+    bounded("wall_normal[2]", "1", "wall normal into free space, y", 0.0, 1e3),
+    bounded("q0[1]", "rad", "initial joint angle 1", 0.0, 1e3),
+    bounded("q0[2]", "rad", "initial joint angle 2 (end effector at (0.5, 0.5) m)", math.pi / 2, 1e3),
+    bounded("qd0[1]", "rad/s", "initial joint velocity 1", 0.0, 1e3),
+    bounded("qd0[2]", "rad/s", "initial joint velocity 2", 0.0, 1e3),
     Parameter("max_substep", "s", "longest RK4 substep inside a communication step", 2.5e-4, 1e-7, 1.0),
 ))
 
 
-def require_positive(name: str, value: float) -> float:
+def requirepositive(name: str, value: float) -> float:
     """Return ``value`` as a float, or raise ValueError naming it when it is not finite and > 0."""
     v = float(value)
     if not math.isfinite(v) or v <= 0.0:
@@ -151,7 +153,7 @@ class ArmParams:
 
     def scaled(self, mass_scale: float) -> "ArmParams":
         """The estimate m_hat = s m, I_hat = s I of Section 5 (lengths are known exactly)."""
-        s = require_positive("mass_scale", mass_scale)
+        s = requirepositive("mass_scale", mass_scale)
         return replace(self, m1=s * self.m1, m2=s * self.m2, I1=s * self.I1, I2=s * self.I2)
 
 

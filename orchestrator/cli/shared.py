@@ -3,6 +3,7 @@ the FMUs, and how a finished run is reported."""
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 from dataclasses import replace
 from pathlib import Path
@@ -24,34 +25,29 @@ class OneLineParser(argparse.ArgumentParser):
         self.exit(EXIT_BAD_INPUT, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
 
 
-def positive(name: str) -> Callable[[str], float]:
-    """An argparse type: a finite positive number, refused in one line naming ``name``."""
+def _number(name: str, accept: Callable[[float], bool], what: str) -> Callable[[str], float]:
+    """An argparse type: a number that ``accept`` takes, refused in one line naming ``name``."""
 
     def parse(text: str) -> float:
         try:
             v = float(text)
         except ValueError:
             raise argparse.ArgumentTypeError(f"{name} must be a number, got {text!r}") from None
-        if not v > 0.0 or v != v or v == float("inf"):
-            raise argparse.ArgumentTypeError(f"{name} must be a finite positive number, got {text!r}")
+        if not accept(v):
+            raise argparse.ArgumentTypeError(f"{name} must be {what}, got {text!r}")
         return v
 
     return parse
+
+
+def positive(name: str) -> Callable[[str], float]:
+    """A finite positive number (--step, --stop, ...)."""
+    return _number(name, lambda v: 0.0 < v < math.inf, "a finite positive number")
 
 
 def fraction(name: str) -> Callable[[str], float]:
-    """An argparse type: a number in [0, 1), refused in one line naming ``name``."""
-
-    def parse(text: str) -> float:
-        try:
-            v = float(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"{name} must be a number in [0, 1), got {text!r}") from None
-        if not 0.0 <= v < 1.0:
-            raise argparse.ArgumentTypeError(f"{name} must be in [0, 1), got {text!r}")
-        return v
-
-    return parse
+    """A number in [0, 1) (--phase)."""
+    return _number(name, lambda v: 0.0 <= v < 1.0, "in [0, 1)")
 
 
 def whole(name: str, minimum: int) -> Callable[[str], int]:
