@@ -104,10 +104,7 @@ class ArmWall(Fmi2Slave):
                        arm.kinetic_energy(m.arm, y[1], y[2], y[3]), y[5], y[4]]
 
     def do_step(self, current_time: float, step_size: float) -> bool:
-        if self._rpic_error is not None and self.step_refused():
-            return False
-        if not 0.0 < step_size < math.inf:  # also false for NaN
-            self.fail(f"ArmWall: communication step size must be positive, got {step_size!r}")
+        if not self.may_step(step_size):
             return False
         u = self.u
         tau = self.tau_held = (u[0], u[1])

@@ -124,10 +124,7 @@ class ImpedanceController(Fmi2Slave):
         return self.out
 
     def do_step(self, current_time: float, step_size: float) -> bool:
-        if self._rpic_error is not None and self.step_refused():
-            return False
-        if not 0.0 < step_size < math.inf:  # also false for NaN
-            self.fail(f"ImpedanceController: communication step size must be positive, got {step_size!r}")
+        if not self.may_step(step_size):
             return False
         u = self.u
         # Gauss-Seidel read tau from these very inputs, so the motion is known; under Jacobi the

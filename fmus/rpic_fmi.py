@@ -273,12 +273,16 @@ class ContractSlave(Fmi2Slave):
             self._rpic_error = message
         self.log(message, Fmi2Status.error, category)
 
-    def step_refused(self) -> bool:
-        """True (and the error logged again) when an earlier error makes stepping impossible."""
-        if self._rpic_error is None:
+    def may_step(self, step_size: float) -> bool:
+        """False, with the reason logged as an error, when an earlier error makes stepping
+        impossible or the communication step size is not positive."""
+        if self._rpic_error is not None:
+            if not self.log_queue:  # not already said during this very call
+                self.log(f"cannot step: {self._rpic_error}", Fmi2Status.error)
             return False
-        if not self.log_queue:  # not already said during this very call
-            self.log(f"cannot step: {self._rpic_error}", Fmi2Status.error)
+        if not 0.0 < step_size < math.inf:  # also false for NaN
+            self.fail(f"{type(self).__name__}: communication step size must be positive, got {step_size!r}")
+            return False
         return True
 
     # -- the status shim's fast path --------------------------------------------------------------
