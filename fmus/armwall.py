@@ -7,8 +7,6 @@ ended).
 """
 from __future__ import annotations
 
-import math
-
 from rpic_fmi import ContractSlave as Fmi2Slave  # the name pythonfmu's binary looks for
 from rpic_fmi import Var, vector
 

@@ -120,14 +120,6 @@ def requirepositive(name: str, value: float) -> float:
     return v
 
 
-def require_finite(name: str, value: float) -> float:
-    """Return ``value`` as a float, or raise ValueError naming it when it is NaN or infinite."""
-    v = float(value)
-    if not math.isfinite(v):
-        raise ValueError(f"{name} must be finite, got {value!r}")
-    return v
-
-
 @dataclass(frozen=True)
 class ArmParams:
     """Table 1: masses (kg), inertias about the centres of mass (kg m^2), centre-of-mass

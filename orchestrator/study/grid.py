@@ -13,7 +13,7 @@ import itertools
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Iterable, Mapping, Optional, Sequence
+from typing import Iterable, Optional, Sequence
 
 from orchestrator.master.algorithms import ALGORITHMS
 from orchestrator.runs.scenario import (

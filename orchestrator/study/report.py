@@ -3,7 +3,6 @@ orders per group, and a short text summary of orders and largest passive steps."
 from __future__ import annotations
 
 import csv
-import math
 from pathlib import Path
 from typing import TYPE_CHECKING, Sequence
 
@@ -71,10 +70,6 @@ def convergence_rows(groups: Sequence["GroupResult"]) -> list[dict]:
                         f"order_{m}_points": fit.points, f"order_{m}_asymptotic": fit.asymptotic})
         out.append(row)
     return out
-
-
-def _fmt(v: float, spec: str = ".3g") -> str:
-    return format(v, spec) if math.isfinite(v) else "-"
 
 
 def summary_text(outcome: "StudyOutcome") -> str:
