@@ -26,6 +26,8 @@ from fmpy.fmi2 import FMU2Slave
 from isolation import BLOCKER
 from orchestrator.runs.scenario import Scenario
 
+pytestmark = pytest.mark.external  # drives fmpy's simulate command line and a C host
+
 HOST_SOURCE = Path(__file__).resolve().parent / "dropin_fmi2_host.c"
 SCENARIO = Scenario(case="pic_exact", stop=1.0, algorithm="jacobi")  # contact from about 0.7 s
 

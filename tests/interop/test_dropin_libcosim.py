@@ -16,6 +16,8 @@ from orchestrator.runs.runner import fmu_paths
 from orchestrator.runs.scenario import CONTROLLER, LOOP, PLANT, Scenario
 from orchestrator.master.simulator import Simulator
 
+pytestmark = pytest.mark.external  # drives libcosim
+
 SIGNALS = [f"{v}[{i}]" for v in ("q", "qd", "fe") for i in (1, 2)]
 # with contact (first contact near 0.7 s), and a case away from the defaults
 SCENARIOS = {
