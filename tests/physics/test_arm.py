@@ -1,6 +1,6 @@
 """The arm model: M, C, J, Jdot, the wall, and the integrator's scalar right-hand side, each on
 the Table 1 arm and on an asymmetric one (and, where a wall is involved, on an axis-aligned and
-an oblique wall), against independent references (tests/physics/independent.py): M as the
+an oblique wall), against independent references (tests/independent.py): M as the
 Hessian of the links' kinetic energy, C from the Christoffel symbols of M, forward kinematics
 by geometry, J and Jdot by finite differences, the wall force and its work by hand."""
 import math
