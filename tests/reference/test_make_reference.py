@@ -46,6 +46,7 @@ def read(path):
 
 
 def rebuild(out, *args):
+    pytest.importorskip("scipy", reason="make_reference.py integrates with scipy's solve_ivp")
     done = subprocess.run([sys.executable, "-c", _RUNNER, str(PROGRAM), "--out", str(out), *args],
                           capture_output=True, text=True, timeout=600, cwd=out)
     assert done.returncode == 0, done.stderr
