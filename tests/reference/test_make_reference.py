@@ -104,3 +104,26 @@ def test_rebuilds_all_8_s_and_the_summary_of_scenario_json(tmp_path):
             assert got[key] == pytest.approx(want[key], rel=1e-7), key
         assert got["min_S_J"] == pytest.approx(want["min_S_J"], rel=1e-6)  # S has decayed to ~1e-18 J
         assert got["max_R_J"] == pytest.approx(want["max_R_J"], abs=1e-9)  # round-off for the exact cases
+
+
+def test_the_reference_keeps_its_books_through_contact_onset_and_release(tmp_path):
+    """An audit of the model, not of the files: in continuous time the exact-model loop is
+    lossless in the sense of Eq. (13) (PIC) and Eq. (19) (RPIC), so R = E + S - (E0 + S0) +
+    wall_work stays 0, and KE - KE0 = actuator_work - wall_work, through an onset and a release
+    (the stored cases never leave the wall): the arm thrown at a lightly damped wall, V = 0."""
+    scenario = json.loads((REFERENCE_DIR / "scenario.json").read_text())
+    scenario["plant"].update(de=20.0, qd0=[0.0, -2.0])  # xdot(0) = (1, 0) m/s, into the wall
+    scenario["controller_common"]["V"] = [0.0, 0.0]
+    (tmp_path / "bounce.json").write_text(json.dumps(scenario))
+    rebuild(tmp_path, "--scenario", str(tmp_path / "bounce.json"), "--stop", "1", "--sample", "0.001",
+            "--case", "pic_exact", "--case", "rpic")
+    for case, energy in (("pic_exact", "E"), ("rpic", "E17")):
+        head, data = read(tmp_path / f"{case}.csv")
+        c = {name: data[:, i] for i, name in enumerate(head)}
+        touching = np.diff((np.hypot(c["fe[1]"], c["fe[2]"]) > 0).astype(int))
+        assert (touching == 1).sum() >= 1 and (touching == -1).sum() >= 1, case  # onset and release
+        ledger = c["kinetic_energy"] - c["kinetic_energy"][0] - c["actuator_work"] + c["wall_work"]
+        assert np.abs(ledger).max() < 1e-10, case
+        R = c[energy] + c["S"] - (c[energy][0] + c["S"][0]) + c["wall_work"]
+        assert np.abs(R).max() < 1e-10, case
+        assert c["wall_work"].max() > 1e-3, case
