@@ -102,3 +102,13 @@ def test_f_m_is_the_residual_of_eq3_point_by_point(recorded, name):
         coriolis_part = max(coriolis_part, np.abs(cp.md * J @ np.linalg.solve(Mh, (C - Ch) @ qd[k])).max())
     assert np.abs(f_m).max() > 1.0  # the model error is at work
     assert coriolis_part > 10 * TOL  # and its (C - C_hat) qd term is far above the tolerance
+
+
+@each_scenario
+def test_the_plants_work_ledger_closes(recorded, name):
+    """KE - KE0 = actuator_work - wall_work through the impact, on the oblique wall too (where a
+    wrong velocity component in the wall's power would show)."""
+    r = recorded[name][0]
+    ke = r["kinetic_energy"]
+    assert np.abs(ke - ke[0] - r["actuator_work"] + r["wall_work"]).max() < 1e-9
+    assert r["wall_work"].max() > 1e-3
