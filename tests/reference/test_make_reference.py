@@ -4,7 +4,7 @@ summary figures of scenario.json in the slow one).
 
 Tolerance. The program integrates at rtol 1e-11 and its samples are printed to 12 significant
 digits; rebuilt here, it agrees with the stored files to about 1e-9 of each column's scale
-(the largest magnitude in the column; 2e-9 at most, on fe after the impact). A test at 1e-7 of
+(the largest magnitude in the column; 2.4e-9 at most, on fe after the impact). A test at 1e-7 of
 the column's scale (plus 1e-12 in SI units, the print resolution of values of order one, for
 columns that are zero up to round-off such as xdot[2] of the straight push) leaves room for
 another libm or scipy's step control, and is still far below what any mistake in the model
