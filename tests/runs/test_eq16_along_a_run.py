@@ -25,10 +25,12 @@ import pytest
 import independent as ref
 from orchestrator.runs import analysis
 from orchestrator.runs.scenario import Scenario
+from plant.params import ArmParams
 
 TOL = 1e-7  # N
 
-ASYM = {k: getattr(ref.ARMS["asymmetric"], k) for k in ("m1", "m2", "I1", "I2", "l1", "l2", "L1", "L2")}
+ARM_NAMES = ("m1", "m2", "I1", "I2", "l1", "l2", "L1", "L2")
+ASYM = {k: getattr(ref.ARMS["asymmetric"], k) for k in ARM_NAMES}
 
 
 def oblique_scenario():
@@ -48,7 +50,7 @@ each_scenario = pytest.mark.parametrize("name", list(SCENARIOS))
 
 def truth(r):
     """Per point: M, C, J, Jdot of the true arm at the recorded state (independent references)."""
-    p = analysis.arm_params(r.parameters["plant"])
+    p = ArmParams(**{k: r.parameters["plant"][k] for k in ARM_NAMES})
     q, qd = r.vector("q"), r.vector("qd")
     return p, [(ref.mass_matrix(p, q[k]), ref.coriolis_matrix(p, q[k], qd[k]), ref.jacobian(p, q[k]),
                 ref.jacobian_dot(p, q[k], qd[k])) for k in range(len(r.time))]
@@ -86,20 +88,22 @@ def test_the_plants_qdd_is_the_acceleration_under_the_torque_of_the_last_step(re
 @each_scenario
 def test_f_m_is_the_residual_of_eq3_point_by_point(recorded, name):
     r, p, mats = recorded[name]
-    cp = analysis.controller_params(r.parameters["controller"])
+    c = r.parameters["controller"]
+    md, dd, kd = c["md"], c["dd"], c["kd"]
+    assert all(c[k] == r.parameters["plant"][k] for k in ARM_NAMES)  # the controller's model is the arm
     f_m = analysis.series(r).f_m
     qd, qdd, fe, tau, held = r.vector("qd"), r.vector("qdd"), r.vector("fe"), r.vector("tau"), held_torque(r)
     x, xdot, x_d = r.vector("x"), r.vector("xdot"), r.vector("x_d")
-    estimate = p.scaled(cp.mass_scale)
+    estimate = p.scaled(c["mass_scale"])
     coriolis_part = 0.0
     for k, (M, C, J, Jd) in enumerate(mats):
         qdd_k = qdd[k] + np.linalg.solve(M, tau[k] - held[k])  # the plant's qdd, moved to tau_k
         xdd = J @ qdd_k + Jd @ qd[k]
-        residual = cp.md * xdd + cp.dd * xdot[k] + cp.kd * (x[k] - x_d[k]) - fe[k]
+        residual = md * xdd + dd * xdot[k] + kd * (x[k] - x_d[k]) - fe[k]
         assert np.abs(f_m[k] - residual).max() <= TOL, f"t = {r.time[k]}: {f_m[k]} != {residual}"
         Mh = ref.mass_matrix(estimate, r.vector("q")[k])
         Ch = ref.coriolis_matrix(estimate, r.vector("q")[k], qd[k])
-        coriolis_part = max(coriolis_part, np.abs(cp.md * J @ np.linalg.solve(Mh, (C - Ch) @ qd[k])).max())
+        coriolis_part = max(coriolis_part, np.abs(md * J @ np.linalg.solve(Mh, (C - Ch) @ qd[k])).max())
     assert np.abs(f_m).max() > 1.0  # the model error is at work
     assert coriolis_part > 10 * TOL  # and its (C - C_hat) qd term is far above the tolerance
 
