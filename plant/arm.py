@@ -3,8 +3,8 @@
 2x2 matrices are row-major 4-tuples (a11, a12, a21, a22) and vectors 2-tuples. Every function
 takes floats, or numpy arrays of the same shape in place of each float (one entry per instant
 of a trajectory): they are written for both. Nothing branches on a value, and the only
-functions applied are sin and cos, which ``_sin_cos`` takes from math for a float and from numpy
-otherwise. On floats that is about ten times faster than numpy at this size (the controller
+functions applied are sin and cos, which ``_trig`` takes from math for a float and from numpy
+otherwise, once per call. On floats that is about ten times faster than numpy at this size (the controller
 evaluates them every step); on arrays the analysis evaluates a whole run in a few passes.
 """
 from __future__ import annotations
@@ -18,19 +18,22 @@ Vec2 = tuple[Any, Any]  # two floats, or two arrays
 Mat2 = tuple[Any, Any, Any, Any]
 
 
-def _sin_cos(a):
-    """(sin a, cos a) of a float (math) or elementwise of an array (numpy, imported on demand:
-    plant/ needs no numpy for floats)."""
+_MATH_TRIG = (math.sin, math.cos)
+
+
+def _trig(a):
+    """(sin, cos) for the kind of ``a``: math's for a float, numpy's elementwise ones otherwise
+    (imported on demand: plant/ needs no numpy for floats)."""
     if type(a) is float:
-        return math.sin(a), math.cos(a)
+        return _MATH_TRIG
     import numpy
 
-    return numpy.sin(a), numpy.cos(a)
+    return numpy.sin, numpy.cos
 
 
 def mass_matrix(p: ArmParams, q2: float) -> Mat2:
     """Inertia matrix M(q) of Eq. (1) (NOTES 1; I_i about the centre of mass)."""
-    c2 = _sin_cos(q2)[1]
+    c2 = _trig(q2)[1](q2)
     m12 = p.m2 * (p.l2 * p.l2 + p.L1 * p.l2 * c2) + p.I2
     m11 = p.m1 * p.l1 * p.l1 + p.I1 + p.m2 * (p.L1 * p.L1 + p.l2 * p.l2 + 2.0 * p.L1 * p.l2 * c2) + p.I2
     m22 = p.m2 * p.l2 * p.l2 + p.I2
@@ -39,31 +42,35 @@ def mass_matrix(p: ArmParams, q2: float) -> Mat2:
 
 def coriolis_matrix(p: ArmParams, q2: float, qd1: float, qd2: float) -> Mat2:
     """C(q, qd) of Eq. (1), the factorisation that makes dM/dt - 2C skew-symmetric."""
-    h = -p.m2 * p.L1 * p.l2 * _sin_cos(q2)[0]
+    h = -p.m2 * p.L1 * p.l2 * _trig(q2)[0](q2)
     return (h * qd2, h * (qd1 + qd2), -h * qd1, 0.0)
 
 
 def forward_kinematics(p: ArmParams, q1: float, q2: float) -> Vec2:
     """End-effector position x(q) in the world frame."""
-    (s1, c1), (s12, c12) = _sin_cos(q1), _sin_cos(q1 + q2)
-    return (p.L1 * c1 + p.L2 * c12, p.L1 * s1 + p.L2 * s12)
+    sin, cos = _trig(q1)
+    q12 = q1 + q2
+    return (p.L1 * cos(q1) + p.L2 * cos(q12), p.L1 * sin(q1) + p.L2 * sin(q12))
 
 
 def jacobian(p: ArmParams, q1: float, q2: float) -> Mat2:
     """J(q) = dx/dq."""
-    (s1, c1), (s12, c12) = _sin_cos(q1), _sin_cos(q1 + q2)
+    sin, cos = _trig(q1)
+    q12 = q1 + q2
+    s1, c1, s12, c12 = sin(q1), cos(q1), sin(q12), cos(q12)
     return (-p.L1 * s1 - p.L2 * s12, -p.L2 * s12, p.L1 * c1 + p.L2 * c12, p.L2 * c12)
 
 
 def jacobian_determinant(p: ArmParams, q2: float) -> float:
     """det J(q) = L1 L2 sin q2: zero at the stretched (q2 = 0) and folded (q2 = pi) poses."""
-    return p.L1 * p.L2 * _sin_cos(q2)[0]
+    return p.L1 * p.L2 * _trig(q2)[0](q2)
 
 
 def jacobian_dot(p: ArmParams, q1: float, q2: float, qd1: float, qd2: float) -> Mat2:
     """dJ/dt along the motion (the "J(qd)" of Eqs. (2) and (14))."""
-    w12 = qd1 + qd2
-    (s1, c1), (s12, c12) = _sin_cos(q1), _sin_cos(q1 + q2)
+    sin, cos = _trig(q1)
+    q12, w12 = q1 + q2, qd1 + qd2
+    s1, c1, s12, c12 = sin(q1), cos(q1), sin(q12), cos(q12)
     return (
         -p.L1 * c1 * qd1 - p.L2 * c12 * w12,
         -p.L2 * c12 * w12,
