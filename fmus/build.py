@@ -1,6 +1,7 @@
 """Build ArmWall.fmu and ImpedanceController.fmu, self-contained, with the status shim."""
 from __future__ import annotations
 
+import ast
 import sys
 import tempfile
 import warnings
@@ -34,15 +35,17 @@ def build_fmus(out_dir: Path) -> dict[str, Path]:
     out_dir.mkdir(parents=True, exist_ok=True)
     built: dict[str, Path] = {}
     with tempfile.TemporaryDirectory(prefix="rpic_shim_") as tmp:
-        shim = compile_status_shim(Path(tmp))
+        shim = compile_status_shim(Path(tmp))  # None (with a warning) without a C compiler
         for name, script in SLAVES.items():
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")
                 path = Path(FmuBuilder.build_FMU(script, dest=out_dir / f"{name}.fmu",
                                                  project_files=PROJECT_FILES[name]))
             sys.modules.pop(script.stem, None)
+            vendor_namespace(path)
             if shim is not None:
-                install_status_shim(path, shim)
+                install_status_shim(path, shim)  # compiles this FMU's own shim (its variable table)
+            path.chmod(0o644)
             built[name] = path
     return built
 
@@ -84,3 +87,193 @@ def ensure_fmus(out_dir: Path | None = None) -> dict[str, Path]:
     if not all(p.is_file() for p in paths.values()):
         return build_fmus(out_dir)
     return paths
+
+
+# ---- vendoring under a namespace of the FMU's own (one process, many versions) -------------
+
+_SLAVE_TEMPLATE = '''"""The slave pythonfmu loads for this FMU (written by rpic-cosim's build; see docs/fmu-binary.md).
+
+Everything this FMU brings (its slave script, plant/, controller/, rpic_fmi, pythonfmu) lives in
+the package {ns}, a name no other build uses, with the imports of those copies rewritten, so
+FMUs from other versions of the project share a process without sharing modules. The class
+below is the model: the slave's own class with every method pythonfmu or the status shim calls
+guarded, so that no Python exception ever reaches pythonfmu's wrapper (pythonfmu 0.7 releases
+the slave twice after one): an exception is logged as an error naming the call, and the call
+returns fmi2Error.
+"""
+import sys as _sys
+
+try:  # numpy where this FMU was built, for a host whose Python does not find it itself
+    import numpy as _numpy  # noqa: F401
+except ImportError:
+    for _p in {numpy_paths!r}:
+        if _p not in _sys.path:
+            _sys.path.append(_p)
+
+from {ns}.{module} import {model_id} as _Model
+from {ns}.pythonfmu.enums import Fmi2Status as _Fmi2Status
+
+_GETTER_DEFAULTS = {{"get_real": float("nan"), "get_integer": 0, "get_boolean": False, "get_string": ""}}
+_GETTER_TYPES = {{"get_real": float, "get_integer": int, "get_boolean": bool, "get_string": str}}
+_GUARDED = ("setup_experiment", "enter_initialization_mode", "exit_initialization_mode", "do_step", "terminate",
+            "get_real", "get_integer", "get_boolean", "get_string", "set_real", "set_integer", "set_boolean",
+            "set_string", "refresh", "_get_fmu_state", "_set_fmu_state")
+
+
+def _report(slave, what, exc):
+    message = f"{{type(slave).__name__}}.{{what}} raised {{type(exc).__name__}}: {{exc}}"
+    try:
+        if getattr(slave, "_rpic_error", None) is None:
+            slave._rpic_error = message  # the slave refuses to step from now on
+    except BaseException:  # noqa: BLE001 - an object that cannot take attributes
+        pass
+    try:
+        slave.log(message, _Fmi2Status.error)
+    except BaseException:  # noqa: BLE001
+        queue = getattr(slave, "log_queue", None)
+        if isinstance(queue, list):
+            from {ns}.pythonfmu.logmsg import LogMsg
+            queue.append(LogMsg(_Fmi2Status.error, "logStatusError", message))
+
+
+def _guard(name, method):
+    if name in _GETTER_DEFAULTS:
+        default, cast = _GETTER_DEFAULTS[name], _GETTER_TYPES[name]
+
+        def guarded(self, vrs):
+            try:
+                values = [cast(v) for v in method(self, vrs)]
+                if len(values) != len(vrs):
+                    raise ValueError(f"{{len(values)}} values for {{len(vrs)}} value references")
+                return values
+            except BaseException as exc:  # noqa: BLE001 - nothing may reach pythonfmu's wrapper
+                _report(self, name, exc)
+                return [default] * len(vrs)
+    else:
+        def guarded(self, *args):
+            try:
+                return method(self, *args)
+            except BaseException as exc:  # noqa: BLE001
+                _report(self, name, exc)
+                return False if name == "do_step" else None
+    guarded.__name__ = guarded.__qualname__ = name
+    guarded.__doc__ = method.__doc__
+    return guarded
+
+
+class {model_id}(_Model):
+    def __init__(self, **kwargs):
+        try:
+            super().__init__(**kwargs)
+        except BaseException as exc:  # noqa: BLE001 - the shim makes fmi2Instantiate fail with it
+            if not isinstance(getattr(self, "log_queue", None), list):
+                self.log_queue = []
+            _report(self, "__init__", exc)
+
+
+for _name in _GUARDED:
+    _method = getattr(_Model, _name, None)
+    if callable(_method):
+        setattr({model_id}, _name, _guard(_name, _method))
+'''
+
+
+def _rewrite_imports(source: bytes, ns: str, names: set[str]) -> bytes:
+    """source with every import of a vendored top-level name (names) taken from the package ns."""
+    tree = ast.parse(source)
+    lines = source.splitlines(keepends=True)
+    starts = [0]
+    for line in lines:
+        starts.append(starts[-1] + len(line))
+    edits = []
+    for node in ast.walk(tree):
+        new = None
+        if isinstance(node, ast.ImportFrom) and node.level == 0 and node.module.split(".")[0] in names:
+            new = [ast.ImportFrom(module=f"{ns}.{node.module}", names=node.names, level=0)]
+        elif isinstance(node, ast.Import) and any(a.name.split(".")[0] in names for a in node.names):
+            new = []
+            for a in node.names:
+                if a.name.split(".")[0] not in names:
+                    new.append(ast.Import(names=[a]))
+                elif a.asname:
+                    new.append(ast.Import(names=[ast.alias(name=f"{ns}.{a.name}", asname=a.asname)]))
+                elif "." not in a.name:
+                    new.append(ast.ImportFrom(module=ns, names=[ast.alias(name=a.name)], level=0))
+                else:
+                    new.append(ast.Import(names=[ast.alias(name=f"{ns}.{a.name}")]))
+                    new.append(ast.ImportFrom(module=ns, names=[ast.alias(name=a.name.split(".")[0])], level=0))
+        if new is not None:
+            text = "; ".join(ast.unparse(n) for n in new).encode()
+            begin = starts[node.lineno - 1] + node.col_offset
+            end = starts[node.end_lineno - 1] + node.end_col_offset
+            edits.append((begin, end, text))
+    for begin, end, text in sorted(edits, reverse=True):
+        source = source[:begin] + text + source[end:]
+    return source
+
+
+def vendor_namespace(fmu_path: Path) -> str:
+    """Move everything in the FMU's resources/ into a package named for this build and make a
+    guarded slave module the one pythonfmu loads; returns the package name.
+
+    The name is rpic_<modelidentifier>_<12 hex digits of a hash of the GUID and the vendored
+    files>: unique per build. Imports between the vendored files are rewritten to the package
+    (ast-located, so comments and strings stay as they are).
+    """
+    import hashlib
+    import importlib.util
+    import xml.etree.ElementTree as ET
+    import zipfile
+
+    fmu_path = Path(fmu_path)
+    with zipfile.ZipFile(fmu_path) as src:
+        infos = src.infolist()
+        data = {i.filename: src.read(i) for i in infos}
+    root = ET.fromstring(data["modelDescription.xml"])
+    model_id = root.find("CoSimulation").get("modelIdentifier")
+    module = data["resources/slavemodule.txt"].decode().strip()
+    vendored = [i for i in infos if i.filename.startswith("resources/") and i.filename != "resources/slavemodule.txt"
+                and "__pycache__" not in i.filename and i.filename != "resources/"]
+    names = set()
+    for i in vendored:
+        first = i.filename[len("resources/"):].split("/")[0]
+        names.add(first[:-3] if first.endswith(".py") and "/" not in i.filename[len("resources/"):] else first)
+    h = hashlib.sha256(root.get("guid", "").encode())
+    for i in sorted(vendored, key=lambda i: i.filename):
+        h.update(i.filename.encode())
+        h.update(data[i.filename])
+    ns = f"rpic_{model_id.lower()}_{h.hexdigest()[:12]}"
+    spec = importlib.util.find_spec("numpy")
+    numpy_paths = [str(Path(spec.origin).parent.parent)] if spec and spec.origin else []
+    slave = _SLAVE_TEMPLATE.format(ns=ns, module=module, model_id=model_id, numpy_paths=numpy_paths)
+
+    fd, tmp_name = tempfile.mkstemp(suffix=".fmu", dir=fmu_path.parent)
+    tmp = Path(tmp_name)
+    try:
+        with open(fd, "wb") as fh, zipfile.ZipFile(fh, "w", zipfile.ZIP_DEFLATED) as dst:
+            template = next(i for i in infos if i.filename == "resources/slavemodule.txt")
+
+            def put(name: str, payload: bytes, like: zipfile.ZipInfo = template) -> None:
+                info = zipfile.ZipInfo(name, date_time=like.date_time)
+                info.compress_type = like.compress_type
+                info.external_attr = like.external_attr
+                dst.writestr(info, payload)
+
+            for i in infos:
+                if i.filename.startswith("resources/") and i not in vendored:
+                    continue
+                if i in vendored:
+                    payload = data[i.filename]
+                    if i.filename.endswith(".py"):
+                        payload = _rewrite_imports(payload, ns, names)
+                    put(f"resources/{ns}/{i.filename[len('resources/'):]}", payload, i)
+                else:
+                    dst.writestr(i, data[i.filename])
+            put(f"resources/{ns}/__init__.py", f'"""What {model_id}.fmu brings, under a name of its own."""\n'.encode())
+            put(f"resources/{ns}_slave.py", slave.encode())
+            put("resources/slavemodule.txt", f"{ns}_slave".encode())
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+    tmp.replace(fmu_path)
+    return ns

@@ -1,6 +1,7 @@
 """Python source that, run at start-up, lets the project's packages come from an FMU's
 resources folder and from nowhere else: the proof that an FMU is self-contained in a process
-where the project is installed too. Each import that gets through is logged to the file named
+where the project is installed too. Each import that gets through (and each of an FMU's own
+packages, rpic_<model>_<build>) is logged to the file named
 by $RPIC_IMPORT_LOG, if set."""
 
 BLOCKER = """
@@ -8,11 +9,14 @@ import importlib.abc, importlib.machinery, os, sys
 PROJECT = {"plant", "controller", "fmus", "orchestrator", "rpic_fmi"}
 class OnlyFromFmu(importlib.abc.MetaPathFinder):
     def find_spec(self, name, path=None, target=None):
-        if name.split(".")[0] not in PROJECT or path is not None:
+        top = name.split(".")[0]
+        if (top not in PROJECT and not top.startswith("rpic_")) or path is not None:
             return None
         roots = [p for p in sys.path if p.endswith("resources")]
         spec = importlib.machinery.PathFinder.find_spec(name, roots)
         if spec is None:
+            if top.startswith("rpic_"):
+                return None
             raise ImportError(f"{name} is not inside the FMU")
         log = os.environ.get("RPIC_IMPORT_LOG")
         if log:

@@ -111,7 +111,8 @@ def test_c_host_gets_the_numbers_fmpy_gets(preload, c_host, fmu_dir, tmp_path):
     assert host.shape == (n + 1, 1 + len(outs))
     imported = (tmp_path / "imports.log").read_text().split()
     origins = imported[1::2]
-    assert {"plant", "rpic_fmi"} <= set(imported[0::2])  # submodules follow their package
+    names = set(imported[0::2])  # top-level names: submodules follow their package
+    assert any(n.startswith("rpic_armwall_") for n in names) and not names & {"plant", "controller", "rpic_fmi"}
     assert origins and all(o.startswith(str(unzipped / "resources")) for o in origins), imported
 
     # fmpy, the same calls in the same order
@@ -136,14 +137,14 @@ def test_c_host_gets_the_numbers_fmpy_gets(preload, c_host, fmu_dir, tmp_path):
     assert np.abs(ref[:, 1 + outs.index("fe[1]")]).max() > 0.0  # the steps include contact
 
 
-def test_c_host_without_libpython_fails_cleanly(c_host, fmu_dir, tmp_path):
-    """What a host that does not preload libpython gets: fmi2Instantiate returns NULL with a
-    logged message (the status shim), not a crash."""
+def test_c_host_with_nothing_set_up_runs_the_fmu(c_host, fmu_dir, tmp_path):
+    """A host that neither preloads libpython nor sets PYTHONPATH (an empty environment): the
+    FMU's binary loads the Python it was built with and finds numpy itself."""
     unzipped = tmp_path / "ArmWall"
     zipfile.ZipFile(fmu_dir / "ArmWall.fmu").extractall(unzipped)
     md = read_model_description(str(unzipped / "modelDescription.xml"))
-    env = {k: v for k, v in os.environ.items() if k not in ("LD_PRELOAD", "RPIC_HOST_LIBPYTHON")}
     proc = subprocess.run([str(c_host), str(unzipped), "ArmWall", md.guid, "0.001", "2", "1", "19", "20", "21"],
-                          input="0 0\n", capture_output=True, text=True, env=env, timeout=60)
-    assert proc.returncode == 4
-    assert "fmi2Instantiate returned NULL" in proc.stderr and "undefined symbol" in proc.stderr
+                          input="0 0\n0 0\n", capture_output=True, text=True, env={"PATH": "/usr/bin:/bin"},
+                          timeout=60)
+    assert proc.returncode == 0, proc.stderr
+    assert np.loadtxt(proc.stdout.splitlines()).shape == (3, 2)

@@ -22,10 +22,11 @@ from orchestrator.scenario import Scenario
 from orchestrator.simulator import Simulator, _hold_gil
 
 
-def slaves_named(instance_name: str, modules=("armwall", "impedance_controller")) -> list:
-    """The Python slave objects pythonfmu created for an instance (they live in this process)."""
+def slaves_named(instance_name: str, classes=("ArmWall", "ImpedanceController")) -> list:
+    """The Python slave objects pythonfmu created for an instance (they live in this process;
+    each FMU's classes live in a module of its own build, so they are found by class name)."""
     return [o for o in gc.get_objects()
-            if getattr(type(o), "__module__", "") in modules and getattr(o, "instance_name", None) == instance_name]
+            if type(o).__name__ in classes and getattr(o, "instance_name", None) == instance_name]
 
 
 @pytest.mark.parametrize("name", ["ArmWall", "ImpedanceController"])
@@ -159,7 +160,7 @@ def fast_probe(tmp_path_factory):
 @pytest.mark.parametrize("fast", [True, False])
 def test_fast_do_step_statuses_and_messages(fast_probe, tmp_path, monkeypatch, fast):
     """Raising is fmi2Fatal naming the exception (and leaves no exception behind), returning
-    False is fmi2Discard, a logged warning is fmi2Warning with its message: as through pythonfmu.
+    False is fmi2Discard (with the shim's message), a logged warning is fmi2Warning with its message: as through pythonfmu.
 
     Not raising through pythonfmu: after a Python exception its wrapper (0.7.0) releases the
     slave in handle_py_exception and again when the instance is freed, a double decref that
@@ -193,9 +194,9 @@ def test_fast_do_step_statuses_and_messages(fast_probe, tmp_path, monkeypatch, f
                         modelIdentifier=md.coSimulation.modelIdentifier, instanceName=name)
         fmu.instantiate(callbacks=callbacks, loggingOn=True)
         try:
-            (slave,) = slaves_named(name, modules=("fast_probe",))
+            (slave,) = slaves_named(name, classes=("FastProbe",))
             assert hasattr(slave, "_fast_keep") is fast
-            fmu.setupExperiment(startTime=0.0)
+            fmu.setupExperiment(startTime=0.5)  # do_step starts where the FMU is
             fmu.enterInitializationMode()
             fmu.exitInitializationMode()
             fmu.setReal([vr["u"], vr["mode"]], [2.0, mode])
@@ -208,5 +209,7 @@ def test_fast_do_step_statuses_and_messages(fast_probe, tmp_path, monkeypatch, f
     assert results[0.0] == (0, [])
     if fast:
         assert results[1.0][0] == 4 and "ValueError('probe raised on purpose')" in results[1.0][1][0][1]
-    assert results[2.0] == (2, [])
+    # a step the slave gives up without a word: the shim says so (no status without a message)
+    assert results[2.0][0] == 2 and [m[0] for m in results[2.0][1]] == [2]
+    assert "could not complete the step" in results[2.0][1][0][1]
     assert results[3.0] == (1, [(1, "probe warns")])

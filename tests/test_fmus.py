@@ -204,8 +204,14 @@ def test_fmus_are_self_contained(fmu_dir, tmp_path):
             p.setReal([pv["tau[1]"], pv["tau[2]"]], c.getReal([cv["tau[1]"], cv["tau[2]"]]))
             p.doStep(k * 1e-3, 1e-3); c.doStep(k * 1e-3, 1e-3)
         print(p.getReal([pv["x[1]"]])[0], c.getReal([cv["S"]])[0])
-        import plant
-        assert "resources" in plant.__file__, plant.__file__
+        import sys
+        try:  # each FMU keeps its code under a package of its own build: nothing leaks
+            import plant
+            raise SystemExit("plant leaked into the host's namespace")
+        except ImportError:
+            pass
+        own = [m for n, m in sys.modules.items() if n.startswith("rpic_") and n.endswith(".plant")]
+        assert len(own) == 2 and all("resources" in m.__file__ for m in own), own
         p.terminate(); c.terminate()
     """))
     env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}

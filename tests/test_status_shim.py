@@ -235,6 +235,9 @@ def test_error_status_without_host_logging(make_probe: Callable[..., Probe]) -> 
     assert call_status(lambda: p.fmu.setReal([VR["u"]], [math.nan])) == 3
     assert p.log == []  # host asked for no logging: status only
     p.fmu.setDebugLogging(True, [])
+    p.fmu.reset()  # an fmi2Error leaves the instance in the error state (FMI 2.0): reset it
+    p.fmu.setupExperiment(startTime=0.0)
+    p.init()
     assert call_status(lambda: p.fmu.setReal([VR["u"]], [math.nan])) == 3
     assert [r[3] for r in p.log] == ["input u is NaN"]
 
@@ -246,14 +249,19 @@ def test_two_instances_are_independent(make_probe: Callable[..., Probe]) -> None
     b.init()
     a.fmu.setReal([VR["u"]], [1.0])
     b.fmu.setReal([VR["u"]], [10.0])
-    assert call_status(lambda: b.fmu.setReal([VR["u"]], [math.nan])) == 3
-    # a's next call is not polluted by b's error; b's message went to b only.
-    a.fmu.doStep(currentCommunicationPoint=0.0, communicationStepSize=1.0)
     b.fmu.doStep(currentCommunicationPoint=0.0, communicationStepSize=1.0)
+    assert call_status(lambda: b.fmu.setReal([VR["u"]], [math.nan])) == 3
+    # a's next call is not polluted by b's error (b is now in the error state, a is not);
+    # b's messages went to b only.
+    a.fmu.doStep(currentCommunicationPoint=0.0, communicationStepSize=1.0)
+    assert call_status(lambda: b.fmu.doStep(currentCommunicationPoint=1.0, communicationStepSize=1.0)) == 3
     assert a.fmu.getReal([VR["y"]]) == [pytest.approx(3.0)]
     assert b.fmu.getReal([VR["y"]]) == [pytest.approx(21.0)]
     assert [r for r in a.log if r[1] >= 3] == []
-    assert [(r[0], r[3]) for r in b.log if r[1] >= 3] == [("b", "input u is NaN")]
+    b_errors = [(r[0], r[3]) for r in b.log if r[1] >= 3]
+    assert b_errors[0] == ("b", "input u is NaN")
+    assert len(b_errors) == 2 and b_errors[1][1].startswith("fmi2DoStep: not allowed in state error")
+    assert "input u is NaN" in b_errors[1][1]
 
 
 def test_missing_real_library_fails_instantiate(fmus: dict[str, Path], tmp_path: Path) -> None:
