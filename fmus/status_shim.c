@@ -1661,8 +1661,8 @@ SHIM_EXPORT fmi2Status fmi2GetReal(fmi2Component c, const fmi2ValueReference vr[
 {
     ShimInstance *s = instance_of(c);
     fmi2Status st;
-    if (s != NULL && s->fast_on && s->state & S_GETTABLE && nvr == (size_t)s->fast.n_out &&
-        memcmp(vr, s->fast.out_vr, nvr * sizeof *vr) == 0 && value != NULL) {
+    if (s != NULL && s->fast_on && s->state & S_GETTABLE && nvr == (size_t)s->fast.n_out && vr != NULL &&
+        value != NULL && memcmp(vr, s->fast.out_vr, nvr * sizeof *vr) == 0) {
         /* the hot path: every output in slot order, checked when the slave attached */
         s->worst = fmi2OK;
         s->last_error[0] = '\0';
@@ -1720,8 +1720,8 @@ SHIM_EXPORT fmi2Status fmi2SetReal(fmi2Component c, const fmi2ValueReference vr[
 {
     ShimInstance *s = instance_of(c);
     fmi2Status st;
-    if (s != NULL && s->fast_on && s->state & S_SETTABLE && nvr == (size_t)s->fast.n_in && value != NULL &&
-        memcmp(vr, s->fast.in_vr, nvr * sizeof *vr) == 0) {
+    if (s != NULL && s->fast_on && s->state & S_SETTABLE && nvr == (size_t)s->fast.n_in && vr != NULL &&
+        value != NULL && memcmp(vr, s->fast.in_vr, nvr * sizeof *vr) == 0) {
         /* the hot path: every input in slot order, checked when the slave attached */
         s->worst = fmi2OK;
         if (fast_set(s, vr, nvr, value)) {
