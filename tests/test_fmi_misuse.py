@@ -373,3 +373,30 @@ def test_the_table_is_the_model_description(unzipped):
     """)
     for n, get_real, get_int, kind in r["res"]:
         assert (get_real, get_int) == ((0, 3) if kind == "Real" else (3, 0)), n
+
+
+@both
+@models
+def test_null_arrays_of_the_fast_paths_length(unzipped, name, fast):
+    """Found by the fuzz test (seed 1): vr = NULL with nvr = the number of inputs crashed in
+    the fast path's block compare. NULL arrays of every length the fast path serves, and absurd
+    lengths, are fmi2Error with a message."""
+    r = run_case(unzipped[name], """
+        fmu = new()
+        init(fmu)
+        n_in = sum(v.causality == "input" for v in md.modelVariables)
+        n_out = sum(v.causality == "output" and v.type == "Real" for v in md.modelVariables)
+        res = []
+        for fn, n in (("fmi2SetReal", n_in), ("fmi2GetReal", n_out)):
+            res.append(raw(fmu, fn, None, c_size_t(n), reals([0.0] * n)))
+            res.append(raw(fmu, fn, refs(list(range(n))), c_size_t(n), None))
+            res.append(raw(fmu, fn, refs([0]), c_size_t(2**64 - 1), reals([0.0])))
+        RESULT["res"] = res
+        RESULT["step"] = raw(fmu, "fmi2DoStep", c_double(0.0), c_double(1e-3), c_int(1))
+        fmu.terminate(); fmu.freeInstance()
+    """, fast)
+    for status, log in r["res"]:
+        assert status == 3 and len(log) == 1, r["res"]
+    assert "vr is NULL" in r["res"][0][1][0][1] and "value is NULL" in r["res"][1][1][0][1]
+    assert "not a plausible array length" in r["res"][2][1][0][1]
+    assert r["step"] == [0, []]
