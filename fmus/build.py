@@ -23,7 +23,7 @@ PROJECT_FILES = {
 
 def source_files() -> list[Path]:
     """Every file whose content decides what the FMUs do (for staleness checks)."""
-    files = [HERE / "rpic_fmi.py", HERE / "status_shim.c", HERE / "build.py", *SLAVES.values()]
+    files = [HERE / "rpic_fmi.py", HERE / "status_shim.c", HERE / "shim.py", HERE / "build.py", *SLAVES.values()]
     for pkg in ("plant", "controller"):
         files += sorted((ROOT / pkg).glob("*.py"))
     return files
