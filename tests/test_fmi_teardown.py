@@ -32,7 +32,6 @@ if not sys.platform.startswith("linux"):
 
 HOST_SOURCE = Path(__file__).resolve().parent / "dropin_fmi2_host.c"
 SLOW = os.environ.get("RPIC_SLOW_TESTS") == "1"
-slow = [pytest.mark.slow, pytest.mark.skipif(not SLOW, reason="slow: set RPIC_SLOW_TESTS=1 to run")]
 # glibc's own heap checks: a double free or a corrupted chunk aborts at once
 HEAP_CHECKS = {"MALLOC_CHECK_": "3", "MALLOC_PERTURB_": "165"}
 SUPPRESSIONS = """
