@@ -114,8 +114,12 @@ def cosim_split(fmu_dir: Path) -> tuple[float, float, float]:
         setattr(owner, name, timed)
         patched.append((owner, name, original))
 
-    armwall = sys.modules["armwall"]
-    integ, law_m, centre_m = (sys.modules[n] for n in ("plant.integrator", "controller.law", "controller.centre"))
+    def vendored(model: str, name: str):  # each FMU imports its code as rpic_<model>_<build>.<name>
+        return next(m for n, m in sys.modules.items() if n.startswith(f"rpic_{model}_") and n.endswith("." + name))
+
+    armwall = vendored("armwall", "armwall")
+    integ = vendored("armwall", "plant.integrator")
+    law_m, centre_m = (vendored("impedancecontroller", n) for n in ("controller.law", "controller.centre"))
     wrap(integ, "advance", "plant")
     wrap(armwall.ArmWall, "_update_outputs", "plant")
     wrap(law_m, "evaluate", "controller")
