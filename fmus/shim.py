@@ -117,10 +117,10 @@ def python_header(info: dict[str, str] | None = None) -> str:
             f"#define RPIC_PYTHON_HOME {_c_string(info['home'])}\n")
 
 
-def table_header(model_description: bytes, info: dict[str, str] | None = None) -> str:
+def table_header(model_description: bytes, info: dict[str, str] | None = None, slave_module: str | None = None) -> str:
     """The C header that makes status_shim.c specific to one FMU: its variables (value reference,
-    type, causality, variability, initial, name), GUID, modelIdentifier, capabilities, and the
-    build's Python."""
+    type, causality, variability, initial, name), GUID, modelIdentifier, capabilities, the
+    build's Python, and (when given) the slave module its resources must name."""
     root = ET.fromstring(model_description)
     cs = root.find("CoSimulation")
     if cs is None:
@@ -164,6 +164,7 @@ def table_header(model_description: bytes, info: dict[str, str] | None = None) -
         f"#define RPIC_CAN_INTERPOLATE_INPUTS {flag('canInterpolateInputs')}",
         f"#define RPIC_MAX_OUTPUT_DERIVATIVE_ORDER {int(cs.get('maxOutputDerivativeOrder', '0'))}",
         python_header(info).rstrip("\n"),
+        *([f"#define RPIC_SLAVE_MODULE {_c_string(slave_module)}"] if slave_module else []),
         "#define RPIC_TABLE_ROWS \\",
     ]
     out += [r + " \\" for r in rows] + [""]
@@ -204,8 +205,10 @@ def install_status_shim(fmu_path: Path, shim_so: Path | None = None) -> None:
     fmu_path = Path(fmu_path)
     with zipfile.ZipFile(fmu_path) as src:
         md = src.read("modelDescription.xml")
+        names = src.namelist()
+        module = src.read("resources/slavemodule.txt").decode().strip() if "resources/slavemodule.txt" in names else None
     with tempfile.TemporaryDirectory(prefix="rpic_shim_") as tmp:
-        own = compile_status_shim(Path(tmp), table_header(md))
+        own = compile_status_shim(Path(tmp), table_header(md, slave_module=module))
         if own is None and shim_so is None:
             raise RuntimeError(f"cannot compile the status shim for {fmu_path}")
         shim_bytes = Path(own if own is not None else shim_so).read_bytes()

@@ -1419,6 +1419,14 @@ SHIM_EXPORT fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuT
         early_log(functions, instanceName, "fmi2Instantiate: %s", err);
         return NULL;
     }
+#ifdef RPIC_SLAVE_MODULE
+    if (strcmp(module, RPIC_SLAVE_MODULE) != 0) {
+        early_log(functions, instanceName,
+                  "fmi2Instantiate: the resource location %.1000s belongs to another FMU (its slave module is %s, "
+                  "this binary's is %s)", resources, module, RPIC_SLAVE_MODULE);
+        return NULL;
+    }
+#endif
     if ((why = ensure_python(err, sizeof err)) != NULL || (why = load_real(err, sizeof err)) != NULL) {
         early_log(functions, instanceName, "fmi2Instantiate: %s", why);
         return NULL;

@@ -400,3 +400,15 @@ def test_null_arrays_of_the_fast_paths_length(unzipped, name, fast):
     assert "vr is NULL" in r["res"][0][1][0][1] and "value is NULL" in r["res"][1][1][0][1]
     assert "not a plausible array length" in r["res"][2][1][0][1]
     assert r["step"] == [0, []]
+
+
+def test_resources_of_another_fmu_are_refused(unzipped):
+    """ArmWall's binary pointed at ImpedanceController's resources (the right GUID, the wrong
+    folder): NULL with a message, not a controller running behind the plant's variable table."""
+    other = unzipped["ImpedanceController"] / "resources"
+    r = run_case(unzipped["ArmWall"], f"""
+        from pathlib import Path
+        fmu = new(location=Path({str(other)!r}).as_uri())
+        RESULT.update(made=bool(fmu.component), log=list(LOG))
+    """)
+    assert not r["made"] and "belongs to another FMU" in r["log"][-1][1]
