@@ -291,6 +291,9 @@ def test_huge_parameters_are_errors_not_exceptions(unzipped, name, fast):
     assert failed > 0  # not every huge value is acceptable
     everything = next(c for n, v, c in r["runs"] if len(n) > 1 and v == 1e200)
     assert any(s == 3 for s, _ in everything)
+    if name == "ArmWall":  # the plant's set-up overflows: the slave's guard turns that into fmi2Error
+        texts = [t for _, log in everything for _, t in log]
+        assert any("enter_initialization_mode raised OverflowError" in t for t in texts), texts
 
 
 @both
