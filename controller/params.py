@@ -46,23 +46,24 @@ CONTROLLER_PARAMETERS: dict[str, Parameter] = table((
     bounded("V[2]", "m/s", "nominal velocity of the impedance centre, y", 0.0, 1e3),
 ))
 _SCALARS = ("mass_scale", "md", "dd", "kd", "S0", "gamma", "c")
+_D = {name: p.default for name, p in CONTROLLER_PARAMETERS.items()}  # the defaults, as the table gives them
 
 
 @dataclass(frozen=True)
 class ControllerParams:
     """Everything the controller needs, each value checked against CONTROLLER_PARAMETERS."""
 
-    mode: Mode = Mode.PIC
-    valve: Valve = Valve.EQ12
-    mass_scale: float = 1.0
+    mode: Mode = Mode(_D["mode"])
+    valve: Valve = Valve(_D["valve"])
+    mass_scale: float = _D["mass_scale"]
     model: ArmParams = field(default_factory=ArmParams)
-    md: float = 1.0
-    dd: float = 10.0
-    kd: float = 25.0
-    S0: float = 0.02
-    gamma: float = 50.0
-    c: float = 1.0
-    V: tuple[float, float] = (1.0, 0.0)
+    md: float = _D["md"]
+    dd: float = _D["dd"]
+    kd: float = _D["kd"]
+    S0: float = _D["S0"]
+    gamma: float = _D["gamma"]
+    c: float = _D["c"]
+    V: tuple[float, float] = (_D["V[1]"], _D["V[2]"])
 
     def __post_init__(self) -> None:
         t = CONTROLLER_PARAMETERS

@@ -34,7 +34,7 @@ def _find_compiler() -> list[str] | None:
 
 
 def compile_c_library(source: Path, out: Path, libs: tuple[str, ...] = (),
-                      consequence: str | None = None) -> Path | None:
+                      consequence: str | None = None, flags: tuple[str, ...] = ()) -> Path | None:
     """Compile one C file into the shared library ``out`` with the system's C compiler.
 
     Returns ``out``, or None when not on Linux, when no C compiler is found or when compilation
@@ -53,7 +53,8 @@ def compile_c_library(source: Path, out: Path, libs: tuple[str, ...] = (),
         return None
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    cmd = [*compiler, "-std=c99", "-O2", "-fPIC", "-shared", "-Wall", "-Wextra", str(source), "-o", str(out), *libs]
+    cmd = [*compiler, "-std=c99", "-O2", "-fPIC", "-shared", "-Wall", "-Wextra", *flags, str(source), "-o", str(out),
+           *libs]
     try:
         proc = subprocess.run(cmd, capture_output=True, text=True, check=False)
     except OSError as exc:
