@@ -7,6 +7,7 @@ code by its kind (orchestrator.errors): 2 bad input, 3 a run that failed or stop
 from __future__ import annotations
 
 import sys
+import warnings
 from typing import Optional, Sequence
 
 from orchestrator.cli import runs, ssp, sweep
@@ -23,13 +24,21 @@ def build_parser() -> OneLineParser:
     return p
 
 
+def _one_line_warning(message, category, filename, lineno, file=None, line=None) -> None:
+    """A warning as one line on stderr ("rpic: warning: ..."), not Python's two."""
+    text = " ".join(str(message).split())
+    print(f"rpic: warning: {text}", file=file if file is not None else sys.stderr)
+
+
 def main(argv: Optional[Sequence[str]] = None) -> int:
     args = build_parser().parse_args(argv)
-    try:
-        return args.func(args)
-    except RpicError as e:
-        print(f"rpic: error: {e}", file=sys.stderr)
-        return e.exit_code
+    with warnings.catch_warnings():
+        warnings.showwarning = _one_line_warning
+        try:
+            return args.func(args)
+        except RpicError as e:
+            print(f"rpic: error: {e}", file=sys.stderr)
+            return e.exit_code
 
 
 if __name__ == "__main__":

@@ -179,10 +179,12 @@ def test_without_a_c_compiler_the_python_loop_steps(fmu_dir, tmp_path, monkeypat
     from orchestrator.runs.runner import run_scenario
 
     monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
+    monkeypatch.setattr(step_kernel, "_loaded", {})
     monkeypatch.setattr(step_kernel, "compile_c_library", lambda *a, **k: None)
-    assert step_kernel.load_kernel() is None and not step_kernel.kernel_path().exists()
+    with pytest.warns(RuntimeWarning, match="C step loop"):
+        assert step_kernel.load_kernel() is None and step_kernel.kernel_entry() is None
     probe = Compiled()
     assert run_scenario(Scenario(stop=0.05), fmu_dir, observers=[probe]).completed and probe.compiled is False
     monkeypatch.undo()
     monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
-    assert step_kernel.load_kernel() is not None and step_kernel.kernel_path().is_file()
+    assert step_kernel.load_kernel() is not None and step_kernel.kernel_entry() is not None
