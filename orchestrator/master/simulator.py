@@ -8,10 +8,12 @@ raw fmi2 functions, and raises FmuError (with what the FMU logged) on a status a
 from __future__ import annotations
 
 import ctypes
+import os
 import shutil
+import zipfile
 from dataclasses import dataclass
-from pathlib import Path
-from typing import NamedTuple, Optional, Sequence
+from pathlib import Path, PurePosixPath
+from typing import IO, NamedTuple, Optional, Sequence, Union
 
 from fmpy import extract, read_model_description
 from fmpy.fmi2 import (
@@ -25,7 +27,7 @@ from fmpy.fmi2 import (
 )
 from fmpy.fmi1 import calloc, free
 
-from orchestrator.errors import RunFailed
+from orchestrator.errors import BadInput, RunFailed
 from orchestrator.master.algorithms import READ, STEP, WRITE
 
 STATUS_NAMES = ["OK", "Warning", "Discard", "Error", "Fatal", "Pending"]
@@ -34,6 +36,59 @@ STATUS_NAMES = ["OK", "Warning", "Discard", "Error", "Fatal", "Pending"]
 # types, called with ready-made ctypes arguments only: checking argument types costs more than
 # the call itself (0.9 against 0.3 us), and the arguments never change type.
 _RAW_CALL = ctypes.PYFUNCTYPE(ctypes.c_int)
+
+
+#: The largest archive member or unpacked FMU (in bytes) that is read: far above any real FMU or
+#: SSP package (ours are below 2 MB unpacked); RPIC_MAX_ARCHIVE_BYTES in the environment changes it.
+DEFAULT_MAX_ARCHIVE_BYTES = 256 << 20
+#: The most entries an FMU may have (ours have about 60).
+MAX_ARCHIVE_ENTRIES = 100_000
+
+
+def max_archive_bytes() -> int:
+    """The size limit in force (RPIC_MAX_ARCHIVE_BYTES, default 256 MiB)."""
+    raw = os.environ.get("RPIC_MAX_ARCHIVE_BYTES")
+    if raw is None:
+        return DEFAULT_MAX_ARCHIVE_BYTES
+    try:
+        limit = int(float(raw))
+    except ValueError:
+        limit = 0
+    if limit <= 0:
+        raise BadInput(f"RPIC_MAX_ARCHIVE_BYTES must be a positive number of bytes, got {raw!r}")
+    return limit
+
+
+def size_refused(what: str, size: int, limit: int) -> BadInput:
+    return BadInput(f"{what} is {size} bytes, above the limit of {limit} bytes; if it is genuine, raise "
+                    f"RPIC_MAX_ARCHIVE_BYTES")
+
+
+def unsafe_entry_name(name: str) -> bool:
+    """An archive entry name that could land outside the folder it is unpacked into, or that
+    tools read differently: absolute, with a drive or a backslash, with a '..' part, or a NUL."""
+    return (name.startswith("/") or "\\" in name or "\0" in name or (len(name) > 1 and name[1] == ":")
+            or ".." in PurePosixPath(name).parts)
+
+
+def check_fmu_archive(source: Union[str, Path, IO[bytes]], what: str) -> None:
+    """Refuse an FMU before anything of it is read or unpacked: not a zip archive, an unsafe
+    entry name, too many entries, or more bytes unpacked than the limit (BadInput naming it)."""
+    limit = max_archive_bytes()
+    try:
+        with zipfile.ZipFile(source) as z:
+            infos = z.infolist()
+    except (zipfile.BadZipFile, OSError, ValueError) as e:
+        raise BadInput(f"{what} is not a readable FMU (not a zip archive: {e})") from None
+    if len(infos) > MAX_ARCHIVE_ENTRIES:
+        raise BadInput(f"{what} has {len(infos)} entries, more than {MAX_ARCHIVE_ENTRIES}: not an FMU of ours")
+    bad = [i.filename for i in infos if unsafe_entry_name(i.filename)]
+    if bad:
+        raise BadInput(f"{what} has an unsafe entry name {bad[0]!r} (absolute, with a drive, a backslash or "
+                       f"'..'); refusing to unpack it")
+    total = sum(i.file_size for i in infos)
+    if total > limit:
+        raise size_refused(f"{what} unpacked", total, limit)
 
 
 def _hold_gil(function):
@@ -96,15 +151,28 @@ class Simulator:
         self.fmu_path = Path(fmu_path)
         if not self.fmu_path.is_file():
             raise FileNotFoundError(f"{instance_name}: no FMU at {self.fmu_path}")
-        self.model_description = read_model_description(str(self.fmu_path))
+        what = f"{instance_name}: {self.fmu_path}"
+        check_fmu_archive(self.fmu_path, what)
+        try:
+            self.model_description = read_model_description(str(self.fmu_path))
+        except Exception as e:  # noqa: BLE001 - fmpy raises many kinds for one unreadable file
+            raise BadInput(f"{what} is not a readable FMU ({type(e).__name__}: {e})") from None
         self.variables = {
             v.name: VariableInfo(v.name, v.valueReference, v.causality, v.type, v.start)
             for v in self.model_description.modelVariables
         }
         self.log: list[LogEntry] = []
         self._callbacks = _make_callbacks(self.log)
-        self._unzip_dir = extract(str(self.fmu_path))
         self._fmu: Optional[FMU2Slave] = None
+        self._unzip_dir: Optional[str] = None
+        try:
+            self._unzip_dir = extract(str(self.fmu_path))  # a fresh private folder (mode 0700)
+            self._setup()
+        except BaseException:
+            self.close()  # nothing unpacked is left behind
+            raise
+
+    def _setup(self) -> None:
         self.output_names = [n for n, v in self.variables.items() if v.causality == "output" and v.type == "Real"]
         self._out_vr, self.outputs = self._buffers(self.output_names)
         self.input_names = [n for n, v in self.variables.items() if v.causality == "input" and v.type == "Real"]
