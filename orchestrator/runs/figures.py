@@ -13,7 +13,6 @@ import matplotlib.pyplot as plt  # noqa: E402
 
 from orchestrator.runs.analysis import Series, Summary  # noqa: E402
 from orchestrator.runs.runner import RunResult  # noqa: E402
-from orchestrator.runs.scenario import CASE_LABELS  # noqa: E402
 
 #: The paper's figure numbers (force, energy, f_m) per case.
 PAPER_FIGURES = {"pic_exact": (3, 4, 5), "pic_mass1.8": (6, 7, 8), "rpic": (9, 10, 11)}
@@ -61,7 +60,7 @@ def case_figure(result: RunResult, s: Series, summary: Summary, out: Path) -> Pa
     """Force, energy and f_m of one case (Figs. 3-5, 6-8 or 9-11 for the paper's cases)."""
     case = result.scenario.case
     fig, axes = plt.subplots(3, 1, figsize=(7, 8), sharex=True)
-    _panels(axes, result, s, summary, COLOURS.get(case, "tab:blue"), CASE_LABELS[case])
+    _panels(axes, result, s, summary, COLOURS.get(case, "tab:blue"), result.scenario.label)
     _style(axes, result.scenario.stop, summary.E0_plus_S0)
     nums = PAPER_FIGURES.get(case)
     titles = ["contact force; dashed: the bound sqrt(2 kd (E0 + S0))",
@@ -71,7 +70,7 @@ def case_figure(result: RunResult, s: Series, summary: Summary, out: Path) -> Pa
         ax.set_title(prefix + titles[i], fontsize=9)
     verdict = "passive" if summary.passive else "NOT passive"
     end = "" if result.completed else f", stopped at {summary.stopped_at:.3f} s"
-    fig.suptitle(f"{CASE_LABELS[case]} (h = {result.scenario.step:g} s, {result.scenario.algorithm}): "
+    fig.suptitle(f"{result.scenario.label} (h = {result.scenario.step:g} s, {result.scenario.algorithm}): "
                  f"{verdict}{end}", fontsize=10)
     fig.tight_layout()
     out = Path(out)
@@ -86,7 +85,7 @@ def overlay_figure(items: Sequence[tuple[RunResult, Series, Summary]], out: Path
     stop, bound = 0.0, 0.0
     for result, s, summary in items:
         case = result.scenario.case
-        _panels(axes, result, s, summary, COLOURS.get(case, "tab:blue"), CASE_LABELS[case])
+        _panels(axes, result, s, summary, COLOURS.get(case, "tab:blue"), result.scenario.label)
         stop, bound = max(stop, result.scenario.stop), max(bound, summary.E0_plus_S0)
     _style(axes, stop, bound)
     axes[0].set_title("contact force; dashed: the 1 N bound", fontsize=9)

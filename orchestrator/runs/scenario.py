@@ -6,12 +6,14 @@ tables of plant/params.py and controller/params.py), so a scenario only records 
 from __future__ import annotations
 
 import math
+import os
 import re
 import tomllib
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Iterable, Mapping, Sequence
 
+from controller.centre import MAX_SUBSTEP as CONTROLLER_SUBSTEP
 from controller.params import CONTROLLER_PARAMETERS
 from orchestrator.errors import BadInput
 from orchestrator.master.algorithms import ALGORITHMS
@@ -47,6 +49,37 @@ class ScenarioError(BadInput):
     """A scenario that cannot be run, with a message that says what to fix."""
 
 
+#: A run may make at most this many RK4 substeps of the plant (each communication step makes
+#: ceil(h / max_substep) of them, at least one): about a day of computing here, far beyond any
+#: real run (the paper's 8 s at the defaults make 32 000). RPIC_MAX_SUBSTEPS changes it.
+DEFAULT_MAX_SUBSTEPS = 1e9
+
+
+def max_substeps() -> float:
+    """The bound in force: RPIC_MAX_SUBSTEPS, default 1e9."""
+    raw = os.environ.get("RPIC_MAX_SUBSTEPS")
+    if raw is None:
+        return DEFAULT_MAX_SUBSTEPS
+    try:
+        v = float(raw)
+    except ValueError:
+        v = math.nan
+    if not v > 0:
+        raise ScenarioError(f"RPIC_MAX_SUBSTEPS must be a positive number, got {raw!r}")
+    return v
+
+
+def work_estimate(span: float, step: float, max_substep: float) -> tuple[float, float]:
+    """(communication steps, plant RK4 substeps) of a run over ``span`` seconds; floats, so an
+    absurd run gives a huge number (or inf) instead of an overflow."""
+    def ceil(x: float) -> float:
+        return float(math.ceil(x)) if math.isfinite(x) else x
+
+    with_steps = span / step
+    per_step = max(1.0, ceil(step / max_substep), ceil(step / CONTROLLER_SUBSTEP))
+    return with_steps, with_steps * per_step
+
+
 @dataclass(frozen=True)
 class Scenario:
     """One closed-loop run: case, overrides on the FMU defaults, timing and algorithm."""
@@ -76,6 +109,37 @@ class Scenario:
             raise ScenarioError(f"stop ({self.stop!r}) must be after start ({self.start!r})")
         if self.algorithm not in ALGORITHMS:
             raise ScenarioError(f"unknown algorithm {self.algorithm!r}; choose {' or '.join(ALGORITHMS)}")
+        steps, _ = work_estimate(self.stop - self.start, self.step, 1.0)
+        limit = max_substeps()
+        if not steps <= limit:
+            raise ScenarioError(f"step {self.step!r} s from {self.start!r} to {self.stop!r} s makes {steps:.3g} "
+                                f"communication steps, above the limit of {limit:.3g} steps and substeps of a run; "
+                                f"lengthen the step or shorten the run (RPIC_MAX_SUBSTEPS raises the limit)")
+        self._check_case_parameters()
+
+    def _check_case_parameters(self) -> None:
+        """The case is the controller's mode: a ``mode`` override that contradicts it is refused
+        (a run labelled RPIC must be one). ``mass_scale`` is a model error on top of the case: its
+        value is the run's, and labels say it (``label``)."""
+        if "mode" not in self.controller:
+            return
+        mode, want = self.controller["mode"], CASES[self.case]["mode"]
+        if mode != want:
+            same = [c for c, v in CASES.items() if v["mode"] == mode]
+            hint = f"use --case {' or --case '.join(same)}" if same else "mode must be 0 (IC), 1 (PIC) or 2 (RPIC)"
+            raise ScenarioError(f"controller.mode={mode:g} contradicts case {self.case!r} (mode {want:g}); "
+                                f"the case sets the mode: {hint} instead of setting controller.mode")
+
+    @property
+    def label(self) -> str:
+        """What the run is, from its parameters: the case's label, or, when mass_scale is not the
+        case's, the mode with the model error that is actually used (e.g. "PIC, m_hat = 1.5 m")."""
+        values = {**CASES[self.case], **self.controller}
+        scale, mode = values["mass_scale"], values["mode"]
+        if scale == CASES[self.case]["mass_scale"] or mode == 2:  # RPIC uses no estimate
+            return CASE_LABELS[self.case]
+        name = {0: "IC (alpha = 1)", 1: "PIC"}[int(mode)]
+        return f"{name}, {'exact model' if scale == 1.0 else f'm_hat = {scale:g} m'}"
 
     def parameters(self) -> dict[str, dict[str, float]]:
         """FMU parameters to set, by simulator: the case's, then the overrides."""
@@ -94,7 +158,19 @@ class Scenario:
             except ValueError as e:
                 raise ScenarioError(f"{who}.{e}") from None
             out[who] = {n: float(values.get(n, p.default)) for n, p in table.items()}
+        self.check_work(out[PLANT]["max_substep"])
         return out
+
+    def check_work(self, max_substep: float) -> None:
+        """Refuse up front, with the estimate, a run whose plant would make more RK4 substeps than
+        the limit (``max_substeps``): a stop time and substep that would take absurdly long."""
+        steps, substeps = work_estimate(self.stop - self.start, self.step, max_substep)
+        limit = max_substeps()
+        if not substeps <= limit:
+            raise ScenarioError(f"this run would make about {substeps:.3g} RK4 substeps ({steps:.3g} communication "
+                                f"steps of {self.step:g} s, substeps of at most plant.max_substep = {max_substep:g} s), "
+                                f"above the limit of {limit:.3g}; shorten the run or lengthen plant.max_substep "
+                                f"(RPIC_MAX_SUBSTEPS raises the limit)")
 
     def with_overrides(self, assignments: Mapping[str, Mapping[str, float]]) -> "Scenario":
         return replace(
