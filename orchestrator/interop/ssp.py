@@ -23,6 +23,8 @@ from xml.etree import ElementTree as ET
 
 from fmpy import read_model_description
 
+from orchestrator.errors import BadInput
+from orchestrator.master.simulator import check_fmu_archive, max_archive_bytes, size_refused, unsafe_entry_name
 from orchestrator.runs.runner import fmu_paths
 from orchestrator.runs.scenario import CASES, CONTROLLER, FMU_OF, LOOP, PLANT, Scenario, ScenarioError
 
@@ -100,7 +102,10 @@ class SspSystem:
                            f"(the communication step); give one with --step")
         if stop is None:
             raise SspError(f"{self.path}: ssd:DefaultExperiment has no stopTime; give one with --stop")
-        controller = self.components[CONTROLLER].parameters
+        controller = dict(self.components[CONTROLLER].parameters)
+        if overrides.get("case"):  # an explicit case sets the mode and mass_scale the package had
+            for name in CASES[overrides["case"]]:
+                controller.pop(name, None)
         case = overrides.get("case") or self.case or _infer_case(controller)
         return Scenario(case=case, plant=dict(self.components[PLANT].parameters), controller=dict(controller),
                         step=float(step), stop=float(stop), start=self.start,
@@ -113,7 +118,7 @@ class SspSystem:
         dest.mkdir(parents=True, exist_ok=True)
         with zipfile.ZipFile(self.path) as z:
             for role, comp in self.components.items():
-                (dest / f"{FMU_OF[role]}.fmu").write_bytes(z.read(comp.source))
+                (dest / f"{FMU_OF[role]}.fmu").write_bytes(_read_member(z, comp.source, f"{self.path}: {comp.source}"))
         return dest
 
 
@@ -235,6 +240,25 @@ def _member(z: zipfile.ZipFile, source: str) -> Optional[str]:
     return name if name in z.namelist() else None
 
 
+def _read_member(z: zipfile.ZipFile, member: str, what: str) -> bytes:
+    """A member's bytes, its size checked against the limit before anything is read."""
+    info = z.getinfo(member)
+    limit = max_archive_bytes()
+    if info.file_size > limit:
+        raise size_refused(what, info.file_size, limit)
+    try:
+        return z.read(info)
+    except (zipfile.BadZipFile, OSError, EOFError, ValueError) as e:  # damaged member (bad CRC, truncated)
+        raise SspError(f"{what} cannot be read from the package ({e})") from None
+
+
+def _xml(z: zipfile.ZipFile, member: str, what: str) -> ET.Element:
+    try:
+        return ET.fromstring(_read_member(z, member, what))
+    except ET.ParseError as e:
+        raise SspError(f"{what} is not well-formed XML: {e}") from None
+
+
 def _parameter_set(pset: ET.Element, where: str) -> dict[str, float]:
     values = {}
     for p in pset.iterfind(f"{_q('ssv', 'Parameters')}/{_q('ssv', 'Parameter')}"):
@@ -260,8 +284,13 @@ def _component(z: zipfile.ZipFile, el: ET.Element, path: Path) -> SspComponent:
     member = _member(z, source)
     if member is None:
         raise SspError(f"{where}: its source {source!r} is not in the package")
+    data = io.BytesIO(_read_member(z, member, f"{where}: {source!r}"))
     try:
-        fmu = FmuInterface.read(io.BytesIO(z.read(member)))
+        check_fmu_archive(data, f"{where}: {source!r}")
+    except BadInput as e:
+        raise SspError(str(e)) from None
+    try:
+        fmu = FmuInterface.read(data)
     except Exception as e:  # noqa: BLE001 - any unreadable FMU is the same user error
         raise SspError(f"{where}: {source!r} is not a readable FMU ({e})") from None
     if fmu.model_identifier not in FMU_OF.values():
@@ -275,7 +304,7 @@ def _component(z: zipfile.ZipFile, el: ET.Element, path: Path) -> SspComponent:
             ssv_member = _member(z, b.get("source"))
             if ssv_member is None:
                 raise SspError(f"{where}: parameter file {b.get('source')!r} is not in the package")
-            pset = ET.fromstring(z.read(ssv_member))
+            pset = _xml(z, ssv_member, f"{where}: parameter file {b.get('source')!r}")
         else:
             pset = b.find(f"{_q('ssd', 'ParameterValues')}/{_q('ssv', 'ParameterSet')}")
         if pset is not None and pset.tag == _q("ssv", "ParameterSet"):
@@ -294,12 +323,13 @@ def read_ssp(path: Path) -> SspSystem:
     if not zipfile.is_zipfile(path):
         raise SspError(f"{path}: not an SSP package (an .ssp is a zip archive)")
     with zipfile.ZipFile(path) as z:
+        bad = [n for n in z.namelist() if unsafe_entry_name(n)]
+        if bad:
+            raise SspError(f"{path}: the package has an unsafe entry name {bad[0]!r} (absolute, with a drive, a "
+                           f"backslash or '..')")
         if SSD_NAME not in z.namelist():
             raise SspError(f"{path}: the package has no {SSD_NAME} at its root")
-        try:
-            root = ET.fromstring(z.read(SSD_NAME))
-        except ET.ParseError as e:
-            raise SspError(f"{path}: {SSD_NAME} is not well-formed XML: {e}") from None
+        root = _xml(z, SSD_NAME, f"{path}: {SSD_NAME}")
         if root.tag != _q("ssd", "SystemStructureDescription"):
             raise SspError(f"{path}: {SSD_NAME}'s root is {root.tag}, not an SSP 1.0 ssd:SystemStructureDescription")
         system = root.find(_q("ssd", "System"))
@@ -308,6 +338,8 @@ def read_ssp(path: Path) -> SspSystem:
         by_name: dict[str, SspComponent] = {}
         for el in system.iterfind(f"{_q('ssd', 'Elements')}/{_q('ssd', 'Component')}"):
             comp = _component(z, el, path)
+            if comp.name in by_name:
+                raise SspError(f"{path}: two components are named {comp.name!r}; names must be unique")
             by_name[comp.name] = comp
     roles: dict[str, SspComponent] = {}
     for comp in by_name.values():
