@@ -4,8 +4,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from orchestrator.cli.shared import add_scenario_options, fmu_dir, fraction, report_run, scenario_from, whole, \
-    writing
+from orchestrator.cli.shared import add_scenario_options, fmu_dir, fraction, run_and_report, scenario_from, \
+    whole, writing
 
 
 def cmd_build_fmus(args: argparse.Namespace) -> int:
@@ -23,10 +23,8 @@ def cmd_run(args: argparse.Namespace) -> int:
         from orchestrator.cli.ssp import cmd_run_ssp
 
         return cmd_run_ssp(args)
-    from orchestrator.runs.runner import run_scenario
-
     scenario = scenario_from(args)
-    return report_run(run_scenario(scenario, fmu_dir(args), progress=True), Path(args.out))
+    return run_and_report(scenario, fmu_dir(args), Path(args.out))
 
 
 def cmd_reproduce(args: argparse.Namespace) -> int:

@@ -116,18 +116,22 @@ def writing(out: Path):
     return guard()
 
 
-def report_run(result, out: Path, source: str = "") -> int:
-    """Analyse a finished run, write its CSV, print its table row; 3 when it stopped early."""
+def run_and_report(scenario: Scenario, fmus: Path, out: Path, source: str = "") -> int:
+    """Run a scenario writing its CSV as it goes, print its table row; 3 when it stopped early
+    or when the plant's integration is not resolved (its energy balance is off)."""
     from orchestrator.errors import EXIT_RUN_FAILED
-    from orchestrator.runs import analysis
     from orchestrator.runs.report import table
+    from orchestrator.runs.stream import run_to_csv
 
-    s = analysis.series(result)
-    with writing(out):
-        csv_path = result.write_csv(Path(out) / f"{result.scenario.case}.csv", extra=s.columns())
-    print(table([analysis.summarize(result, s)]))
-    print(f"wrote {csv_path} ({len(result.time)} rows, {result.wall_time:.2f} s wall time){source}")
+    csv_path = Path(out) / f"{scenario.case}.csv"
+    result, summary = run_to_csv(scenario, fmus, csv_path, progress=True)
+    print(table([summary]))
+    print(f"wrote {csv_path} ({result.rows} rows, {result.wall_time:.2f} s wall time){source}")
     if not result.completed:
         print(f"rpic: run {result.error}; the CSV keeps everything recorded until then", file=sys.stderr)
+        return EXIT_RUN_FAILED
+    if not summary.plant_resolved:
+        print(f"rpic: run completed, but {summary.plant_verdict()} (now "
+              f"{result.parameters['plant']['max_substep']:g} s)", file=sys.stderr)
         return EXIT_RUN_FAILED
     return 0

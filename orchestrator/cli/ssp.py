@@ -9,7 +9,7 @@ import argparse
 import tempfile
 from pathlib import Path
 
-from orchestrator.cli.shared import add_scenario_options, fmu_dir, report_run, scenario_from, writing
+from orchestrator.cli.shared import add_scenario_options, fmu_dir, run_and_report, scenario_from, writing
 from orchestrator.runs.scenario import ScenarioError, parse_assignments
 
 
@@ -27,7 +27,6 @@ def cmd_export_ssp(args: argparse.Namespace) -> int:
 def cmd_run_ssp(args: argparse.Namespace) -> int:
     """rpic run --ssp FILE: the package's system, run by our master; same output as rpic run."""
     from orchestrator.interop.ssp import read_ssp
-    from orchestrator.runs.runner import run_scenario
 
     if args.scenario or args.fmu_dir:
         raise ScenarioError("--ssp takes the scenario and the FMUs from the package: "
@@ -35,9 +34,8 @@ def cmd_run_ssp(args: argparse.Namespace) -> int:
     system = read_ssp(Path(args.ssp))
     scenario = system.scenario(case=args.case, step=args.step, stop=args.stop, algorithm=args.algorithm)
     scenario = scenario.with_overrides(parse_assignments(args.set or []))
-    with tempfile.TemporaryDirectory(prefix="rpic_ssp_") as tmp:
-        result = run_scenario(scenario, system.extract_fmus(Path(tmp)), progress=True)
-    return report_run(result, Path(args.out), f" from {args.ssp}")
+    with tempfile.TemporaryDirectory(prefix="rpic_ssp_") as tmp:  # private (0700), removed on every path
+        return run_and_report(scenario, system.extract_fmus(Path(tmp)), Path(args.out), f" from {args.ssp}")
 
 
 def register(sub: "argparse._SubParsersAction") -> None:

@@ -10,7 +10,7 @@ from __future__ import annotations
 import ctypes
 import math
 import sys
-from typing import TYPE_CHECKING, Optional, TextIO
+from typing import TYPE_CHECKING, Callable, Mapping, Optional, TextIO
 
 import numpy as np
 
@@ -38,16 +38,29 @@ class Observer:
         pass
 
 
-class TimeSeriesRecorder(Observer):
-    """Records every output of every simulator at every communication point, in memory.
+#: What a streaming recorder hands over each time its block is full, and at the end: the times
+#: and, by simulator, the (rows, outputs) values of the rows recorded since the last time. Views
+#: of the recorder's buffer: use or copy them before returning.
+Sink = Callable[[np.ndarray, Mapping[str, np.ndarray]], None]
 
-    Rows are preallocated in blocks (a run that stops halfway keeps everything it recorded) and
-    filled with one memory copy per simulator from its output buffer: no FMI call, no Python
-    loop. (A memoryview slice assignment: a third of what ctypes.memmove costs per call.)
+
+class TimeSeriesRecorder(Observer):
+    """Records every output of every simulator at every communication point.
+
+    In memory by default: rows are preallocated in blocks (a run that stops halfway keeps
+    everything it recorded) and filled with one memory copy per simulator from its output
+    buffer: no FMI call, no Python loop. (A memoryview slice assignment: a third of what
+    ctypes.memmove costs per call.)
+
+    With a ``sink`` it streams instead: each time its one block is full, and when the simulation
+    ends (on every path), the rows go to the sink and the block is reused, so memory stays flat
+    however long the run (``total_rows`` counts them all; ``rows`` only those still held).
     """
 
-    def __init__(self, block: int = 8192):
+    def __init__(self, block: int = 8192, sink: Optional[Sink] = None):
         self._block = block
+        self._sink = sink
+        self.flushed = 0  # rows handed to the sink
         self._sources: dict[str, ctypes.Array] = {}
         self._data: dict[str, np.ndarray] = {}
         self._time = np.empty(block)
@@ -68,7 +81,10 @@ class TimeSeriesRecorder(Observer):
 
     def _record(self, execution) -> None:
         k = self.rows
-        if k == self._rows_alloc:
+        if k == self._rows_alloc and self._sink is not None:
+            self.flush()
+            k = 0
+        elif k == self._rows_alloc:
             grow = max(self._block, k)
             self._time = np.concatenate([self._time, np.empty(grow)])
             for n, d in self._data.items():
@@ -82,6 +98,24 @@ class TimeSeriesRecorder(Observer):
 
     simulation_initialized = _record
     step_complete = _record
+
+    def flush(self) -> None:
+        """Hand the rows held to the sink (streaming only) and start the block again."""
+        rows, self.rows = self.rows, 0  # not handed twice, even when the sink fails
+        if self._sink is None or not rows:
+            self.rows = rows if self._sink is None else 0
+            return
+        self.flushed += rows
+        self._sink(self._time[:rows], {n: d[:rows] for n, d in self._data.items()})
+
+    def simulation_ended(self, execution, error) -> None:
+        if self._sink is not None:
+            self.flush()
+
+    @property
+    def total_rows(self) -> int:
+        """Every row recorded, those already handed to the sink included."""
+        return self.flushed + self.rows
 
     @property
     def time(self) -> np.ndarray:

@@ -1,5 +1,10 @@
 """What a run means for passivity: E (Eq. 4), E (Eq. 17), f_m (Eq. 16), R(t), the margin of
-M - J^T Md J, and a verdict. Computed from the recorded truth with the true arm model of plant/.
+M - J^T Md J, the plant's own energy balance, and a verdict. Computed from the recorded truth
+with the true arm model of plant/.
+
+Every quantity is per point or a running extreme, so a run can be analysed in chunks as it is
+recorded (``Accumulator``; a long ``rpic run`` streams its CSV this way) with the same result as
+all at once (``summarize``).
 """
 from __future__ import annotations
 
@@ -17,6 +22,12 @@ from plant.params import ArmParams
 
 #: R above this fraction of E0 + S0 counts as energy the loop generated, not round-off.
 R_TOLERANCE_FRACTION = 0.05
+#: The plant's own energy balance KE(t) - KE(0) - actuator_work + wall_work may be off by this
+#: fraction of E0 + S0 (a fifth of R's tolerance, so it cannot decide the verdict), and at least
+#: PLANT_ENERGY_FLOOR J; beyond it the plant's integration is not resolved (the defaults stay
+#: below 1e-9 J). A stiffer wall needs a shorter plant.max_substep.
+PLANT_ENERGY_TOLERANCE_FRACTION = 0.01
+PLANT_ENERGY_FLOOR = 1e-6
 
 
 def sym2_min_eig(m: a.Mat2) -> float | np.ndarray:
@@ -36,10 +47,13 @@ class Series:
     f_m: np.ndarray  # (n, 2), Eq. (16)
     margin: np.ndarray  # smallest eigenvalue of M - J^T Md J
     fe_norm: np.ndarray
+    #: the plant's own balance KE(t) - KE(0) - actuator_work + wall_work: zero when resolved
+    plant_energy_error: np.ndarray
 
     def columns(self) -> dict[str, np.ndarray]:
         return {"E4": self.E4, "E17": self.E17, "R": self.R, "f_m[1]": self.f_m[:, 0],
-                "f_m[2]": self.f_m[:, 1], "min_eig_M_minus_JtMdJ": self.margin}
+                "f_m[2]": self.f_m[:, 1], "min_eig_M_minus_JtMdJ": self.margin,
+                "plant_energy_error": self.plant_energy_error}
 
 
 @dataclass
@@ -65,14 +79,37 @@ class Summary:
     max_wall_work: float
     min_margin: float
     passive: bool
+    #: the largest |KE(t) - KE(0) - actuator_work + wall_work| (J), and whether it is within
+    #: tolerance: False means the plant's integration is not resolved (lower plant.max_substep)
+    plant_energy_error: float = float("nan")
+    plant_resolved: bool = True
+    #: what the run is, from its parameters (Scenario.label): the case's label or, with another
+    #: mass_scale, the model error actually used
+    label: str = ""
 
     def as_dict(self) -> dict:
         return asdict(self)
 
+    def plant_verdict(self) -> str:
+        """One sentence on the plant's integration when it is not resolved ("" when it is)."""
+        if self.plant_resolved:
+            return ""
+        return (f"the plant's integration is not resolved: its energy balance is off by "
+                f"{self.plant_energy_error:.3g} J (tolerance {plant_energy_tolerance(self.E0_plus_S0):.3g} J); "
+                f"lower plant.max_substep")
 
-def series(result: RunResult) -> Series:
+
+def plant_energy_tolerance(bound: float) -> float:
+    """How far the plant's energy balance may be off (J) for a run whose E0 + S0 is ``bound``."""
+    return max(PLANT_ENERGY_TOLERANCE_FRACTION * bound, PLANT_ENERGY_FLOOR) if bound == bound else PLANT_ENERGY_FLOOR
+
+
+def series(result: RunResult, origin: "tuple[float, float] | None" = None) -> Series:
     """The analysis quantities at every recorded point, all points at once: plant/arm.py and
-    controller/impedance.py take an array over the run in place of each float."""
+    controller/impedance.py take an array over the run in place of each float.
+
+    ``origin`` is (E + S, KE) at the run's first point, for a chunk that does not start there
+    (default: this recording's first point)."""
     p = ArmParams.from_values(result.parameters["plant"])
     cp = ControllerParams.from_values(result.parameters["controller"])
     q, qd = tuple(result.vector("q").T), tuple(result.vector("qd").T)
@@ -97,10 +134,17 @@ def series(result: RunResult) -> Series:
     regular = np.isfinite(q[0]) & np.isfinite(q[1]) & np.isfinite(qd[0]) & np.isfinite(qd[1]) & (det != 0.0)
     f_m[~regular] = np.nan
     e = e17 if cp.mode == Mode.RPIC else e4
-    S = result["S"]
-    n = len(result.time)
-    R = e + S - (e[0] + S[0]) + result["wall_work"] if n else e
-    return Series(e4, e17, e, R, f_m, margin, np.hypot(fe[:, 0], fe[:, 1]))
+    S, ke = result["S"], result["kinetic_energy"]
+    if origin is None:
+        origin = (float(e[0] + S[0]), float(ke[0])) if len(result.time) else (0.0, 0.0)
+    R = e + S - origin[0] + result["wall_work"]
+    balance = ke - origin[1] - result["actuator_work"] + result["wall_work"]
+    return Series(e4, e17, e, R, f_m, margin, np.hypot(fe[:, 0], fe[:, 1]), balance)
+
+
+def origin_of(result: RunResult, s: Series) -> tuple[float, float]:
+    """(E + S, KE) at the first point of a recording, for ``series`` of the chunks after it."""
+    return float(s.E[0] + result["S"][0]), float(result["kinetic_energy"][0])
 
 
 #: Short words for the log categories whose failures a table names without quoting them.
@@ -121,26 +165,83 @@ def passivity_verdict(max_R: float, min_S: float, bound: float, completed: bool)
     return bool(completed and max_R <= R_TOLERANCE_FRACTION * bound and min_S > 0.0)
 
 
+class _Extreme:
+    """A running nanmax (or nanmin) that gives what the one over all points at once gives:
+    NaN when no point was finite."""
+
+    def __init__(self, fn):
+        self.fn, self.value, self.finite = fn, float("nan"), False
+
+    def add(self, a: np.ndarray) -> None:
+        if not len(a) or np.isnan(a).all():
+            return
+        self.finite = self.finite or bool(np.isfinite(a).any())
+        v = float(self.fn(a))
+        self.value = v if self.value != self.value else float(self.fn([self.value, v]))
+
+    def get(self) -> float:
+        return self.value if self.finite else float("nan")
+
+
+class Accumulator:
+    """The summary of a run from its chunks, in order (``add``), as they are recorded."""
+
+    def __init__(self):
+        self.origin: "tuple[float, float] | None" = None
+        self.bound = float("nan")
+        self.first_contact = float("nan")
+        self.final_fe = float("nan")
+        self.rows = 0
+        self._max = {k: _Extreme(np.nanmax) for k in ("fe", "E", "E4", "E17", "R", "ww", "balance")}
+        self._min = {k: _Extreme(np.nanmin) for k in ("S", "margin")}
+
+    def series(self, chunk: RunResult) -> Series:
+        """The chunk's series against the run's first point (the chunk's own, for the first)."""
+        s = series(chunk, self.origin)
+        if self.origin is None and len(chunk.time):
+            self.origin = origin_of(chunk, s)
+        return s
+
+    def add(self, chunk: RunResult, s: Series) -> None:
+        t = chunk.time
+        if not len(t):
+            return
+        if self.rows == 0:
+            self.bound = float(s.E[0] + chunk["S"][0])
+        touching = np.flatnonzero(s.fe_norm > 0.0)
+        if len(touching) and self.first_contact != self.first_contact:
+            self.first_contact = float(t[touching[0]])
+        self.final_fe = float(s.fe_norm[-1])
+        for k, a in (("fe", s.fe_norm), ("E", s.E), ("E4", s.E4), ("E17", s.E17), ("R", s.R),
+                     ("ww", chunk["wall_work"]), ("balance", np.abs(s.plant_energy_error))):
+            self._max[k].add(a)
+        self._min["S"].add(chunk["S"])
+        self._min["margin"].add(s.margin)
+        self.rows += len(t)
+
+    def summary(self, result: RunResult) -> Summary:
+        """The summary, once the last chunk is in; ``result`` says how the run ended."""
+        max_R, min_S = self._max["R"].get(), self._min["S"].get()
+        balance = self._max["balance"].get()
+        resolved = not balance > plant_energy_tolerance(self.bound)
+        return Summary(
+            case=result.scenario.case, algorithm=result.scenario.algorithm, step=result.scenario.step,
+            completed=result.completed, stopped_at=result.stopped_at, error=result.error or "",
+            reason=stop_reason(result), first_contact=self.first_contact,
+            peak_fe=self._max["fe"].get(), final_fe=self.final_fe,
+            E0_plus_S0=self.bound, max_E=self._max["E"].get(), max_E4=self._max["E4"].get(),
+            max_E17=self._max["E17"].get(), max_R=max_R, min_S=min_S, max_wall_work=self._max["ww"].get(),
+            min_margin=self._min["margin"].get(),
+            passive=passivity_verdict(max_R, min_S, self.bound, result.completed) and resolved,
+            plant_energy_error=balance, plant_resolved=resolved, label=result.scenario.label,
+        )
+
+
 def summarize(result: RunResult, s: Series | None = None) -> Summary:
-    s = s if s is not None else series(result)
-    t = result.time
-    touching = np.flatnonzero(s.fe_norm > 0.0)
-    bound = float(s.E[0] + result["S"][0]) if len(t) else float("nan")
-
-    def peak(a: np.ndarray, fn=np.nanmax) -> float:
-        return float(fn(a)) if len(a) and np.isfinite(a).any() else float("nan")
-
-    max_R, min_S = peak(s.R), peak(result["S"], np.nanmin)
-    return Summary(
-        case=result.scenario.case, algorithm=result.scenario.algorithm, step=result.scenario.step,
-        completed=result.completed, stopped_at=result.stopped_at, error=result.error or "",
-        reason=stop_reason(result),
-        first_contact=float(t[touching[0]]) if len(touching) else float("nan"),
-        peak_fe=peak(s.fe_norm), final_fe=float(s.fe_norm[-1]) if len(t) else float("nan"),
-        E0_plus_S0=bound, max_E=peak(s.E), max_E4=peak(s.E4), max_E17=peak(s.E17),
-        max_R=max_R, min_S=min_S, max_wall_work=peak(result["wall_work"]), min_margin=peak(s.margin, np.nanmin),
-        passive=passivity_verdict(max_R, min_S, bound, result.completed),
-    )
+    """The summary of a whole recording (one chunk)."""
+    acc = Accumulator()
+    acc.add(result, s if s is not None else acc.series(result))
+    return acc.summary(result)
 
 
 def coupling_energy(result: RunResult) -> np.ndarray:

@@ -14,8 +14,10 @@ HEADER = ["case", "first contact (s)", "peak |f_e| (N)", "final |f_e| (N)", "max
 
 def _row(s: Summary) -> list[str]:
     end = "completed" if s.completed else f"stopped at {s.stopped_at:.3f} s: {s.reason}"
+    if not s.plant_resolved:
+        end += f"; plant not resolved (energy off by {s.plant_energy_error:.2g} J: lower plant.max_substep)"
     contact = "none" if s.first_contact != s.first_contact else f"{s.first_contact:.3f}"
-    return [CASE_LABELS.get(s.case, s.case), contact, f"{s.peak_fe:.2f}", f"{s.final_fe:.3f}",
+    return [s.label or CASE_LABELS.get(s.case, s.case), contact, f"{s.peak_fe:.2f}", f"{s.final_fe:.3f}",
             f"{s.max_E:.5f}", f"{s.E0_plus_S0:.5f}", f"{s.max_R:.2e}", f"{s.min_S:.2e}",
             "yes" if s.passive else "NO", end]
 

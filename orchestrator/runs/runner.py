@@ -4,7 +4,7 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Optional, Sequence
+from typing import Callable, Mapping, Optional, Sequence, TextIO
 
 import numpy as np
 
@@ -30,10 +30,19 @@ class RunResult:
     #: why a run stopped early: the last message the failing FMU logged, and its log category
     reason: str = ""
     reason_category: str = ""
+    #: a streamed run (``run_scenario(sink=...)``) keeps no trajectory: how many rows went to the
+    #: sink, and the time of the last one
+    streamed_rows: int = 0
+    end_time: float = float("nan")
 
     @property
     def stopped_at(self) -> float:
-        return float(self.time[-1]) if len(self.time) else float("nan")
+        return float(self.time[-1]) if len(self.time) else self.end_time
+
+    @property
+    def rows(self) -> int:
+        """Rows recorded: held here, or streamed."""
+        return len(self.time) or self.streamed_rows
 
     def __getitem__(self, name: str) -> np.ndarray:
         return self.columns[name]
@@ -47,13 +56,21 @@ class RunResult:
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
         cols = {"t": self.time, **self.columns, **(extra or {})}
-        names = list(cols)
-        data = np.column_stack([np.asarray(cols[n], dtype=float) for n in names]) if len(self.time) else \
-            np.empty((0, len(names)))
         with path.open("w", newline="") as fh:
-            fh.write(",".join(names) + "\n")
-            np.savetxt(fh, data, delimiter=",", fmt="%.12g")
+            fh.write(csv_header(cols))
+            write_csv_rows(fh, cols)
         return path
+
+
+def csv_header(cols: Mapping[str, np.ndarray]) -> str:
+    return ",".join(cols) + "\n"
+
+
+def write_csv_rows(fh: TextIO, cols: Mapping[str, np.ndarray]) -> None:
+    """The rows of ``cols`` (name -> values), as RunResult.write_csv writes them."""
+    n = len(next(iter(cols.values())))
+    data = np.column_stack([np.asarray(v, dtype=float) for v in cols.values()]) if n else np.empty((0, len(cols)))
+    np.savetxt(fh, data, delimiter=",", fmt="%.12g")
 
 
 def fmu_paths(fmu_dir: Path) -> dict[str, Path]:
@@ -65,18 +82,37 @@ def fmu_paths(fmu_dir: Path) -> dict[str, Path]:
     return paths
 
 
+#: Rows a streamed run holds at most (about 20 MB).
+STREAM_BLOCK = 1 << 16
+
+
 def run_scenario(scenario: Scenario, fmu_dir: Path, progress: bool = False,
-                 observers: Sequence[Observer] = ()) -> RunResult:
+                 observers: Sequence[Observer] = (), sink: Optional[Callable[["RunResult"], None]] = None,
+                 block: int = STREAM_BLOCK) -> RunResult:
     """Couple ArmWall and ImpedanceController at a fixed step and record every output.
 
     An FMU error after initialization ends the run early: the result keeps everything recorded
     up to the last communication point and says at what time and why it stopped. Errors before
-    the first step (bad parameters) are raised.
+    the first step (bad parameters) are raised, and leave nothing behind (no unpacked FMU).
+
+    With ``sink`` the run streams: every ``block`` rows, and at the end, the rows recorded since
+    go to ``sink`` as a RunResult of their own (a chunk), and the result keeps no trajectory
+    (``streamed_rows``, ``end_time``): memory stays flat however long the run.
     """
     params = scenario.effective_parameters()  # bad names and values are refused before any FMU is loaded
-    sims = {who: Simulator(p, who) for who, p in fmu_paths(fmu_dir).items()}
+    paths = fmu_paths(fmu_dir)
+    sims: dict[str, Simulator] = {}
+    try:
+        for who in (PLANT, CONTROLLER):
+            sims[who] = Simulator(paths[who], who)
+    except BaseException:  # nothing unpacked is left behind by an early failure
+        for sim in sims.values():
+            sim.close()
+        raise
     ex = Execution(scenario.step, scenario.start, algorithm_named(scenario.algorithm), scenario.phase)
-    recorder = TimeSeriesRecorder(block=min(1 << 16, ex.steps_to(scenario.stop) + 1))
+    chunks = None if sink is None else _Chunks(scenario, params, {w: s.output_names for w, s in sims.items()}, sink)
+    size = min(block if sink is not None else 1 << 16, ex.steps_to(scenario.stop) + 1)
+    recorder = TimeSeriesRecorder(block=size, sink=chunks)
     ex.add_observer(recorder)
     if progress:
         ex.add_observer(ProgressBar(label=scenario.case))
@@ -85,7 +121,7 @@ def run_scenario(scenario: Scenario, fmu_dir: Path, progress: bool = False,
     error: Optional[str] = None
     last = LogEntry(0, "", "")
     t0 = time.perf_counter()
-    with ex:
+    with ex:  # every FMU unpacked is closed and its folder removed on every path
         for who in (PLANT, CONTROLLER):
             ex.add_simulator(sims[who])
         for conn in LOOP:
@@ -106,6 +142,22 @@ def run_scenario(scenario: Scenario, fmu_dir: Path, progress: bool = False,
         for i, name in enumerate(sims[who].output_names):
             columns[name] = data[:, i].copy()
     # steps whose end point was settled and recorded (a failure may strike while settling one)
-    steps = max(0, recorder.rows - 1)
+    steps = max(0, recorder.total_rows - 1)
     return RunResult(scenario, recorder.time.copy(), columns, params, error is None, error, wall, steps,
-                     last.message, last.category)
+                     last.message, last.category, chunks.rows if chunks else 0,
+                     chunks.end if chunks else float("nan"))
+
+
+class _Chunks:
+    """The recorder's sink of a streamed run: each block of rows as a RunResult of its own."""
+
+    def __init__(self, scenario: Scenario, params: dict, names: Mapping[str, list[str]],
+                 sink: Callable[[RunResult], None]):
+        self.scenario, self.params, self.names, self.sink = scenario, params, names, sink
+        self.rows, self.end = 0, float("nan")
+
+    def __call__(self, t: np.ndarray, data: Mapping[str, np.ndarray]) -> None:
+        columns = {name: data[who][:, i] for who in (PLANT, CONTROLLER) for i, name in enumerate(self.names[who])}
+        self.rows += len(t)
+        self.end = float(t[-1])
+        self.sink(RunResult(self.scenario, t, columns, self.params, True, None, 0.0, 0))

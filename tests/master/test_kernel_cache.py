@@ -52,9 +52,10 @@ def test_a_truncated_or_foreign_library_is_rebuilt_never_loaded(cache, tmp_path,
     assert step_kernel.load_kernel() is not None
     (entry,) = entries(cache)
     lib = entry / step_kernel.LIBRARY
-    os.chmod(lib, 0o644)
+    good = lib.read_bytes()
+    lib.unlink()  # a new file: this process has the old one loaded, and must not see it change
     if damage == "truncated":
-        lib.write_bytes(lib.read_bytes()[:1000])
+        lib.write_bytes(good[:1000])
     else:  # a library with the expected symbol that is not ours
         src = tmp_path / "foreign.c"
         src.write_text(FOREIGN)
