@@ -126,7 +126,8 @@ def _infer_case(controller: Mapping[str, float]) -> str:
     for name, values in CASES.items():
         if all(controller.get(k) == v for k, v in values.items()):
             return name
-    return "pic_exact"  # the controller's own parameters (mode, mass_scale) override it anyway
+    mode = controller.get("mode", CASES["pic_exact"]["mode"])  # no exact match: the case of its mode
+    return next((name for name, values in CASES.items() if values["mode"] == mode), "pic_exact")
 
 
 # -- writing ----------------------------------------------------------------------------------

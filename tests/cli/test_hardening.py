@@ -176,3 +176,12 @@ def test_a_finer_substep_resolves_the_stiff_wall(run):
                                         plant={"ke": 1e9, "max_substep": 1e-5})))
     assert s.completed and s.plant_energy_error < analysis.plant_energy_tolerance(s.E0_plus_S0)
     assert s.plant_resolved and not np.isnan(s.plant_energy_error)
+
+
+def test_a_study_grid_over_mass_scale_still_builds_with_truthful_labels():
+    from orchestrator.study.grid import Study
+
+    study = Study(steps=(1e-3, 2e-3), cases=("pic_exact", "rpic"), algorithms=("gauss-seidel",),
+                  grid=(("controller.mass_scale", (1.0, 1.5)),), base=Scenario(stop=1.0))
+    labels = {r.scenario.label for r in study.runs()}
+    assert labels == {"PIC, exact model", "PIC, m_hat = 1.5 m", "RPIC"}

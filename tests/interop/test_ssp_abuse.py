@@ -105,3 +105,10 @@ def test_members_and_fmus_above_the_size_limit_are_refused_before_they_are_read(
 def test_an_explicit_case_replaces_the_packages_mode(package):
     s = read_ssp(package).scenario(case="rpic")
     assert s.case == "rpic" and s.parameters()["controller"]["mode"] == 2
+
+
+def test_a_package_without_our_annotation_gets_the_case_of_its_mode(package, tmp_path):
+    bad = rewrite(package, tmp_path / "plain.ssp", ssd=lambda t: t.replace('case="pic_exact"', 'case=""').replace(
+        '<ssv:Integer value="1" />', '<ssv:Integer value="0" />', 1))
+    s = read_ssp(bad).scenario()
+    assert s.case == "ic" and s.parameters()["controller"]["mode"] == 0
