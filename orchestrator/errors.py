@@ -10,6 +10,8 @@ reported as one of these (the command line lets it through with its traceback).
 """
 from __future__ import annotations
 
+import sys
+
 EXIT_BAD_INPUT = 2
 EXIT_RUN_FAILED = 3
 EXIT_ENVIRONMENT = 4
@@ -37,3 +39,17 @@ class EnvironmentProblem(RpicError):
     """The environment, not the input, prevents the work; the message says what to do."""
 
     exit_code = EXIT_ENVIRONMENT
+
+
+def show_warning_in_one_line(message, category, filename, lineno, file=None, line=None) -> None:
+    """A ``warnings.showwarning`` that prints "rpic: warning: ..." as one line on stderr (not
+    Python's two: the source location and its line), as the command line reports everything."""
+    text = " ".join(str(message).split())
+    print(f"rpic: warning: {text}", file=file if file is not None else sys.stderr)
+
+
+def warnings_in_one_line() -> None:
+    """Show every warning of this process in one line (for the command line's worker processes)."""
+    import warnings
+
+    warnings.showwarning = show_warning_in_one_line

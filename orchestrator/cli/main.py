@@ -12,7 +12,7 @@ from typing import Optional, Sequence
 
 from orchestrator.cli import runs, ssp, sweep
 from orchestrator.cli.shared import OneLineParser
-from orchestrator.errors import RpicError
+from orchestrator.errors import RpicError, show_warning_in_one_line
 
 
 def build_parser() -> OneLineParser:
@@ -24,16 +24,10 @@ def build_parser() -> OneLineParser:
     return p
 
 
-def _one_line_warning(message, category, filename, lineno, file=None, line=None) -> None:
-    """A warning as one line on stderr ("rpic: warning: ..."), not Python's two."""
-    text = " ".join(str(message).split())
-    print(f"rpic: warning: {text}", file=file if file is not None else sys.stderr)
-
-
 def main(argv: Optional[Sequence[str]] = None) -> int:
     args = build_parser().parse_args(argv)
     with warnings.catch_warnings():
-        warnings.showwarning = _one_line_warning
+        warnings.showwarning = show_warning_in_one_line
         try:
             return args.func(args)
         except RpicError as e:

@@ -9,6 +9,7 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Sequence
 
+from orchestrator.errors import warnings_in_one_line
 from orchestrator.runs import analysis, figures, report
 from orchestrator.runs.runner import RunResult, run_scenario
 from orchestrator.runs.scenario import CASES, Scenario
@@ -49,7 +50,7 @@ def reproduce(out_dir: Path, fmu_dir: Path, base: Scenario = Scenario(),
               f"({o.result.steps} steps, {o.result.wall_time:.2f} s)", file=sys.stderr, flush=True)
 
     if workers > 1:
-        with ProcessPoolExecutor(max_workers=workers) as pool:
+        with ProcessPoolExecutor(max_workers=workers, initializer=warnings_in_one_line) as pool:
             for f in as_completed([pool.submit(run_case, s, fmu_dir, out_dir) for s in scenarios]):
                 done(f.result())
     else:
