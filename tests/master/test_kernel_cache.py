@@ -165,3 +165,30 @@ def test_reproduce_workers_warn_in_one_line_too(tmp_path, fmu_dir):
     warnings_ = [ln for ln in lines if "warning" in ln]
     assert warnings_ and all(ln.startswith("rpic: warning: the C step loop cannot be cached") for ln in warnings_)
     assert all(ln.startswith(("rpic: warning: ", "[")) for ln in lines), lines
+
+
+SLOW_BUILD = """
+import sys, time
+from pathlib import Path
+from fmus import native
+
+def build(folder: Path) -> bool:
+    time.sleep(0.5)  # every process is still building when the first renames its entry
+    (folder / "data").write_bytes(b"the same bytes")
+    return True
+
+entry = native.cached_entry("probe", "k" * 24, ("data",), build)
+print(entry.name)
+"""
+
+
+def test_cached_entry_from_four_processes_at_once_gives_one_verified_entry(tmp_path):
+    env = _env(tmp_path, XDG_CACHE_HOME=str(tmp_path / "cache"))
+    procs = [subprocess.Popen([sys.executable, "-c", SLOW_BUILD], env=env, stdout=subprocess.PIPE,
+                              stderr=subprocess.PIPE, text=True) for _ in range(4)]
+    outs = [p.communicate(timeout=60) for p in procs]
+    assert [p.returncode for p in procs] == [0] * 4, outs
+    names = {out.strip() for out, _ in outs}
+    cache = tmp_path / "cache" / "rpic"
+    assert len(names) == 1 and sorted(p.name for p in cache.iterdir()) == sorted(names)
+    assert native.verify_entry(cache / names.pop(), ("data",))
