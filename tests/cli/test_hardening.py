@@ -185,3 +185,10 @@ def test_a_study_grid_over_mass_scale_still_builds_with_truthful_labels():
                   grid=(("controller.mass_scale", (1.0, 1.5)),), base=Scenario(stop=1.0))
     labels = {r.scenario.label for r in study.runs()}
     assert labels == {"PIC, exact model", "PIC, m_hat = 1.5 m", "RPIC"}
+
+
+@pytest.mark.parametrize("workers", ["0", "-2"])
+def test_reproduce_refuses_a_worker_count_that_is_not_positive(capsys, tmp_path, workers):
+    with pytest.raises(SystemExit) as e:
+        main(["reproduce", "--out", str(tmp_path), "--workers", workers])
+    one_line(capsys, e.value.code, EXIT_BAD_INPUT, "--workers must be at least 1")
