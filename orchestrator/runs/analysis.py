@@ -17,7 +17,7 @@ from controller.impedance import SINGULAR_POSE_CATEGORY
 from controller.energy import robust_energy, task_energy
 from controller.params import ControllerParams, Mode
 from orchestrator.runs.runner import RunResult
-from plant import arm as a
+from plant import arm
 from plant.params import ArmParams
 
 #: R above this fraction of E0 + S0 counts as energy the loop generated, not round-off.
@@ -30,7 +30,7 @@ PLANT_ENERGY_TOLERANCE_FRACTION = 0.01
 PLANT_ENERGY_FLOOR = 1e-6
 
 
-def sym2_min_eig(m: a.Mat2) -> float | np.ndarray:
+def sym2_min_eig(m: arm.Mat2) -> float | np.ndarray:
     """Smallest eigenvalue of a symmetric 2x2 matrix (of each, for arrays of entries)."""
     mean, half = 0.5 * (m[0] + m[3]), 0.5 * (m[0] - m[3])
     return mean - np.hypot(half, 0.5 * (m[1] + m[2]))
@@ -118,18 +118,18 @@ def series(result: RunResult, origin: "tuple[float, float] | None" = None) -> Se
     e4 = task_energy(cp.md, cp.kd, xdot, x, x_d)
     e17 = robust_energy(result["kinetic_energy"], cp.kd, x, x_d)
     with np.errstate(all="ignore"):  # non-finite or singular points become NaN, masked below
-        m_true = a.mass_matrix(p, q[1])
+        m_true = arm.mass_matrix(p, q[1])
         m_r, c_r = imp.rpic_model_estimate(p, q, qd, cp.md)
         margin = sym2_min_eig(tuple(u - v for u, v in zip(m_true, m_r)))
         m_hat, c_hat = (m_r, c_r) if cp.mode == Mode.RPIC else imp.scaled_model_estimate(cp.estimate, q, qd)
-        c_true = a.coriolis_matrix(p, q[1], qd[0], qd[1])
+        c_true = arm.coriolis_matrix(p, q[1], qd[0], qd[1])
         # right-limit acceleration at t_k under the torque applied from t_k on
-        qdd = a.forward_dynamics(p, q, qd, tuple(tau.T), tuple(fe.T))
-        mt = a.mat_vec(tuple(u - v for u, v in zip(m_true, m_hat)), *qdd)
-        ct = a.mat_vec(tuple(u - v for u, v in zip(c_true, c_hat)), *qd)
+        qdd = arm.forward_dynamics(p, q, qd, tuple(tau.T), tuple(fe.T))
+        mt = arm.mat_vec(tuple(u - v for u, v in zip(m_true, m_hat)), *qdd)
+        ct = arm.mat_vec(tuple(u - v for u, v in zip(c_true, c_hat)), *qd)
         det = m_hat[0] * m_hat[3] - m_hat[1] * m_hat[2]
-        u = a.solve2(m_hat, mt[0] + ct[0], mt[1] + ct[1])
-        ju = a.mat_vec(a.jacobian(p, *q), *u)
+        u = arm.solve2(m_hat, mt[0] + ct[0], mt[1] + ct[1])
+        ju = arm.mat_vec(arm.jacobian(p, *q), *u)
         f_m = np.column_stack((-cp.md * ju[0], -cp.md * ju[1]))
     regular = np.isfinite(q[0]) & np.isfinite(q[1]) & np.isfinite(qd[0]) & np.isfinite(qd[1]) & (det != 0.0)
     f_m[~regular] = np.nan
