@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import ast
+import os
 import sys
 import tempfile
 import warnings
@@ -9,7 +10,7 @@ from pathlib import Path
 
 from pythonfmu import FmuBuilder
 
-from fmus.native import cache_root
+from fmus.native import CacheUnavailable, cache_key, cached_entry, platform_key
 from fmus.shim import compile_status_shim, install_status_shim
 
 HERE = Path(__file__).resolve().parent
@@ -65,19 +66,36 @@ def source_digest() -> str:
     return h.hexdigest()[:16]
 
 
-def default_fmu_dir() -> Path:
-    """Where commands keep the FMUs they build: $RPIC_FMU_DIR, or a per-source cache folder."""
-    import os
+FMU_FILES = tuple(f"{name}.fmu" for name in SLAVES)
 
-    env = os.environ.get("RPIC_FMU_DIR")
-    if env:
-        return Path(env)
-    return cache_root() / f"fmus-{source_digest()}"
+
+def cache_entry_key() -> str:
+    """What the cached FMUs depend on: every source file, pythonfmu's version and the machine
+    (compiler present or not, its identity, Python, ABI, platform): FMUs built without the shim
+    never stand in for FMUs built with it."""
+    return cache_key({"sources": source_digest(), **platform_key()})
+
+
+def cached_fmus() -> Path:
+    """The folder of the FMUs in the user's cache for these sources and this machine: a
+    verified entry (every file's hash checked, built in a private folder and renamed into place
+    atomically), built when missing or damaged. Raises CacheUnavailable (an OSError) when the
+    cache cannot be used; concurrent first calls all get the same, whole entry."""
+    entry = cached_entry("fmus", cache_entry_key(), FMU_FILES, lambda folder: bool(build_fmus(folder)))
+    if entry is None:  # build_fmus raises rather than returning nothing; keep the contract explicit
+        raise CacheUnavailable("the FMUs could not be built into the cache")
+    return entry
 
 
 def ensure_fmus(out_dir: Path | None = None) -> dict[str, Path]:
-    """The FMUs in out_dir (default: the cache for these sources), built when missing."""
-    out_dir = Path(out_dir) if out_dir is not None else default_fmu_dir()
+    """The FMUs in out_dir, built there when missing; without out_dir, those of $RPIC_FMU_DIR
+    (a folder of the user's, used as it is) or of the verified cache entry (cached_fmus)."""
+    if out_dir is None and os.environ.get("RPIC_FMU_DIR"):
+        out_dir = Path(os.environ["RPIC_FMU_DIR"])
+    if out_dir is None:
+        folder = cached_fmus()
+        return {n: folder / f"{n}.fmu" for n in SLAVES}
+    out_dir = Path(out_dir)
     paths = {n: out_dir / f"{n}.fmu" for n in SLAVES}
     if not all(p.is_file() for p in paths.values()):
         return build_fmus(out_dir)

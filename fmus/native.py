@@ -7,6 +7,7 @@ Both the FMUs' status shim (fmus/shim.py) and the master's optional C step loop
 """
 from __future__ import annotations
 
+import contextlib
 import os
 import shutil
 import subprocess
@@ -14,7 +15,7 @@ import sys
 import sysconfig
 import warnings
 from pathlib import Path
-from typing import Callable
+from typing import Callable, Iterator
 
 
 def cache_root() -> Path:
@@ -250,16 +251,50 @@ def cached_entry(kind: str, key: str, files: "tuple[str, ...] | list[str]",
     Returns None when ``build`` could not build; raises CacheUnavailable when the cache cannot
     be used (unwritable, not private). Any number of processes may call it at once: each builds
     in its own temporary folder and renames it into place; when another was first, its entry is
-    checked and used.
+    checked and used; one builds at a time per key where the file system allows a lock.
     """
-    import hashlib
-    import json
-    import tempfile
-
     found = find_entry(kind, key, files)
     if found is not None:
         return found
     root = _cache_dir()
+    with _building(root, kind, key):
+        found = find_entry(kind, key, files)  # another process built it while we waited
+        if found is not None:
+            return found
+        return _build_entry(root, kind, key, files, build)
+
+
+#: The folder of the builders' lock files, inside the cache folder.
+LOCKS = "locks"
+
+
+@contextlib.contextmanager
+def _building(root: Path, kind: str, key: str) -> Iterator[None]:
+    """One builder at a time per (kind, key): the others wait and then take its entry, so a
+    build that is not byte-for-byte reproducible (an FMU's zip) still leaves one entry. Without
+    a lock (a file system that refuses it) each process builds its own, which is still safe."""
+    import fcntl
+
+    try:
+        (root / LOCKS).mkdir(mode=0o700, exist_ok=True)
+        fh = open(root / LOCKS / f"{kind}-{key}", "a")
+    except OSError:
+        yield
+        return
+    with fh:
+        try:
+            fcntl.flock(fh, fcntl.LOCK_EX)
+        except OSError:
+            pass
+        yield
+
+
+def _build_entry(root: Path, kind: str, key: str, files: "tuple[str, ...] | list[str]",
+                 build: "Callable[[Path], bool]") -> "Path | None":
+    import hashlib
+    import json
+    import tempfile
+
     try:
         tmp = Path(tempfile.mkdtemp(prefix=f"{_TEMP_PREFIX}{kind}-", dir=root))
     except OSError as e:

@@ -110,7 +110,7 @@ def test_without_a_c_compiler_python_steps_with_one_warning(cache, fmu_dir, monk
     monkeypatch.setattr(step_kernel, "compile_c_library", lambda *a, **k: None)
     with pytest.warns(RuntimeWarning, match="cannot be compiled"):
         assert step_kernel.load_kernel() is None
-    assert not entries(cache) and not list(cache.iterdir())
+    assert not entries(cache) and not [p for p in cache.iterdir() if p.name != native.LOCKS]
     assert run_scenario(Scenario(stop=0.02), fmu_dir).completed
 
 
@@ -190,5 +190,5 @@ def test_cached_entry_from_four_processes_at_once_gives_one_verified_entry(tmp_p
     assert [p.returncode for p in procs] == [0] * 4, outs
     names = {out.strip() for out, _ in outs}
     cache = tmp_path / "cache" / "rpic"
-    assert len(names) == 1 and sorted(p.name for p in cache.iterdir()) == sorted(names)
+    assert len(names) == 1 and sorted(p.name for p in cache.iterdir() if p.name != native.LOCKS) == sorted(names)
     assert native.verify_entry(cache / names.pop(), ("data",))

@@ -1,0 +1,60 @@
+"""The FMUs in the user's cache: a verified entry per sources and machine, rebuilt when damaged,
+kept apart when built without a C compiler (no shim), whole for concurrent first runs."""
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import warnings
+import zipfile
+from pathlib import Path
+
+import pytest
+
+from fmus import build, native
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+@pytest.fixture
+def cache(tmp_path, monkeypatch) -> Path:
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "cache"))
+    monkeypatch.delenv("RPIC_FMU_DIR", raising=False)
+    return tmp_path / "cache" / "rpic"
+
+
+def test_a_truncated_cached_fmu_is_rebuilt_not_loaded(cache):
+    first = build.ensure_fmus()
+    folder = first["ArmWall"].parent
+    assert folder.parent == cache and all(zipfile.is_zipfile(p) for p in first.values())
+    victim = first["ArmWall"]
+    os.chmod(victim, 0o644)
+    victim.write_bytes(victim.read_bytes()[:1000])  # a half-written or damaged file
+    again = build.ensure_fmus()
+    assert all(zipfile.is_zipfile(p) for p in again.values())
+    assert native.verify_entry(again["ArmWall"].parent, build.FMU_FILES)
+
+
+def test_fmus_built_without_a_compiler_are_cached_apart(cache, monkeypatch):
+    with_shim = build.ensure_fmus()["ArmWall"].parent
+    with monkeypatch.context() as m, warnings.catch_warnings():
+        m.setattr(native, "_find_compiler", lambda: None)
+        warnings.simplefilter("ignore")  # the build says it falls back to pythonfmu's statuses
+        without = build.ensure_fmus()["ArmWall"].parent
+    assert without != with_shim and without.parent == with_shim.parent
+    with zipfile.ZipFile(without / "ArmWall.fmu") as z:
+        assert "binaries/linux64/pythonfmu_export.so" not in z.namelist()  # no shim inside
+    assert build.ensure_fmus()["ArmWall"].parent == with_shim  # the compiler is back: its own entry
+
+
+def test_four_concurrent_first_builds_all_get_one_whole_entry(tmp_path):
+    env = {**os.environ, "XDG_CACHE_HOME": str(tmp_path / "cache"), "PYTHONPATH": str(ROOT)}
+    env.pop("RPIC_FMU_DIR", None)
+    code = "from fmus.build import ensure_fmus; print(ensure_fmus()['ArmWall'].parent)"
+    procs = [subprocess.Popen([sys.executable, "-c", code], env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                              text=True) for _ in range(4)]
+    results = [p.communicate(timeout=300) for p in procs]
+    assert all(p.returncode == 0 for p in procs), [err for _, err in results]
+    folders = {out.strip() for out, _ in results}
+    assert len(folders) == 1
+    assert native.verify_entry(Path(folders.pop()), build.FMU_FILES)
