@@ -7,7 +7,7 @@ long and the rest are h: t_k = t0 + (k - 1 + theta) h. The last point is the sto
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 #: Slack, in steps, below which a remainder of the span does not make one more step.
 _SLACK = 1e-9
@@ -31,10 +31,12 @@ class TimeGrid:
             raise ValueError(f"grid phase must be in [0, 1), got {self.phase!r}")
         if not self.stop > self.start:
             raise ValueError(f"stop time must be after the start time {self.start!r}, got {self.stop!r}")
+        object.__setattr__(self, "steps", self._count())  # asked at every step: computed once
 
-    @property
-    def steps(self) -> int:
-        """How many communication steps reach the stop time (0: no stop time)."""
+    #: How many communication steps reach the stop time (0: no stop time).
+    steps: int = field(init=False, repr=False, compare=False)
+
+    def _count(self) -> int:
         if math.isinf(self.stop):
             return 0
         span = (self.stop - self.start) / self.step
