@@ -229,6 +229,21 @@ def _discard(root: Path, entry: Path) -> None:
         pass
 
 
+def entry_name(kind: str, key: str, contents: "dict[str, bytes]") -> str:
+    """The name an entry of ``kind`` and ``key`` holding exactly ``contents`` has (its digest is
+    that of their manifest), so a caller that knows the bytes can tell its entry from any other."""
+    import hashlib
+    import json
+
+    manifest = {name: hashlib.sha256(data).hexdigest() for name, data in contents.items()}
+    return f"{kind}-{key}-{hashlib.sha256(json.dumps(manifest, sort_keys=True).encode()).hexdigest()}"
+
+
+def discard_entry(entry: Path) -> None:
+    """Move an entry of the cache aside and delete it (one that is not what its caller wants)."""
+    _discard(Path(entry).parent, Path(entry))
+
+
 def find_entry(kind: str, key: str, files: "tuple[str, ...] | list[str]") -> "Path | None":
     """A verified entry of ``kind`` with ``key``, or None; bad ones found on the way are removed."""
     root = cache_root()

@@ -8,12 +8,11 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
 import tempfile
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable, Optional
+from typing import Callable
 
 import numpy as np
 
@@ -47,20 +46,62 @@ class FmuBundle:
             files.append((path.name, data))
         return cls(tuple(files), h.hexdigest()[:20])
 
-    def materialize(self, root: Optional[Path] = None) -> Path:
-        """Write the FMUs into a folder named by their digest (once per machine) and return it."""
-        folder = Path(root or tempfile.gettempdir()) / f"rpic-fmus-{self.digest}"
-        for name, data in self.files:
-            path = folder / name
-            if path.is_file() and path.stat().st_size == len(data):
-                continue
-            folder.mkdir(parents=True, exist_ok=True)
-            # several worker processes may race here: each writes its own file, then renames
-            fd, tmp = tempfile.mkstemp(dir=folder, prefix=f".{name}.")
-            with os.fdopen(fd, "wb") as fh:
-                fh.write(data)
-            os.replace(tmp, path)
+    def materialize(self) -> Path:
+        """A folder holding exactly these FMUs: the verified cache entry of their bytes (written
+        once per machine), or, when the cache cannot be used, a fresh private folder of this
+        process (written once per process, removed at exit). Never a predictable shared path:
+        what another user put there could be executed. OSError when neither can be written."""
+        from fmus import native
+
+        contents = dict(self.files)
+        try:
+            return _bundle_entry(contents)
+        except native.CacheUnavailable:
+            return _private_copy(self.digest, contents)
+
+
+#: The bundles this process wrote into private folders of its own (digest -> folder).
+_PRIVATE_COPIES: dict[str, Path] = {}
+BUNDLE_KIND = "fmu-bundle"
+
+
+def _bundle_entry(contents: dict[str, bytes]) -> Path:
+    """The cache entry of exactly ``contents``: an entry under their key whose manifest is not
+    theirs (put there by someone else) is moved aside and the entry is built again."""
+    from fmus import native
+
+    key = native.cache_key(contents)
+    expected = native.entry_name(BUNDLE_KIND, key, contents)
+
+    def build(folder: Path) -> bool:
+        for name, data in contents.items():
+            (folder / name).write_bytes(data)
+        return True
+
+    for _ in range(2):
+        entry = native.cached_entry(BUNDLE_KIND, key, tuple(contents), build)
+        if entry is None:
+            break
+        if entry.name == expected:
+            return entry
+        native.discard_entry(entry)
+    raise native.CacheUnavailable(f"the cache keeps an entry for the FMUs that is not theirs ({native.cache_root()})")
+
+
+def _private_copy(digest: str, contents: dict[str, bytes]) -> Path:
+    folder = _PRIVATE_COPIES.get(digest)
+    if folder is not None and folder.is_dir():
         return folder
+    import atexit
+    import shutil
+
+    folder = Path(tempfile.mkdtemp(prefix="rpic-fmus-"))  # fresh, mode 0700
+    atexit.register(shutil.rmtree, folder, True)
+    for name, data in contents.items():
+        with open(folder / name, "xb") as fh:  # the folder is new: nothing may be there yet
+            fh.write(data)
+    _PRIVATE_COPIES[digest] = folder
+    return folder
 
 
 def run_key(scenario: Scenario, fmu_digest: str) -> str:

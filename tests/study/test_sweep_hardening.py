@@ -1,0 +1,95 @@
+"""A sweep under abuse: nothing executable from a shared place, environment failures that are
+not results, stores that heal, schedulers that are not schedulers, and Ctrl-C."""
+from __future__ import annotations
+
+import hashlib
+import http.server
+import json
+import os
+import shutil
+import signal
+import stat
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+import zipfile
+from pathlib import Path
+
+import pytest
+
+from fmus import native
+from orchestrator.cli.main import main
+from orchestrator.errors import EXIT_BAD_INPUT, EXIT_ENVIRONMENT
+from orchestrator.runs.scenario import Scenario
+from orchestrator.study import task as task_module
+from orchestrator.study.store import RunStore
+from orchestrator.study.task import STATUS_OK, FmuBundle, execute_run
+
+ROOT = Path(__file__).resolve().parents[2]
+TINY = ["--stop", "0.1", "--cases", "pic_exact", "--algorithms", "jacobi", "--steps", "1e-2,2e-2"]
+SCENARIO = Scenario(stop=0.1, step=1e-2)
+
+
+@pytest.fixture
+def private_env(tmp_path, monkeypatch):
+    """A HOME, cache and temp folder of the test's own, and no bundle written by this process yet."""
+    (tmp_path / "home").mkdir()
+    (tmp_path / "tmp").mkdir()
+    monkeypatch.setenv("HOME", str(tmp_path / "home"))
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "cache"))
+    monkeypatch.setenv("MPLCONFIGDIR", str(tmp_path / "home"))  # matplotlib's own needs are not ours
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path / "tmp"))
+    monkeypatch.setattr(task_module, "_PRIVATE_COPIES", {})
+    return tmp_path
+
+
+def _sweep(out: Path, fmu_dir: Path, *extra: str) -> list[str]:
+    return ["sweep", "--in-process", "--out", str(out), "--fmu-dir", str(fmu_dir), *TINY, *extra]
+
+
+def _numbers(record: dict) -> str:
+    return json.dumps({k: v for k, v in record.items() if not k.endswith("_time")}, sort_keys=True)
+
+
+# -- 1. nothing executable from a shared place ----------------------------------------------------
+def test_planted_fmus_and_a_planted_cache_entry_are_never_used(private_env, fmu_dir):
+    bundle = FmuBundle.from_dir(fmu_dir)
+    honest = execute_run(SCENARIO, bundle).record
+    assert honest["status"] == STATUS_OK
+    shutil.rmtree(native.cache_root())  # from here on, the only entry for the bundle is a planted one
+
+    # what another user could put at the old predictable path: right-sized files of their own
+    planted = Path(tempfile.gettempdir()) / f"rpic-fmus-{bundle.digest}"
+    planted.mkdir()
+    for name, data in bundle.files:
+        (planted / name).write_bytes(b"\x7fELF" + b"\0" * (len(data) - 4))
+    # and a cache entry under the bundle's key that is whole and consistent, but not the bundle
+    contents = dict(bundle.files)
+    key = native.cache_key(contents)
+    fake = {name: b"PK not ours" for name in contents}
+    manifest = json.dumps({n: hashlib.sha256(d).hexdigest() for n, d in fake.items()}, sort_keys=True).encode()
+    entry = native.cache_root() / f"fmu-bundle-{key}-{hashlib.sha256(manifest).hexdigest()}"
+    entry.mkdir(parents=True, mode=0o700)
+    for name, data in fake.items():
+        (entry / name).write_bytes(data)
+    (entry / native.MANIFEST).write_bytes(manifest)
+    assert native.verify_entry(entry, list(fake))  # the cache itself would trust it
+
+    folder = bundle.materialize()
+    assert folder.name == native.entry_name("fmu-bundle", key, contents) and not entry.exists()
+    assert {n: (folder / n).read_bytes() for n in contents} == contents
+    again = execute_run(SCENARIO, bundle).record
+    assert again["status"] == STATUS_OK and _numbers(again) == _numbers(honest)
+    assert all((planted / n).read_bytes().startswith(b"\x7fELF") for n in contents)  # left as it was
+
+
+def test_without_a_cache_the_fmus_go_into_a_private_folder_of_the_process(private_env, fmu_dir):
+    (private_env / "cache").write_text("not a folder")  # the cache cannot be created
+    bundle = FmuBundle.from_dir(fmu_dir)
+    folder = bundle.materialize()
+    assert folder.parent == Path(tempfile.gettempdir()) and folder.name != f"rpic-fmus-{bundle.digest}"
+    assert stat.S_IMODE(folder.stat().st_mode) == 0o700
+    assert bundle.materialize() == folder  # written once per process
+    assert execute_run(SCENARIO, bundle).record["status"] == STATUS_OK
