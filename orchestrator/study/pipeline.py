@@ -13,7 +13,8 @@ from orchestrator.study.grid import ROLE_GRID, ROLE_REFERENCE, ROLE_REFINE, RunS
 from orchestrator.study.outcome import GroupResult, StudyOutcome
 from orchestrator.study.executors import OnDone, Progress
 from orchestrator.study.store import RunStore
-from orchestrator.study.task import STATUS_OK, FmuBundle, run_key
+from orchestrator.errors import EnvironmentProblem
+from orchestrator.study.task import STATUS_ENVIRONMENT, STATUS_OK, FmuBundle, run_key
 
 
 class Executor(Protocol):
@@ -26,6 +27,7 @@ class _Runner:
     def __init__(self, executor: Executor, store: RunStore, bundle: FmuBundle, progress: bool):
         self.executor, self.store, self.bundle, self.progress = executor, store, bundle, progress
         self.computed = self.failed = 0
+        self.environment: list[str] = []  # why each run the machine could not run failed
 
     def __call__(self, jobs: Sequence[tuple[str, RunSpec]], label: str) -> None:
         missing, seen = [], set()
@@ -37,6 +39,7 @@ class _Runner:
 
         def on_done(key: str, outcome) -> None:
             self.store.save(key, outcome)  # persisted before anything else can go wrong
+            self._note_environment(outcome)
             ok = outcome.record.get("status") == STATUS_OK
             self.computed += 1
             self.failed += not ok
@@ -46,6 +49,17 @@ class _Runner:
             self.executor.map(missing, self.bundle, on_done)
         finally:
             bar.close()
+        self._raise_for_environment()
+
+    def _note_environment(self, outcome) -> None:
+        if outcome.record.get("status") == STATUS_ENVIRONMENT:
+            self.environment.append(outcome.record.get("error") or "the environment failed")
+
+    def _raise_for_environment(self) -> None:
+        """Runs the machine could not run are not results: none was stored, so say what to fix."""
+        if self.environment:
+            raise EnvironmentProblem(f"{len(self.environment)} runs could not run: {self.environment[0]}; fix it "
+                                     f"and rerun (nothing stored for them)")
 
 
 def run_study(study: Study, fmu_dir: Path, out_dir: Path, executor: Executor, progress: bool = True,

@@ -13,7 +13,7 @@ from typing import Optional
 
 import numpy as np
 
-from orchestrator.study.task import RETRY_ON_RERUN, TRAJECTORY, RunOutcome
+from orchestrator.study.task import RETRY_ON_RERUN, STATUS_ENVIRONMENT, TRAJECTORY, RunOutcome
 
 
 class RunStore:
@@ -26,7 +26,9 @@ class RunStore:
     def path(self, key: str) -> Path:
         return self.root / f"{key}.npz"
 
-    def save(self, key: str, outcome: RunOutcome) -> Path:
+    def save(self, key: str, outcome: RunOutcome) -> Optional[Path]:
+        if outcome.record.get("status") == STATUS_ENVIRONMENT:
+            return None  # the machine failed, not the run: nothing to keep, a rerun computes it
         path = self.path(key)
         fd, tmp = tempfile.mkstemp(dir=self.root, prefix=f".{key}.", suffix=".npz")
         with os.fdopen(fd, "wb") as fh:

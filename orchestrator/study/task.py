@@ -16,14 +16,18 @@ from typing import Callable
 
 import numpy as np
 
+from orchestrator.errors import EnvironmentProblem
 from orchestrator.runs.runner import fmu_paths
 from orchestrator.runs.scenario import Scenario
 
 #: Bump when the record's content or meaning changes: old records then no longer match.
-RECORD_VERSION = 1
+RECORD_VERSION = 2
 STATUS_OK, STATUS_STOPPED, STATUS_ERROR, STATUS_NAN, STATUS_LOST = "ok", "stopped", "error", "nan", "lost"
+#: The machine, not the run, failed (the cache, the disk, FMUs the worker could not write or
+#: load): not a result, never stored; the sweep says what to fix.
+STATUS_ENVIRONMENT = "environment"
 #: A lost run (its worker died twice) is not a result: a rerun tries it again.
-RETRY_ON_RERUN = {STATUS_LOST}
+RETRY_ON_RERUN = {STATUS_LOST, STATUS_ENVIRONMENT}
 TRAJECTORY = ("t", "x[1]", "x[2]", "fe[1]", "fe[2]")
 
 # -- the FMUs as bytes ----------------------------------------------------------------------------
@@ -141,6 +145,8 @@ def execute_run(scenario: Scenario, bundle: FmuBundle) -> RunOutcome:
     record: dict = {"status": STATUS_ERROR, "completed": False, "error": "", "steps": 0, "wall_time": float("nan")}
     try:
         result = run_scenario(scenario, bundle.materialize())
+    except (EnvironmentProblem, OSError) as e:  # the cache, the disk, FMUs this worker cannot load
+        return _environment_outcome(e, t0)
     except Exception as e:  # a bad value the FMU refused at initialization, or anything else
         record["error"] = f"{type(e).__name__}: {e}"
         record["task_time"] = time.perf_counter() - t0
@@ -157,6 +163,7 @@ def execute_run(scenario: Scenario, bundle: FmuBundle) -> RunOutcome:
         coupling_energy=float(coupling[-1]) if len(coupling) else float("nan"),
         max_abs_coupling_energy=_finite_max(coupling, absolute=True), passive=summary.passive,
     )
+    record.update(plant_energy_error=float(summary.plant_energy_error), plant_resolved=bool(summary.plant_resolved))
     watched = [result[n] for n in ("x[1]", "x[2]", "fe[1]", "fe[2]", "S", "kinetic_energy")] + [s.E, s.R]
     bad = [int(np.argmax(~np.isfinite(a))) for a in watched if not np.isfinite(a).all()]
     if not result.completed:
@@ -171,6 +178,13 @@ def execute_run(scenario: Scenario, bundle: FmuBundle) -> RunOutcome:
     record["analysis_time"] = time.perf_counter() - t_analysis
     record["task_time"] = time.perf_counter() - t0
     return RunOutcome(record, traj)
+
+
+def _environment_outcome(e: BaseException, t0: float) -> RunOutcome:
+    outcome = failed_outcome(STATUS_ENVIRONMENT, str(e) if isinstance(e, EnvironmentProblem) else
+                             f"{type(e).__name__}: {e}")
+    outcome.record["task_time"] = time.perf_counter() - t0
+    return outcome
 
 
 Task = Callable[[Scenario, FmuBundle], RunOutcome]

@@ -25,7 +25,7 @@ from orchestrator.errors import EXIT_BAD_INPUT, EXIT_ENVIRONMENT
 from orchestrator.runs.scenario import Scenario
 from orchestrator.study import task as task_module
 from orchestrator.study.store import RunStore
-from orchestrator.study.task import STATUS_OK, FmuBundle, execute_run
+from orchestrator.study.task import STATUS_ENVIRONMENT, STATUS_OK, FmuBundle, execute_run
 
 ROOT = Path(__file__).resolve().parents[2]
 TINY = ["--stop", "0.1", "--cases", "pic_exact", "--algorithms", "jacobi", "--steps", "1e-2,2e-2"]
@@ -93,3 +93,39 @@ def test_without_a_cache_the_fmus_go_into_a_private_folder_of_the_process(privat
     assert stat.S_IMODE(folder.stat().st_mode) == 0o700
     assert bundle.materialize() == folder  # written once per process
     assert execute_run(SCENARIO, bundle).record["status"] == STATUS_OK
+
+
+# -- 2. environment failures are not results ------------------------------------------------------
+def test_an_unusable_cache_and_temp_folder_store_nothing_and_a_rerun_computes_every_run(
+        private_env, fmu_dir, capsys, monkeypatch):
+    out = private_env / "out"
+    (private_env / "cache").write_text("not a folder")  # as root, permission bits would not stop us
+    (private_env / "badtmp").write_text("not a folder")
+    monkeypatch.setattr(tempfile, "tempdir", str(private_env / "badtmp"))
+    code = main(_sweep(out, fmu_dir))
+    err = capsys.readouterr().err
+    assert code == EXIT_ENVIRONMENT, err
+    last = err.strip().splitlines()[-1]
+    assert last.startswith("rpic: error: 3 runs could not run: ") and "fix it and rerun (nothing stored" in last
+    assert not list((out / "runs").glob("*.npz"))
+
+    monkeypatch.setattr(tempfile, "tempdir", str(private_env / "tmp"))
+    (private_env / "cache").unlink()
+    assert main(_sweep(out, fmu_dir)) == 0
+    assert "3 runs (3 computed now" in capsys.readouterr().out
+    records = [RunStore(out / "runs").record(p.stem) for p in (out / "runs").glob("*.npz")]
+    assert len(records) == 3 and all(r["status"] == STATUS_OK for r in records)
+    assert all(r["plant_resolved"] is True and abs(r["plant_energy_error"]) < 1e-6 for r in records)
+
+
+def test_a_run_whose_fmus_cannot_be_written_is_an_environment_failure(private_env, fmu_dir, monkeypatch):
+    bundle = FmuBundle.from_dir(fmu_dir)
+
+    def unwritable(self):
+        raise PermissionError(13, "Permission denied", "/nowhere")
+
+    monkeypatch.setattr(FmuBundle, "materialize", unwritable)
+    outcome = execute_run(SCENARIO, bundle)
+    assert outcome.record["status"] == STATUS_ENVIRONMENT and "Permission denied" in outcome.record["error"]
+    store = RunStore(private_env / "runs")
+    assert store.save("k", outcome) is None and not store.done("k")
