@@ -129,3 +129,36 @@ def test_a_run_whose_fmus_cannot_be_written_is_an_environment_failure(private_en
     assert outcome.record["status"] == STATUS_ENVIRONMENT and "Permission denied" in outcome.record["error"]
     store = RunStore(private_env / "runs")
     assert store.save("k", outcome) is None and not store.done("k")
+
+
+# -- 3. stores heal -------------------------------------------------------------------------------
+def _damage_member(path: Path, member: str) -> None:
+    """Rewrite the run file with one trajectory member replaced by garbage; the record stays."""
+    with zipfile.ZipFile(path) as z:
+        members = {i.filename: z.read(i) for i in z.infolist()}
+    assert member in members and "record.npy" in members
+    members[member] = b"\x93NUMPY garbage"
+    with zipfile.ZipFile(path, "w") as z:
+        for name, data in members.items():
+            z.writestr(name, data)
+
+
+def test_a_damaged_trajectory_in_an_intact_record_is_recomputed(private_env, fmu_dir, capsys):
+    out = private_env / "out"
+    assert main(_sweep(out, fmu_dir)) == 0
+    capsys.readouterr()
+    files = sorted((out / "runs").glob("*.npz"))
+    damaged, unreadable = files[0].stem, files[1].stem
+    _damage_member(files[0], "x_1.npy")
+    files[1].write_bytes(b"not a zip")
+    assert main(_sweep(out, fmu_dir)) == 0
+    captured = capsys.readouterr()
+    said = [line for line in captured.err.splitlines() if "stored file damaged" in line]
+    assert len(said) == 2, captured.err
+    assert any(line.startswith(f"run {damaged}: stored file damaged (") and line.endswith("); recomputing")
+               for line in said)
+    assert any(line.startswith(f"run {unreadable}: ") for line in said)
+    assert "3 runs (2 computed now" in captured.out
+    assert main(_sweep(out, fmu_dir)) == 0  # healed: nothing left to say or compute
+    captured = capsys.readouterr()
+    assert "damaged" not in captured.err and "3 runs (0 computed now" in captured.out
