@@ -126,6 +126,50 @@ class DaskExecutor:
                 fut.release()
 
 
+def _security_for(scheduler: str):
+    """The Security for ``scheduler`` (from the Dask configuration); a tls:// address without
+    one is refused up front rather than failing deep inside the handshake."""
+    from distributed.security import Security
+
+    security = Security()
+    if scheduler.startswith(("tls://", "wss://")) and not security.tls_ca_file:
+        raise BadInput(f"--scheduler {scheduler} needs a TLS configuration: set distributed.comm.tls.ca-file "
+                       f"(and distributed.comm.tls.client.cert/key if the scheduler asks for them) in the Dask "
+                       f"configuration, or use a tcp:// scheduler")
+    return security
+
+
+def _probe_scheduler(scheduler: str, timeout: float, security) -> None:
+    """Ask ``scheduler`` who it is, bounded by ``timeout``: something that accepts connections
+    but is not a Dask scheduler (a web server on that port) otherwise keeps the Client waiting
+    for minutes. Runs in a thread of its own, so it needs no event loop of the caller's."""
+    import asyncio
+    import concurrent.futures
+
+    from distributed.core import rpc
+
+    async def identity() -> dict:
+        async with rpc(scheduler, timeout=timeout, connection_args=security.get_connection_args("client")) as r:
+            return await r.identity()
+
+    def ask() -> dict:
+        return asyncio.run(asyncio.wait_for(identity(), timeout))
+
+    with concurrent.futures.ThreadPoolExecutor(1) as pool:
+        try:
+            who = pool.submit(ask).result()
+        except (OSError, TimeoutError, asyncio.TimeoutError) as e:
+            why = str(e) or f"no answer within {timeout:g} s"
+            raise EnvironmentProblem(f"no Dask scheduler answers at {scheduler} ({why}); start one or check "
+                                     f"the address") from None
+        except Exception as e:  # noqa: BLE001 - whatever answered spoke another protocol
+            raise EnvironmentProblem(f"no Dask scheduler answers at {scheduler} (it answers, but not as one: "
+                                     f"{type(e).__name__}); check the address") from None
+    if not isinstance(who, dict) or who.get("type") != "Scheduler":
+        what = who.get("type") if isinstance(who, dict) else type(who).__name__
+        raise EnvironmentProblem(f"no Dask scheduler answers at {scheduler} (a {what} answers); check the address")
+
+
 _ADDRESS = re.compile(r"^(tcp|tls|ws|wss|inproc|ucx)://[^\s:/]+(:\d+)?$")
 
 
@@ -146,8 +190,10 @@ def dask_client(scheduler: Optional[str] = None, workers: Optional[int] = None,
             raise BadInput("--workers starts a local cluster; it cannot be combined with --scheduler")
         if not _ADDRESS.match(scheduler):
             raise BadInput(f"--scheduler {scheduler!r} is not an address like tcp://HOST:PORT")
+        security = _security_for(scheduler)
+        _probe_scheduler(scheduler, timeout, security)
         try:
-            client = Client(scheduler, timeout=timeout)
+            client = Client(scheduler, timeout=timeout, security=security)
         except (OSError, TimeoutError) as e:
             raise EnvironmentProblem(f"no Dask scheduler answers at {scheduler} ({e}); start one or check "
                                      f"the address") from None

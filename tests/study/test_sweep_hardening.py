@@ -162,3 +162,39 @@ def test_a_damaged_trajectory_in_an_intact_record_is_recomputed(private_env, fmu
     assert main(_sweep(out, fmu_dir)) == 0  # healed: nothing left to say or compute
     captured = capsys.readouterr()
     assert "damaged" not in captured.err and "3 runs (0 computed now" in captured.out
+
+
+# -- 4. the Dask side -----------------------------------------------------------------------------
+class _QuietHandler(http.server.SimpleHTTPRequestHandler):
+    def log_message(self, *args) -> None:  # the server's log is not the sweep's stderr
+        pass
+
+
+@pytest.fixture
+def web_server():
+    """Any web server: it accepts the connection and answers, but not as a Dask scheduler."""
+    server = http.server.ThreadingHTTPServer(("127.0.0.1", 0), _QuietHandler)
+    thread = threading.Thread(target=server.serve_forever, daemon=True)
+    thread.start()
+    yield f"tcp://127.0.0.1:{server.server_address[1]}"
+    server.shutdown()
+    server.server_close()
+
+
+def test_a_port_that_is_not_a_dask_scheduler_is_an_environment_problem_within_the_timeout(
+        web_server, tmp_path, fmu_dir, capsys):
+    t0 = time.monotonic()
+    code = main(["sweep", "--scheduler", web_server, "--connect-timeout", "1", "--out", str(tmp_path / "out"),
+                 "--fmu-dir", str(fmu_dir), *TINY])
+    took = time.monotonic() - t0
+    err = capsys.readouterr().err
+    assert code == EXIT_ENVIRONMENT and f"no Dask scheduler answers at {web_server}" in err, err
+    assert len(err.strip().splitlines()) == 1 and took < 5, (took, err)
+    assert not (tmp_path / "out" / "runs").exists()
+
+
+def test_a_tls_scheduler_without_a_tls_configuration_is_one_line(tmp_path, fmu_dir, capsys):
+    code = main(["sweep", "--scheduler", "tls://127.0.0.1:8786", "--out", str(tmp_path / "out"),
+                 "--fmu-dir", str(fmu_dir), *TINY])
+    err = capsys.readouterr().err
+    assert code == EXIT_BAD_INPUT and len(err.strip().splitlines()) == 1 and "distributed.comm.tls" in err, err
