@@ -36,6 +36,41 @@ def study_from(args: argparse.Namespace) -> Study:
     return Study(base=base, **kw)
 
 
+EXIT_INTERRUPTED = 130  # 128 + SIGINT, as a shell reports it
+
+
+def interruptible(command):
+    """Ctrl-C during a sweep: what is running is cancelled and the cluster closed (on the way
+    out of its context; further Ctrl-C are ignored meanwhile so the cleanup cannot be cut short),
+    then one line says how many runs are stored, and the exit code is 130. Every stored run is
+    whole (each is renamed into place), so a rerun continues where this one stopped."""
+    import functools
+    import signal
+    import threading
+
+    def first_interrupt(signum, frame):
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+        raise KeyboardInterrupt
+
+    @functools.wraps(command)
+    def run(args: argparse.Namespace) -> int:
+        main_thread = threading.current_thread() is threading.main_thread()
+        previous = signal.signal(signal.SIGINT, first_interrupt) if main_thread else None
+        try:
+            return command(args)
+        except KeyboardInterrupt:
+            runs = Path(args.out) / "runs"
+            stored = len(list(runs.glob("[!.]*.npz"))) if runs.is_dir() else 0
+            print(f"interrupted: {stored} runs stored; rerun to continue", file=sys.stderr)
+            return EXIT_INTERRUPTED
+        finally:
+            if main_thread:
+                signal.signal(signal.SIGINT, previous)
+
+    return run
+
+
+@interruptible
 def cmd_sweep(args: argparse.Namespace) -> int:
     from orchestrator.study.executors import DaskExecutor, InProcessExecutor, dask_client
     from orchestrator.study.pipeline import run_study

@@ -170,6 +170,32 @@ def _probe_scheduler(scheduler: str, timeout: float, security) -> None:
         raise EnvironmentProblem(f"no Dask scheduler answers at {scheduler} (a {what} answers); check the address")
 
 
+def _close_client(client, timeout: float) -> None:
+    """Close the client, waiting at most ``timeout`` s (an interrupted sweep must not hang here)."""
+    try:
+        client.close(timeout=timeout)
+    except Exception:  # noqa: BLE001 - a client that cannot close cleanly is gone anyway
+        pass
+
+
+def _local_cluster(**kw):
+    """A LocalCluster whose worker processes ignore SIGINT (they inherit the ignoring from their
+    start): Ctrl-C in a terminal reaches the whole process group, and the sweep, not each worker
+    with a traceback of its own, handles it by closing the cluster."""
+    import signal
+    import threading
+
+    from distributed import LocalCluster
+
+    if threading.current_thread() is not threading.main_thread():
+        return LocalCluster(**kw)
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        return LocalCluster(**kw)
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
 _ADDRESS = re.compile(r"^(tcp|tls|ws|wss|inproc|ucx)://[^\s:/]+(:\d+)?$")
 
 
@@ -181,7 +207,7 @@ def dask_client(scheduler: Optional[str] = None, workers: Optional[int] = None,
     single-threaded worker processes (default: one per core) that allows one retry of a run
     whose worker died."""
     import dask
-    from distributed import Client, LocalCluster
+    from distributed import Client
 
     if workers is not None and (isinstance(workers, bool) or workers < 1):
         raise BadInput(f"--workers must be a positive number of worker processes, got {workers!r}")
@@ -206,7 +232,7 @@ def dask_client(scheduler: Optional[str] = None, workers: Optional[int] = None,
                                              f"dask worker {scheduler}") from None
             yield client
         finally:
-            client.close()
+            _close_client(client, timeout)
         return
     n = workers or os.cpu_count() or 1
     # one retry for a run whose worker died; no statistical profiler sampling every worker's
@@ -214,6 +240,6 @@ def dask_client(scheduler: Optional[str] = None, workers: Optional[int] = None,
     with dask.config.set({"distributed.scheduler.allowed-failures": 1, "distributed.worker.profile.enabled": False}):
         import logging
 
-        with LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None,
+        with _local_cluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None,
                           silence_logs=logging.ERROR) as cluster, Client(cluster) as client:
             yield client

@@ -38,7 +38,7 @@ class RunStore:
             return None  # the machine failed, not the run: nothing to keep, a rerun computes it
         path = self.path(key)
         fd, tmp = tempfile.mkstemp(dir=self.root, prefix=f".{key}.", suffix=".npz")
-        with os.fdopen(fd, "wb") as fh:
+        with _removed_on_failure(tmp), os.fdopen(fd, "wb") as fh:  # Ctrl-C mid-write leaves nothing
             np.savez_compressed(fh, record=np.array(json.dumps(outcome.record)),
                                 **{_safe(n): a for n, a in outcome.trajectory.items()})
         os.chmod(tmp, 0o644)  # mkstemp makes it private; a result is not
@@ -77,6 +77,16 @@ class RunStore:
     def done(self, key: str) -> bool:
         rec = self.record(key)
         return rec is not None and rec.get("status") not in RETRY_ON_RERUN
+
+
+@contextlib.contextmanager
+def _removed_on_failure(tmp: str):
+    try:
+        yield
+    except BaseException:
+        with contextlib.suppress(OSError):
+            os.unlink(tmp)
+        raise
 
 
 def _read_whole(path: Path) -> dict:

@@ -28,6 +28,8 @@ from orchestrator.study.store import RunStore
 from orchestrator.study.task import STATUS_ENVIRONMENT, STATUS_OK, FmuBundle, execute_run
 
 ROOT = Path(__file__).resolve().parents[2]
+#: a cache that cannot be used also costs the C step loop: its one-line warning is expected here
+NO_CACHE = pytest.mark.filterwarnings("ignore:the C step loop cannot be cached")
 TINY = ["--stop", "0.1", "--cases", "pic_exact", "--algorithms", "jacobi", "--steps", "1e-2,2e-2"]
 SCENARIO = Scenario(stop=0.1, step=1e-2)
 
@@ -85,6 +87,7 @@ def test_planted_fmus_and_a_planted_cache_entry_are_never_used(private_env, fmu_
     assert all((planted / n).read_bytes().startswith(b"\x7fELF") for n in contents)  # left as it was
 
 
+@NO_CACHE
 def test_without_a_cache_the_fmus_go_into_a_private_folder_of_the_process(private_env, fmu_dir):
     (private_env / "cache").write_text("not a folder")  # the cache cannot be created
     bundle = FmuBundle.from_dir(fmu_dir)
@@ -96,6 +99,7 @@ def test_without_a_cache_the_fmus_go_into_a_private_folder_of_the_process(privat
 
 
 # -- 2. environment failures are not results ------------------------------------------------------
+@NO_CACHE
 def test_an_unusable_cache_and_temp_folder_store_nothing_and_a_rerun_computes_every_run(
         private_env, fmu_dir, capsys, monkeypatch):
     out = private_env / "out"
@@ -198,3 +202,37 @@ def test_a_tls_scheduler_without_a_tls_configuration_is_one_line(tmp_path, fmu_d
                  "--fmu-dir", str(fmu_dir), *TINY])
     err = capsys.readouterr().err
     assert code == EXIT_BAD_INPUT and len(err.strip().splitlines()) == 1 and "distributed.comm.tls" in err, err
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="signals as on Linux")
+def test_ctrl_c_during_a_sweep_stops_it_in_one_line_and_keeps_the_store(tmp_path, fmu_dir, capsys):
+    out = tmp_path / "out"
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(filter(None, [str(ROOT), os.environ.get("PYTHONPATH")]))}
+    argv = [sys.executable, "-m", "orchestrator.cli", "sweep", "--workers", "1", "--out", str(out),
+            "--fmu-dir", str(fmu_dir), "--stop", "2", "--cases", "pic_exact", "--algorithms", "jacobi",
+            "--steps", "1e-4,1.5e-4,1e-2", "--reference-step", "5e-5"]  # longest first: 1.3 s left after one
+
+    proc = subprocess.Popen(argv, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=tmp_path,
+                            start_new_session=True)
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline and not list((out / "runs").glob("[!.]*.npz")) and proc.poll() is None:
+        time.sleep(0.02)
+    assert proc.poll() is None, proc.communicate()
+    os.killpg(proc.pid, signal.SIGINT)  # as Ctrl-C in a terminal: the sweep and its worker processes
+    t0 = time.monotonic()
+    try:
+        stdout, stderr = proc.communicate(timeout=30)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        raise
+    assert proc.returncode == 130, stderr
+    assert time.monotonic() - t0 < 15
+    assert "Traceback" not in stderr, stderr
+    stored = list((out / "runs").glob("[!.]*.npz"))
+    assert stored == list((out / "runs").glob("*.npz"))  # and nothing half-written
+    assert f"interrupted: {len(stored)} runs stored; rerun to continue" in stderr, stderr
+    assert 1 <= len(stored) < 4
+    store = RunStore(out / "runs")
+    assert all(store.record(p.stem) is not None for p in stored)  # every stored run is whole
+    assert main(["sweep", "--in-process", *argv[argv.index("--out"):]]) == 0  # continues where it stopped
+    assert f"4 runs ({4 - len(stored)} computed now" in capsys.readouterr().out
