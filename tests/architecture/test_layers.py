@@ -25,7 +25,7 @@ LAYERS = {
     "orchestrator.master": {"orchestrator.errors", "fmus.native"},
     "orchestrator.runs": {"orchestrator.errors", "orchestrator.master", "controller", "plant", "fmus"},
     "orchestrator.study": {"orchestrator.errors", "orchestrator.master", "orchestrator.runs", "controller", "plant",
-                           "fmus"},
+                           "fmus", "fmus.native"},  # the cache, for the FMU bundle a worker writes
     "orchestrator.interop": {"orchestrator.errors", "orchestrator.master", "orchestrator.runs", "controller", "plant",
                              "fmus"},
     "orchestrator.cli": {"orchestrator.errors", "orchestrator.master", "orchestrator.runs", "orchestrator.study",
