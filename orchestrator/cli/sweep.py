@@ -49,11 +49,17 @@ def interruptible(command):
     import threading
 
     def first_interrupt(signum, frame):
+        from orchestrator.study.executors import INTERRUPTED
+
         signal.signal(signal.SIGINT, signal.SIG_IGN)
+        INTERRUPTED.set()  # even if the FMU running now swallows the KeyboardInterrupt
         raise KeyboardInterrupt
 
     @functools.wraps(command)
     def run(args: argparse.Namespace) -> int:
+        from orchestrator.study.executors import INTERRUPTED
+
+        INTERRUPTED.clear()
         main_thread = threading.current_thread() is threading.main_thread()
         previous = signal.signal(signal.SIGINT, first_interrupt) if main_thread else None
         try:

@@ -11,6 +11,7 @@ import contextlib
 import os
 import re
 import sys
+import threading
 import time
 from typing import Callable, Iterator, Optional, Sequence
 
@@ -53,6 +54,10 @@ class Progress:
 
 # -- executors ------------------------------------------------------------------------------------
 OnDone = Callable[[str, RunOutcome], None]
+#: Set by the command line when the user interrupts (Ctrl-C). A run going on in this process is
+#: then not a result even when it ended "normally": the FMUs turn every exception raised inside
+#: them, KeyboardInterrupt included, into an FMU error, so the run would look merely stopped.
+INTERRUPTED = threading.Event()
 
 
 class InProcessExecutor:
@@ -67,6 +72,8 @@ class InProcessExecutor:
                 outcome = self.task(scenario, bundle)
             except Exception as e:
                 outcome = failed_outcome(STATUS_ERROR, f"{type(e).__name__}: {e}")
+            if INTERRUPTED.is_set():
+                raise KeyboardInterrupt
             on_done(key, outcome)
 
 

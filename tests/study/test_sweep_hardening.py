@@ -205,10 +205,13 @@ def test_a_tls_scheduler_without_a_tls_configuration_is_one_line(tmp_path, fmu_d
 
 
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="signals as on Linux")
-def test_ctrl_c_during_a_sweep_stops_it_in_one_line_and_keeps_the_store(tmp_path, fmu_dir, capsys):
+@pytest.mark.parametrize("where", [["--workers", "1"], ["--in-process"]])
+def test_ctrl_c_during_a_sweep_stops_it_in_one_line_and_keeps_the_store(tmp_path, fmu_dir, capsys, where):
+    """In-process the interrupt usually strikes inside an FMU, which turns it into an FMU error:
+    that run must not be stored as merely stopped."""
     out = tmp_path / "out"
     env = {**os.environ, "PYTHONPATH": os.pathsep.join(filter(None, [str(ROOT), os.environ.get("PYTHONPATH")]))}
-    argv = [sys.executable, "-m", "orchestrator.cli", "sweep", "--workers", "1", "--out", str(out),
+    argv = [sys.executable, "-m", "orchestrator.cli", "sweep", *where, "--out", str(out),
             "--fmu-dir", str(fmu_dir), "--stop", "2", "--cases", "pic_exact", "--algorithms", "jacobi",
             "--steps", "1e-4,1.5e-4,1e-2", "--reference-step", "5e-5"]  # longest first: 1.3 s left after one
 
@@ -218,6 +221,7 @@ def test_ctrl_c_during_a_sweep_stops_it_in_one_line_and_keeps_the_store(tmp_path
     while time.monotonic() < deadline and not list((out / "runs").glob("[!.]*.npz")) and proc.poll() is None:
         time.sleep(0.02)
     assert proc.poll() is None, proc.communicate()
+    time.sleep(0.3)  # well into the next run (0.8 s): in-process, inside the FMUs
     os.killpg(proc.pid, signal.SIGINT)  # as Ctrl-C in a terminal: the sweep and its worker processes
     t0 = time.monotonic()
     try:
@@ -233,6 +237,7 @@ def test_ctrl_c_during_a_sweep_stops_it_in_one_line_and_keeps_the_store(tmp_path
     assert f"interrupted: {len(stored)} runs stored; rerun to continue" in stderr, stderr
     assert 1 <= len(stored) < 4
     store = RunStore(out / "runs")
-    assert all(store.record(p.stem) is not None for p in stored)  # every stored run is whole
+    records = [store.record(p.stem) for p in stored]
+    assert all(r is not None and r["status"] == STATUS_OK for r in records), records  # whole, and results
     assert main(["sweep", "--in-process", *argv[argv.index("--out"):]]) == 0  # continues where it stopped
     assert f"4 runs ({4 - len(stored)} computed now" in capsys.readouterr().out
