@@ -59,7 +59,7 @@ class FmuBundle:
 
         contents = dict(self.files)
         try:
-            return _bundle_entry(contents)
+            return _bundle_entry(contents, self.digest)
         except native.CacheUnavailable:
             return _private_copy(self.digest, contents)
 
@@ -69,13 +69,22 @@ _PRIVATE_COPIES: dict[str, Path] = {}
 BUNDLE_KIND = "fmu-bundle"
 
 
-def _bundle_entry(contents: dict[str, bytes]) -> Path:
+#: (cache key, entry name) of the bundles this process has seen, by digest: hashed once, not per run.
+_ENTRY_NAMES: dict[str, tuple[str, str]] = {}
+
+
+def _bundle_entry(contents: dict[str, bytes], digest: str = "") -> Path:
     """The cache entry of exactly ``contents``: an entry under their key whose manifest is not
     theirs (put there by someone else) is moved aside and the entry is built again."""
     from fmus import native
 
-    key = native.cache_key(contents)
-    expected = native.entry_name(BUNDLE_KIND, key, contents)
+    if digest and digest in _ENTRY_NAMES:
+        key, expected = _ENTRY_NAMES[digest]
+    else:
+        key = native.cache_key(contents)
+        expected = native.entry_name(BUNDLE_KIND, key, contents)
+        if digest:
+            _ENTRY_NAMES[digest] = key, expected
 
     def build(folder: Path) -> bool:
         for name, data in contents.items():
