@@ -11,6 +11,7 @@ import contextlib
 import os
 import re
 import sys
+import threading
 import time
 from typing import Callable, Iterator, Optional, Sequence
 
@@ -53,6 +54,10 @@ class Progress:
 
 # -- executors ------------------------------------------------------------------------------------
 OnDone = Callable[[str, RunOutcome], None]
+#: Set by the command line when the user interrupts (Ctrl-C). A run going on in this process is
+#: then not a result even when it ended "normally": the FMUs turn every exception raised inside
+#: them, KeyboardInterrupt included, into an FMU error, so the run would look merely stopped.
+INTERRUPTED = threading.Event()
 
 
 class InProcessExecutor:
@@ -67,6 +72,8 @@ class InProcessExecutor:
                 outcome = self.task(scenario, bundle)
             except Exception as e:
                 outcome = failed_outcome(STATUS_ERROR, f"{type(e).__name__}: {e}")
+            if INTERRUPTED.is_set():
+                raise KeyboardInterrupt
             on_done(key, outcome)
 
 
@@ -126,6 +133,76 @@ class DaskExecutor:
                 fut.release()
 
 
+def _security_for(scheduler: str):
+    """The Security for ``scheduler`` (from the Dask configuration); a tls:// address without
+    one is refused up front rather than failing deep inside the handshake."""
+    from distributed.security import Security
+
+    security = Security()
+    if scheduler.startswith(("tls://", "wss://")) and not security.tls_ca_file:
+        raise BadInput(f"--scheduler {scheduler} needs a TLS configuration: set distributed.comm.tls.ca-file "
+                       f"(and distributed.comm.tls.client.cert/key if the scheduler asks for them) in the Dask "
+                       f"configuration, or use a tcp:// scheduler")
+    return security
+
+
+def _probe_scheduler(scheduler: str, timeout: float, security) -> None:
+    """Ask ``scheduler`` who it is, bounded by ``timeout``: something that accepts connections
+    but is not a Dask scheduler (a web server on that port) otherwise keeps the Client waiting
+    for minutes. Runs in a thread of its own, so it needs no event loop of the caller's."""
+    import asyncio
+    import concurrent.futures
+
+    from distributed.core import rpc
+
+    async def identity() -> dict:
+        async with rpc(scheduler, timeout=timeout, connection_args=security.get_connection_args("client")) as r:
+            return await r.identity()
+
+    def ask() -> dict:
+        return asyncio.run(asyncio.wait_for(identity(), timeout))
+
+    with concurrent.futures.ThreadPoolExecutor(1) as pool:
+        try:
+            who = pool.submit(ask).result()
+        except (OSError, TimeoutError, asyncio.TimeoutError) as e:
+            why = str(e) or f"no answer within {timeout:g} s"
+            raise EnvironmentProblem(f"no Dask scheduler answers at {scheduler} ({why}); start one or check "
+                                     f"the address") from None
+        except Exception as e:  # noqa: BLE001 - whatever answered spoke another protocol
+            raise EnvironmentProblem(f"no Dask scheduler answers at {scheduler} (it answers, but not as one: "
+                                     f"{type(e).__name__}); check the address") from None
+    if not isinstance(who, dict) or who.get("type") != "Scheduler":
+        what = who.get("type") if isinstance(who, dict) else type(who).__name__
+        raise EnvironmentProblem(f"no Dask scheduler answers at {scheduler} (a {what} answers); check the address")
+
+
+def _close_client(client, timeout: float) -> None:
+    """Close the client, waiting at most ``timeout`` s (an interrupted sweep must not hang here)."""
+    try:
+        client.close(timeout=timeout)
+    except Exception:  # noqa: BLE001 - a client that cannot close cleanly is gone anyway
+        pass
+
+
+def _local_cluster(**kw):
+    """A LocalCluster whose worker processes ignore SIGINT (they inherit the ignoring from their
+    start): Ctrl-C in a terminal reaches the whole process group, and the sweep, not each worker
+    with a traceback of its own, handles it by closing the cluster."""
+    import signal
+    import threading
+
+    from distributed import LocalCluster
+
+    if threading.current_thread() is not threading.main_thread():
+        return LocalCluster(**kw)
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        return LocalCluster(**kw)
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
 _ADDRESS = re.compile(r"^(tcp|tls|ws|wss|inproc|ucx)://[^\s:/]+(:\d+)?$")
 
 
@@ -137,7 +214,7 @@ def dask_client(scheduler: Optional[str] = None, workers: Optional[int] = None,
     single-threaded worker processes (default: one per core) that allows one retry of a run
     whose worker died."""
     import dask
-    from distributed import Client, LocalCluster
+    from distributed import Client
 
     if workers is not None and (isinstance(workers, bool) or workers < 1):
         raise BadInput(f"--workers must be a positive number of worker processes, got {workers!r}")
@@ -146,8 +223,10 @@ def dask_client(scheduler: Optional[str] = None, workers: Optional[int] = None,
             raise BadInput("--workers starts a local cluster; it cannot be combined with --scheduler")
         if not _ADDRESS.match(scheduler):
             raise BadInput(f"--scheduler {scheduler!r} is not an address like tcp://HOST:PORT")
+        security = _security_for(scheduler)
+        _probe_scheduler(scheduler, timeout, security)
         try:
-            client = Client(scheduler, timeout=timeout)
+            client = Client(scheduler, timeout=timeout, security=security)
         except (OSError, TimeoutError) as e:
             raise EnvironmentProblem(f"no Dask scheduler answers at {scheduler} ({e}); start one or check "
                                      f"the address") from None
@@ -160,7 +239,7 @@ def dask_client(scheduler: Optional[str] = None, workers: Optional[int] = None,
                                              f"dask worker {scheduler}") from None
             yield client
         finally:
-            client.close()
+            _close_client(client, timeout)
         return
     n = workers or os.cpu_count() or 1
     # one retry for a run whose worker died; no statistical profiler sampling every worker's
@@ -168,6 +247,6 @@ def dask_client(scheduler: Optional[str] = None, workers: Optional[int] = None,
     with dask.config.set({"distributed.scheduler.allowed-failures": 1, "distributed.worker.profile.enabled": False}):
         import logging
 
-        with LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None,
+        with _local_cluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None,
                           silence_logs=logging.ERROR) as cluster, Client(cluster) as client:
             yield client

@@ -8,23 +8,26 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
 import tempfile
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable, Optional
+from typing import Callable
 
 import numpy as np
 
+from orchestrator.errors import EnvironmentProblem
 from orchestrator.runs.runner import fmu_paths
 from orchestrator.runs.scenario import Scenario
 
 #: Bump when the record's content or meaning changes: old records then no longer match.
-RECORD_VERSION = 1
+RECORD_VERSION = 2
 STATUS_OK, STATUS_STOPPED, STATUS_ERROR, STATUS_NAN, STATUS_LOST = "ok", "stopped", "error", "nan", "lost"
+#: The machine, not the run, failed (the cache, the disk, FMUs the worker could not write or
+#: load): not a result, never stored; the sweep says what to fix.
+STATUS_ENVIRONMENT = "environment"
 #: A lost run (its worker died twice) is not a result: a rerun tries it again.
-RETRY_ON_RERUN = {STATUS_LOST}
+RETRY_ON_RERUN = {STATUS_LOST, STATUS_ENVIRONMENT}
 TRAJECTORY = ("t", "x[1]", "x[2]", "fe[1]", "fe[2]")
 
 # -- the FMUs as bytes ----------------------------------------------------------------------------
@@ -47,20 +50,71 @@ class FmuBundle:
             files.append((path.name, data))
         return cls(tuple(files), h.hexdigest()[:20])
 
-    def materialize(self, root: Optional[Path] = None) -> Path:
-        """Write the FMUs into a folder named by their digest (once per machine) and return it."""
-        folder = Path(root or tempfile.gettempdir()) / f"rpic-fmus-{self.digest}"
-        for name, data in self.files:
-            path = folder / name
-            if path.is_file() and path.stat().st_size == len(data):
-                continue
-            folder.mkdir(parents=True, exist_ok=True)
-            # several worker processes may race here: each writes its own file, then renames
-            fd, tmp = tempfile.mkstemp(dir=folder, prefix=f".{name}.")
-            with os.fdopen(fd, "wb") as fh:
-                fh.write(data)
-            os.replace(tmp, path)
+    def materialize(self) -> Path:
+        """A folder holding exactly these FMUs: the verified cache entry of their bytes (written
+        once per machine), or, when the cache cannot be used, a fresh private folder of this
+        process (written once per process, removed at exit). Never a predictable shared path:
+        what another user put there could be executed. OSError when neither can be written."""
+        from fmus import native
+
+        contents = dict(self.files)
+        try:
+            return _bundle_entry(contents, self.digest)
+        except native.CacheUnavailable:
+            return _private_copy(self.digest, contents)
+
+
+#: The bundles this process wrote into private folders of its own (digest -> folder).
+_PRIVATE_COPIES: dict[str, Path] = {}
+BUNDLE_KIND = "fmu-bundle"
+
+
+#: (cache key, entry name) of the bundles this process has seen, by digest: hashed once, not per run.
+_ENTRY_NAMES: dict[str, tuple[str, str]] = {}
+
+
+def _bundle_entry(contents: dict[str, bytes], digest: str = "") -> Path:
+    """The cache entry of exactly ``contents``: an entry under their key whose manifest is not
+    theirs (put there by someone else) is moved aside and the entry is built again."""
+    from fmus import native
+
+    if digest and digest in _ENTRY_NAMES:
+        key, expected = _ENTRY_NAMES[digest]
+    else:
+        key = native.cache_key(contents)
+        expected = native.entry_name(BUNDLE_KIND, key, contents)
+        if digest:
+            _ENTRY_NAMES[digest] = key, expected
+
+    def build(folder: Path) -> bool:
+        for name, data in contents.items():
+            (folder / name).write_bytes(data)
+        return True
+
+    for _ in range(2):
+        entry = native.cached_entry(BUNDLE_KIND, key, tuple(contents), build)
+        if entry is None:
+            break
+        if entry.name == expected:
+            return entry
+        native.discard_entry(entry)
+    raise native.CacheUnavailable(f"the cache keeps an entry for the FMUs that is not theirs ({native.cache_root()})")
+
+
+def _private_copy(digest: str, contents: dict[str, bytes]) -> Path:
+    folder = _PRIVATE_COPIES.get(digest)
+    if folder is not None and folder.is_dir():
         return folder
+    import atexit
+    import shutil
+
+    folder = Path(tempfile.mkdtemp(prefix="rpic-fmus-"))  # fresh, mode 0700
+    atexit.register(shutil.rmtree, folder, True)
+    for name, data in contents.items():
+        with open(folder / name, "xb") as fh:  # the folder is new: nothing may be there yet
+            fh.write(data)
+    _PRIVATE_COPIES[digest] = folder
+    return folder
 
 
 def run_key(scenario: Scenario, fmu_digest: str) -> str:
@@ -100,6 +154,8 @@ def execute_run(scenario: Scenario, bundle: FmuBundle) -> RunOutcome:
     record: dict = {"status": STATUS_ERROR, "completed": False, "error": "", "steps": 0, "wall_time": float("nan")}
     try:
         result = run_scenario(scenario, bundle.materialize())
+    except (EnvironmentProblem, OSError) as e:  # the cache, the disk, FMUs this worker cannot load
+        return _environment_outcome(e, t0)
     except Exception as e:  # a bad value the FMU refused at initialization, or anything else
         record["error"] = f"{type(e).__name__}: {e}"
         record["task_time"] = time.perf_counter() - t0
@@ -116,6 +172,7 @@ def execute_run(scenario: Scenario, bundle: FmuBundle) -> RunOutcome:
         coupling_energy=float(coupling[-1]) if len(coupling) else float("nan"),
         max_abs_coupling_energy=_finite_max(coupling, absolute=True), passive=summary.passive,
     )
+    record.update(plant_energy_error=float(summary.plant_energy_error), plant_resolved=bool(summary.plant_resolved))
     watched = [result[n] for n in ("x[1]", "x[2]", "fe[1]", "fe[2]", "S", "kinetic_energy")] + [s.E, s.R]
     bad = [int(np.argmax(~np.isfinite(a))) for a in watched if not np.isfinite(a).all()]
     if not result.completed:
@@ -130,6 +187,13 @@ def execute_run(scenario: Scenario, bundle: FmuBundle) -> RunOutcome:
     record["analysis_time"] = time.perf_counter() - t_analysis
     record["task_time"] = time.perf_counter() - t0
     return RunOutcome(record, traj)
+
+
+def _environment_outcome(e: BaseException, t0: float) -> RunOutcome:
+    outcome = failed_outcome(STATUS_ENVIRONMENT, str(e) if isinstance(e, EnvironmentProblem) else
+                             f"{type(e).__name__}: {e}")
+    outcome.record["task_time"] = time.perf_counter() - t0
+    return outcome
 
 
 Task = Callable[[Scenario, FmuBundle], RunOutcome]
