@@ -8,8 +8,8 @@ from pathlib import Path
 
 from orchestrator.cli.shared import FMU_DIR_HELP, SET_HELP, fmu_dir, positive, whole, writing
 from orchestrator.runs.scenario import Scenario, parse_assignments
-from orchestrator.study.grid import DEFAULT_REFINE_ROUNDS, Study, check_parameters, load_study, parse_axis, \
-    parse_list, parse_steps
+from orchestrator.study.grid import DEFAULT_PHASES, DEFAULT_REFINE_ROUNDS, DEFAULT_VERIFY_STEPS, Study, \
+    check_parameters, load_study, parse_axis, parse_list, parse_steps
 
 
 def study_from(args: argparse.Namespace) -> Study:
@@ -33,6 +33,10 @@ def study_from(args: argparse.Namespace) -> Study:
         kw["reference_step"] = args.reference_step
     if args.refine is not None:
         kw["refine"] = args.refine
+    if args.phases is not None:
+        kw["phases"] = args.phases
+    if args.verify is not None:
+        kw["verify"] = args.verify
     return Study(base=base, **kw)
 
 
@@ -65,9 +69,11 @@ def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
     s = subparsers.add_parser(
         "sweep", help="step-size study: steps x cases x algorithms x parameter axes, on Dask",
         description="Run a step-size study on Dask: every step x case x algorithm x --grid combination, "
-                    "with a reference run per group; rerunning the same study computes only what is missing.")
-    s.add_argument("--study", metavar="FILE.toml", help="study file (steps, cases, algorithms, stop, [grid], "
-                                                       "[plant], [controller]); options below override it")
+                    "at every grid phase, with a reference run per group, the largest passive step verified; rerunning "
+                    "the same study computes only what is missing.")
+    s.add_argument("--study", metavar="FILE.toml", help="study file (steps, cases, algorithms, stop, phases, "
+                                                       "verify, [grid], [plant], [controller]); options below "
+                                                       "override it")
     s.add_argument("--steps", metavar="H1,H2,...|MIN:MAX:N",
                    help="communication steps in s, ascending, or MIN:MAX:N log-spaced (default 1e-4:2e-2:13)")
     s.add_argument("--cases", metavar="A,B", help="cases (default: pic_exact,pic_mass1.8,rpic,ic)")
@@ -81,6 +87,12 @@ def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
     s.add_argument("--refine", type=whole("--refine", 0), nargs="?", const=DEFAULT_REFINE_ROUNDS, default=None, metavar="ROUNDS",
                    help=f"bisect the largest passive step between the grid steps that bracket it "
                         f"(default {DEFAULT_REFINE_ROUNDS} rounds)")
+    s.add_argument("--phases", type=whole("--phases", 1), metavar="K",
+                   help=f"run every step at the grid phases theta = j/K, j = 0..K-1 (the first step theta h "
+                        f"long) and judge it by its worst phase (default {DEFAULT_PHASES})")
+    s.add_argument("--verify", type=whole("--verify", 0), metavar="N",
+                   help=f"steps of each verification pass over [h/2, h) of the largest passive step h, plus "
+                        f"N/2 below, at 2K phases; 0: no verification (default {DEFAULT_VERIFY_STEPS})")
     s.add_argument("--scheduler", metavar="tcp://HOST:PORT", help="use this existing Dask cluster")
     s.add_argument("--workers", type=whole("--workers", 1), help="local cluster: worker processes (default: one per core)")
     s.add_argument("--connect-timeout", type=positive("--connect-timeout"), default=10.0,

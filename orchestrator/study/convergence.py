@@ -7,13 +7,17 @@
   of consecutive grid steps (at least half of them) whose local slopes all agree with it (the
   asymptotic range); the range is reported, and a fit with no such range is flagged as not
   asymptotic.
-- The largest passive step is the largest grid step below which every grid step is passive;
-  bisection (in log h) between it and the first step that is not narrows the bracket.
+- A step is passive when its run is passive at every phase tried (the worst case over where the
+  impact falls within a step). The largest passive step is the largest step tried such that
+  every step tried up to it is passive; bisection (in log h) between it and the first step that
+  is not narrows the bracket, and a verification pass (pipeline) tries further steps below it,
+  at more phases, and lowers the answer when one of them fails.
 """
 from __future__ import annotations
 
+import hashlib
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Mapping, Sequence
 
 import numpy as np
@@ -101,28 +105,74 @@ def fit_order(steps: Sequence[float], errors: Sequence[float], min_points: int =
 
 
 @dataclass(frozen=True)
+class VerificationPass:
+    """One verification pass on an answer h: further steps below it, each at every phase given."""
+
+    answer: float  # the answer this pass tried to break
+    steps: int  # how many steps it checked (the answer, steps over [h/2, h) and below h/2)
+    phases: int  # at how many phases the answer and the steps over [h/2, h) (fewer below h/2)
+    failing: tuple[float, ...] = ()  # the steps of this pass that failed at some phase
+    upper: int = 0  # of ``steps``, how many lie in [h/2, h) (the answer not counted)
+
+    def describe(self) -> str:
+        what = (f"{self.upper} steps in [h/2, h) and {self.steps - self.upper - 1} below, x {self.phases} phases "
+                f"(below h/2: {self.phases // 2})")
+        if not self.failing:
+            return f"{self.answer:.4g} s held ({what})"
+        return (f"{self.answer:.4g} s broken at {', '.join(f'{h:.4g}' for h in self.failing)} s "
+                f"({len(self.failing)} of the answer and {what})")
+
+
+@dataclass(frozen=True)
 class PassiveStep:
     """The largest step that keeps the loop passive, as a bracket [passive, not passive]."""
 
     largest: float  # nan: not passive even at the smallest step
     first_failing: float  # nan: passive at every step tried
     refined: bool = False
+    resolution: float = float("nan")  # ratio of consecutive grid steps around the answer
+    passes: tuple[VerificationPass, ...] = field(default_factory=tuple)
+    verified: bool = False  # the last pass ran on this very answer and broke nothing
+    failure: str = ""  # why first_failing failed: "not passive", or "within the margin" (verification)
+
+    @property
+    def lowered(self) -> bool:
+        """A verification pass found a failing step below an earlier answer."""
+        return any(p.failing for p in self.passes)
+
+    def verification(self) -> str:
+        """How the answer was verified, in one line (for the table and convergence.csv)."""
+        if not math.isfinite(self.largest):
+            return "nothing to verify"
+        if not self.passes:
+            return "not verified (no verification pass)"
+        parts = [p.describe() for p in self.passes]
+        head = "verified" if self.verified else "NOT verified (passes exhausted)"
+        return f"{head}: " + "; ".join(parts)
 
     def describe(self) -> str:
         if not math.isfinite(self.largest):
             return f"none (not passive at {self.first_failing:.3g} s, the smallest step)"
-        if not math.isfinite(self.first_failing):
-            return f">= {self.largest:.3g} s (passive at every step)"
         how = "bisection" if self.refined else "grid"
-        return f"{self.largest:.3g} s (not passive at {self.first_failing:.3g} s; {how})"
+        if self.lowered:
+            how += ", lowered by verification"
+        if not math.isfinite(self.first_failing):
+            return f">= {self.largest:.4g} s (passive at every step; {how})"
+        why = "within the margin" if self.failure == "within the margin" else "not passive"
+        return f"{self.largest:.4g} s ({why} at {self.first_failing:.4g} s; {how})"
 
 
 def passive_bracket(steps: Sequence[float], passive: Sequence[bool]) -> PassiveStep:
-    """The last step of the passive prefix (steps ascending) and the first step that is not."""
-    pairs = sorted(zip(steps, passive))
+    """The last step of the passive prefix (steps ascending) and the first step that is not.
+
+    A step given more than once (several phases) is passive only if every entry is: the
+    worst case over its phases."""
+    verdict: dict[float, bool] = {}
+    for h, ok in zip(steps, passive):
+        verdict[h] = verdict.get(h, True) and bool(ok)
     largest = float("nan")
-    for h, ok in pairs:
-        if not ok:
+    for h in sorted(verdict):
+        if not verdict[h]:
             return PassiveStep(largest, h)
         largest = h
     return PassiveStep(largest, float("nan"))
@@ -133,3 +183,112 @@ def bisection_step(lo: float, hi: float) -> float | None:
     bracket cannot be split further at that precision."""
     mid = round_sig(math.sqrt(lo * hi))
     return mid if lo < mid < hi else None
+
+
+def verification_steps(answer: float, count: int, smallest: float, seed: str, avoid: Sequence[float] = (),
+                       reuse: Sequence[float] = (), below: bool = True) -> tuple[list[float], list[float]]:
+    """The steps of a verification pass on ``answer``: (new steps, reused steps).
+
+    [answer/2, answer) is cut into ``count`` equal slices and every slice gets one step: a step
+    of an earlier pass that lies in it (``reuse``: checked already, at every phase), else one
+    drawn uniformly in it. With ``below``, ``count // 2`` more are drawn log-uniformly, one per
+    slice, over [smallest, answer/2) when that range is not empty. New steps are rounded to 4
+    significant digits; steps in ``avoid`` (the grid and every step tried) are left out.
+
+    Random but reproducible: the draw is seeded by ``seed`` (the group and the answer), so a
+    rerun of the same study tries the same steps and finds them in its store."""
+    rng = np.random.default_rng(int.from_bytes(hashlib.sha256(seed.encode()).digest()[:8], "little"))
+    lo = answer / 2.0
+    width = (answer - lo) / count
+    old = sorted(h for h in set(reuse) if lo <= h < answer)
+    fresh, kept = [], []
+    for i in range(count):
+        a = lo + i * width
+        inside = [h for h in old if a <= h < a + width]
+        u = rng.random()  # drawn for every slice, so a slice's draw does not depend on the others
+        if inside:
+            kept.append(inside[0])
+        else:
+            fresh.append(a + u * width)
+    if below and smallest < lo and count // 2:
+        n = count // 2
+        x, y = math.log(smallest), math.log(lo)
+        fresh += [math.exp(x + (i + rng.random()) * (y - x) / n) for i in range(n)]
+    seen = set(avoid) | set(kept)
+    steps = []
+    for h in fresh:
+        h = round_sig(h, 4)
+        if 0.0 < h < answer and h not in seen:
+            steps.append(h)
+            seen.add(h)
+    return sorted(steps), kept
+
+
+def grid_resolution(steps: Sequence[float], h: float) -> float:
+    """The ratio of the grid steps that bracket h (or of the last two, beyond the grid)."""
+    s = sorted(steps)
+    if len(s) < 2 or not math.isfinite(h):
+        return float("nan")
+    for a, b in zip(s, s[1:]):
+        if a <= h < b:
+            return b / a
+    return s[-1] / s[-2] if h >= s[-1] else s[1] / s[0]
+
+
+# -- per step, over its phases ----------------------------------------------------------------------
+#: The per-step statistics kept over phases (max over the run, so "worst" is the largest).
+PHASE_METRICS = ("max_R", "max_E", "coupling_energy", *ERROR_METRICS, "wall_time")
+
+
+@dataclass(frozen=True)
+class StepStats:
+    """The runs of one group at one step, over their phases: the verdict is the worst phase's."""
+
+    step: float
+    role: str  # grid, refine or verify (a grid or refine step that a pass checked too keeps its role)
+    phases: int
+    passive_phases: int
+    values: Mapping[str, tuple[float, ...]]  # metric -> its value at each phase (NaN kept)
+    worst_phase: float  # the phase of the largest max R (NaN: none finite)
+    checked: bool = False  # a verification pass ran it too (at more phases)
+
+    @property
+    def passive(self) -> bool:
+        """Passive at this step: passive at every phase (the minimum over phases)."""
+        return self.phases > 0 and self.passive_phases == self.phases
+
+    def _finite(self, metric: str) -> np.ndarray:
+        a = np.asarray(self.values.get(metric, ()), dtype=float)
+        return a[np.isfinite(a)]
+
+    def worst(self, metric: str) -> float:
+        """The largest value over phases; NaN if any phase has none (a failed run is the worst)."""
+        a = np.asarray(self.values.get(metric, ()), dtype=float)
+        return float(a.max()) if len(a) and np.isfinite(a).all() else float("nan")
+
+    def median(self, metric: str) -> float:
+        a = self._finite(metric)
+        return float(np.median(a)) if len(a) else float("nan")
+
+    def best(self, metric: str) -> float:
+        a = self._finite(metric)
+        return float(a.min()) if len(a) else float("nan")
+
+
+def per_step(rows: Sequence[Mapping]) -> list[StepStats]:
+    """Group a group's rows (grid, refine and verify runs) by step, ascending."""
+    by: dict[float, list[Mapping]] = {}
+    for r in rows:
+        by.setdefault(float(r["step"]), []).append(r)
+    out = []
+    for h in sorted(by):
+        rs = sorted(by[h], key=lambda r: r.get("phase", 0.0))
+        values = {m: tuple(float(r.get(m, float("nan"))) if r.get("status") == "ok" else float("nan") for r in rs)
+                  for m in PHASE_METRICS}
+        R = np.asarray(values["max_R"], dtype=float)
+        worst_phase = float(rs[int(np.nanargmax(R))].get("phase", 0.0)) if np.isfinite(R).any() else float("nan")
+        roles = sorted({str(r.get("role", "")) for r in rs}, key=lambda x: (x == "verify", x))
+        out.append(StepStats(h, roles[0], len(rs),
+                             sum(bool(r.get("status") == "ok" and r.get("passive")) for r in rs), values, worst_phase,
+                             "verify" in roles))
+    return out

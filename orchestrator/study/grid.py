@@ -1,9 +1,15 @@
-"""A step-size study: which steps, cases, algorithms and parameter axes, and the runs they make.
+"""A step-size study: which steps, phases, cases, algorithms and parameter axes, and the runs
+they make.
 
-A study is a grid: every communication step x every case x every algorithm x every combination
-of the extra parameter axes (``controller.gamma=20,50,100``). Each (case, algorithm, combination)
-is a *group*: its runs differ only in the step, and one reference run at a finer step (default:
-a quarter of the smallest) is the truth that the group's errors are measured against.
+A study is a grid: every communication step x every grid phase x every case x every algorithm x
+every combination of the extra parameter axes (``controller.gamma=20,50,100``). Each (case,
+algorithm, combination) is a *group*: its runs differ only in the step and the phase, and one
+reference run at a finer step (default: a quarter of the smallest, phase 0) is the truth that the
+group's errors are measured against.
+
+The phase theta = j/K (j = 0..K-1) shifts the communication grid against the trajectory (the
+first step is theta h long): at one h the impact falls at K places within a step, and a verdict
+at h is the worst of them.
 
 Everything is validated here, before any run starts: a bad study names the bad value.
 """
@@ -33,8 +39,12 @@ DEFAULT_STEP_RANGE = (1e-4, 2e-2, 13)
 REFERENCE_DIVISOR = 4
 #: Bisection rounds of ``--refine`` when no number is given.
 DEFAULT_REFINE_ROUNDS = 4
+#: Grid phases per step (theta = j/K) when none are given.
+DEFAULT_PHASES = 8
+#: Steps of each verification pass in [h/2, h] (h: the answer being verified) when none are given.
+DEFAULT_VERIFY_STEPS = 16
 
-ROLE_GRID, ROLE_REFERENCE, ROLE_REFINE = "grid", "reference", "refine"
+ROLE_GRID, ROLE_REFERENCE, ROLE_REFINE, ROLE_VERIFY = "grid", "reference", "refine", "verify"
 
 
 class StudyError(ScenarioError):
@@ -107,6 +117,14 @@ class RunSpec:
     axes: tuple[tuple[str, float], ...]  # the extra axes' values of its group
 
     @property
+    def step(self) -> float:
+        return self.scenario.step
+
+    @property
+    def phase(self) -> float:
+        return self.scenario.phase
+
+    @property
     def group(self) -> tuple:
         return group_of(self.scenario.case, self.scenario.algorithm, self.axes)
 
@@ -126,6 +144,8 @@ class Study:
     base: Scenario = field(default_factory=Scenario)  # plant/controller overrides, stop, start
     reference_step: Optional[float] = None  # default: min(steps) / REFERENCE_DIVISOR
     refine: int = 0  # bisection rounds for the largest passive step
+    phases: int = DEFAULT_PHASES  # K: every step is run at the grid phases theta = j/K
+    verify: int = DEFAULT_VERIFY_STEPS  # steps per verification pass over [h/2, h]; 0: no verification
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "steps", tuple(float(h) for h in self.steps))
@@ -153,23 +173,36 @@ class Study:
             raise StudyError(f"reference step {ref!r} must be positive and below the smallest step {self.steps[0]!r}")
         if isinstance(self.refine, bool) or not isinstance(self.refine, int) or self.refine < 0:
             raise StudyError(f"refine must be a whole number of bisection rounds >= 0, got {self.refine!r}")
+        if isinstance(self.phases, bool) or not isinstance(self.phases, int) or self.phases < 1:
+            raise StudyError(f"phases must be a whole number of grid phases >= 1, got {self.phases!r}")
+        if isinstance(self.verify, bool) or not isinstance(self.verify, int) or self.verify < 0:
+            raise StudyError(f"verify must be a whole number of steps >= 0, got {self.verify!r}")
 
     @property
     def ref_step(self) -> float:
         return float(self.reference_step) if self.reference_step is not None else self.steps[0] / REFERENCE_DIVISOR
+
+    def phase_values(self) -> tuple[float, ...]:
+        """The grid phases theta = j/K, j = 0..K-1."""
+        return tuple(j / self.phases for j in range(self.phases))
+
+    def verify_phase_values(self) -> tuple[float, ...]:
+        """The verification pass's phases: j/(2K), twice as dense, the grid's phases among them."""
+        return tuple(j / (2 * self.phases) for j in range(2 * self.phases))
 
     def combinations(self) -> list[tuple[tuple[str, float], ...]]:
         """Every combination of the extra axes (one empty combination when there are none)."""
         names = [n for n, _ in self.grid]
         return [tuple(zip(names, vals)) for vals in itertools.product(*(v for _, v in self.grid))]
 
-    def scenario(self, case: str, algorithm: str, step: float, axes: Sequence[tuple[str, float]]) -> Scenario:
+    def scenario(self, case: str, algorithm: str, step: float, axes: Sequence[tuple[str, float]],
+                 phase: float = 0.0) -> Scenario:
         over: dict[str, dict[str, float]] = {PLANT: dict(self.base.plant), CONTROLLER: dict(self.base.controller)}
         for name, value in axes:
             who, _, pname = name.partition(".")
             over[who][pname] = value
         return Scenario(case=case, plant=over[PLANT], controller=over[CONTROLLER], step=step,
-                        stop=self.base.stop, start=self.base.start, algorithm=algorithm)
+                        stop=self.base.stop, start=self.base.start, algorithm=algorithm, phase=phase)
 
     def groups(self) -> list[tuple]:
         return [group_of(c, a, ax) for c in self.cases for a in self.algorithms for ax in self.combinations()]
@@ -178,13 +211,19 @@ class Study:
         case, algorithm, axes = group
         return RunSpec(self.scenario(case, algorithm, self.ref_step, axes), ROLE_REFERENCE, axes)
 
+    def at_step(self, group: tuple, step: float, role: str, phases: Optional[Sequence[float]] = None) -> list[RunSpec]:
+        """The runs of ``group`` at ``step``, one per phase (default: the grid phases)."""
+        case, algorithm, axes = group
+        return [RunSpec(self.scenario(case, algorithm, step, axes, theta), role, axes)
+                for theta in (self.phase_values() if phases is None else phases)]
+
     def runs(self) -> list[RunSpec]:
-        """The grid runs and one reference run per group."""
+        """The grid runs (every step at every phase) and one reference run per group."""
         out = []
         for group in self.groups():
-            case, algorithm, axes = group
             out.append(self.reference(group))
-            out += [RunSpec(self.scenario(case, algorithm, h, axes), ROLE_GRID, axes) for h in self.steps]
+            for h in self.steps:
+                out += self.at_step(group, h, ROLE_GRID)
         return out
 
     def parameter_names(self) -> dict[str, set[str]]:
@@ -236,13 +275,15 @@ def check_parameters(study: Study, fmu_paths: Mapping[str, Path]) -> None:
 
 
 # -- the study file -----------------------------------------------------------------------------
-STUDY_KEYS = {"steps", "cases", "algorithms", "grid", "stop", "start", "reference_step", "refine", PLANT, CONTROLLER}
+STUDY_KEYS = {"steps", "cases", "algorithms", "grid", "stop", "start", "reference_step", "refine", "phases", "verify",
+              PLANT, CONTROLLER}
 
 
 def load_study(path: Path) -> dict:
     """Read a TOML study file into keyword arguments of :class:`Study` (validated when the
     Study is made). Keys: steps (a list, or {min, max, count}), cases, algorithms, stop, start,
-    reference_step, refine, [grid] (NAME = [values]), [plant] and [controller] (base overrides).
+    reference_step, refine, phases, verify, [grid] (NAME = [values]), [plant] and [controller]
+    (base overrides).
     """
     data = read_toml(path, "study file", STUDY_KEYS, StudyError)
     where = f"study file {str(Path(path))!r}"
@@ -291,6 +332,12 @@ def load_study(path: Path) -> dict:
         if not isinstance(r, int):
             raise StudyError(f"{where}: refine must be true/false or a number of rounds, got {r!r}")
         out["refine"] = r
+    for key in ("phases", "verify"):
+        if key in data:
+            v = data[key]
+            if isinstance(v, bool) or not isinstance(v, int):
+                raise StudyError(f"{where}: {key} must be a whole number, got {v!r}")
+            out[key] = v
     return out
 
 

@@ -11,13 +11,16 @@ from orchestrator.study.grid import Study
 
 @dataclass
 class GroupResult:
-    """One (case, algorithm, axes) group: its rows by step, fitted orders, largest passive step."""
+    """One (case, algorithm, axes) group: its rows by step and phase, its steps' statistics over
+    phases, fitted orders (worst and median over phases) and largest passive step."""
 
     group: tuple
-    rows: list[dict]  # grid and refine runs, ascending step (the reference is not among them)
+    rows: list[dict]  # grid, refine and verify runs, ascending (step, phase); not the reference
     reference: dict
-    fits: dict[str, cv.OrderFit]
+    fits: dict[str, cv.OrderFit]  # from the worst error over phases at each grid step
     passive: cv.PassiveStep
+    median_fits: dict[str, cv.OrderFit] = field(default_factory=dict)  # from the median over phases
+    steps: list[cv.StepStats] = field(default_factory=list)  # per step, over its phases
 
     @property
     def case(self) -> str:

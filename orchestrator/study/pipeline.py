@@ -1,16 +1,19 @@
 """A study from start to end: check it, run what is missing, refine the largest passive step,
-measure errors against each group's reference, fit orders, and write the table and plots."""
+verify it, measure errors against each group's reference, fit orders, and write the table and
+plots."""
 from __future__ import annotations
 
 import math
 from pathlib import Path
 from typing import Protocol, Sequence
 
+from orchestrator.runs.analysis import R_TOLERANCE_FRACTION
 from orchestrator.runs.runner import fmu_paths
 from orchestrator.runs.scenario import Scenario
 from orchestrator.study import convergence as cv
 from orchestrator.study import plots, report
-from orchestrator.study.grid import ROLE_GRID, ROLE_REFERENCE, ROLE_REFINE, RunSpec, Study, check_parameters
+from orchestrator.study.grid import ROLE_GRID, ROLE_REFERENCE, ROLE_REFINE, ROLE_VERIFY, RunSpec, Study, \
+    check_parameters
 from orchestrator.study.outcome import GroupResult, StudyOutcome
 from orchestrator.study.executors import OnDone, Progress
 from orchestrator.study.store import RunStore
@@ -60,9 +63,42 @@ class _Runner:
             bar.close()
 
 
+#: Verification passes per group at most: each lowers the answer or confirms it.
+MAX_VERIFY_PASSES = 8
+#: A verification step fails when a phase is not passive or its max R exceeds this fraction of
+#: the tolerance: the margin covers the places of the impact within a step that no phase
+#: sampled (at one step, the worst of 64 phases is up to 10 % above the worst of 8).
+VERIFY_MARGIN = 0.9
+
+
+def _passive(rec: dict | None) -> bool:
+    return bool(rec and rec.get("status") == STATUS_OK and rec.get("passive"))
+
+
+def _step_verdicts(entries: Sequence[tuple[str, RunSpec]], store: RunStore) -> tuple[list[float], list[bool]]:
+    """Steps and per-run passive flags of a group's runs (a missing record is not passive)."""
+    return [spec.step for _, spec in entries], [_passive(store.record(key)) for key, _ in entries]
+
+
+def _within_margin(rec: dict | None) -> bool:
+    """Passive, and max R at most VERIFY_MARGIN of the tolerance."""
+    if not _passive(rec):
+        return False
+    limit = VERIFY_MARGIN * R_TOLERANCE_FRACTION * float(rec.get("E0_plus_S0", float("nan")))
+    return float(rec.get("max_R", float("nan"))) <= limit
+
+
 def run_study(study: Study, fmu_dir: Path, out_dir: Path, executor: Executor, progress: bool = True,
               write_outputs: bool = True) -> StudyOutcome:
-    """Run ``study`` (only what ``out_dir/runs`` lacks), analyse it and write its outputs."""
+    """Run ``study`` (only what ``out_dir/runs`` lacks), analyse it and write its outputs.
+
+    Per group: every grid step at every grid phase; ``study.refine`` rounds of bisection of the
+    largest passive step (all grid phases at each midpoint); then verification passes on the
+    answer, each of which either confirms the answer or lowers it below the steps that failed: the
+    answer itself at 2K phases, ``study.verify`` steps over [h/2, h) at 2K phases (steps of an
+    earlier pass reused where they fall), on the first pass ``study.verify // 2`` steps below
+    h/2 at K phases; every run judged with VERIFY_MARGIN.
+    """
     fmu_dir, out_dir = Path(fmu_dir), Path(out_dir)
     check_parameters(study, fmu_paths(fmu_dir))  # before any run
     bundle = FmuBundle.from_dir(fmu_dir)
@@ -71,49 +107,114 @@ def run_study(study: Study, fmu_dir: Path, out_dir: Path, executor: Executor, pr
     keyed = [(run_key(s.scenario, bundle.digest), s) for s in study.runs()]
     runner(keyed, "sweep")
 
-    refine: dict[tuple, list[tuple[str, RunSpec]]] = {g: [] for g in study.groups()}
+    tried: dict[tuple, list[tuple[str, RunSpec]]] = {g: [] for g in study.groups()}
+    for key, spec in keyed:
+        if spec.role != ROLE_REFERENCE:
+            tried[spec.group].append((key, spec))
+
+    def keyed_specs(specs: Sequence[RunSpec]) -> list[tuple[str, RunSpec]]:
+        return [(run_key(s.scenario, bundle.digest), s) for s in specs]
+
+    #: per group, the steps a verification pass failed (not passive, or within the margin)
+    failed_check: dict[tuple, dict[float, str]] = {g: {} for g in study.groups()}
+
+    def bracket(group: tuple) -> cv.PassiveStep:
+        steps, ok = _step_verdicts(tried[group], store)
+        return cv.passive_bracket(steps, [good and h not in failed_check[group] for h, good in zip(steps, ok)])
+
+    refined: set[tuple] = set()
     for rnd in range(study.refine):
         new = []
         for group in study.groups():
-            rows = [(s.scenario.step, store.record(k)) for k, s in keyed + refine[group]
-                    if s.group == group and s.role != ROLE_REFERENCE]
-            bracket = cv.passive_bracket([h for h, _ in rows], [bool(r and r.get("passive")) for _, r in rows])
-            if not (math.isfinite(bracket.largest) and math.isfinite(bracket.first_failing)):
+            b = bracket(group)
+            if not (math.isfinite(b.largest) and math.isfinite(b.first_failing)):
                 continue
-            mid = cv.bisection_step(bracket.largest, bracket.first_failing)
+            mid = cv.bisection_step(b.largest, b.first_failing)
             if mid is None:
                 continue
-            case, algorithm, axes = group
-            spec = RunSpec(study.scenario(case, algorithm, mid, axes), ROLE_REFINE, axes)
-            item = (run_key(spec.scenario, bundle.digest), spec)
-            refine[group].append(item)
-            new.append(item)
+            items = keyed_specs(study.at_step(group, mid, ROLE_REFINE))
+            tried[group] += items
+            new += items
+            refined.add(group)
         if not new:
             break
         runner(new, f"refine {rnd + 1}/{study.refine}")
 
+    # verification: try to break each group's answer; repeat on the lowered answer until a pass
+    # confirms it (or the passes run out, which is reported)
+    passes: dict[tuple, list[cv.VerificationPass]] = {g: [] for g in study.groups()}
+    pending: dict[tuple, list[float]] = {}
+    verified: set[tuple] = set()
+    grid_steps = set(study.steps)
+    for rnd in range(MAX_VERIFY_PASSES if study.verify else 0):
+        new, this = [], {}
+        for group in study.groups():
+            if group in verified:
+                continue
+            answer = bracket(group).largest
+            if not math.isfinite(answer) or len(passes[group]) >= MAX_VERIFY_PASSES:
+                continue
+            known = {s.step for _, s in tried[group]}
+            earlier = {s.step for _, s in tried[group] if s.role == ROLE_VERIFY and s.step != answer}
+            fresh, kept = cv.verification_steps(answer, study.verify, study.steps[0],
+                                                seed=f"{group!r}|{answer!r}", avoid=sorted(grid_steps | known),
+                                                reuse=sorted(earlier), below=not passes[group])
+            # the answer itself at the phases it has not been run at yet; the new steps of [h/2, h)
+            # at the verification's phases (2K), those below h/2 at the grid's (K)
+            have = {s.phase for _, s in tried[group] if s.step == answer}
+            items = keyed_specs(study.at_step(group, answer, ROLE_VERIFY,
+                                              [t for t in study.verify_phase_values() if t not in have]))
+            for h in fresh:
+                phases = study.verify_phase_values() if h >= answer / 2 else study.phase_values()
+                items += keyed_specs(study.at_step(group, h, ROLE_VERIFY, phases))
+            tried[group] += items
+            new += items
+            this[group] = (answer, [answer] + kept + fresh)
+        if not this:
+            break
+        runner(new, f"verify {rnd + 1}")
+        for group, (answer, steps) in this.items():
+            checked = set(steps)
+            verdict: dict[float, bool] = {}
+            for key, spec in tried[group]:
+                if spec.step in checked:
+                    verdict[spec.step] = verdict.get(spec.step, True) and _within_margin(store.record(key))
+            bad = sorted(h for h, good in verdict.items() if not good)
+            for h in bad:
+                plain = all(_passive(store.record(k)) for k, sp in tried[group] if sp.step == h)
+                failed_check[group][h] = "within the margin" if plain else "not passive"
+            passes[group].append(cv.VerificationPass(answer, len(steps), len(study.verify_phase_values()),
+                                                     tuple(bad), sum(answer / 2 <= h < answer for h in steps)))
+            if not bad:
+                verified.add(group)
+
     defaults = fmu_defaults(fmu_dir)
-    all_jobs = keyed + [j for g in study.groups() for j in refine[g]]
+    all_jobs = keyed + [j for g in study.groups() for j in tried[g] if j[1].role in (ROLE_REFINE, ROLE_VERIFY)]
     rows_by_key = {k: _row(k, s, store.record(k) or {}, defaults) for k, s in all_jobs}
     groups = []
     for group in study.groups():
         ref_key = next(k for k, s in keyed if s.group == group and s.role == ROLE_REFERENCE)
         ref_row = rows_by_key[ref_key]
         ref_traj = store.trajectory(ref_key) if ref_row["status"] == STATUS_OK else None
-        members = sorted((rows_by_key[k] for k, s in all_jobs if s.group == group and s.role != ROLE_REFERENCE),
-                         key=lambda r: r["step"])
+        members = sorted((rows_by_key[k] for k, s in tried[group]), key=lambda r: (r["step"], r["phase"]))
         for row in members + [ref_row]:
             row["reference_step"] = ref_row["step"]
             ok = ref_traj is not None and row["status"] == STATUS_OK
             errs = cv.trajectory_errors(store.trajectory(row["key"]), ref_traj) if ok else \
                 {m: float("nan") for m in cv.ERROR_METRICS}
             row.update(errs)
-        grid_rows = [r for r in members if r["role"] == ROLE_GRID]
-        fits = {m: cv.fit_order([r["step"] for r in grid_rows], [r[m] for r in grid_rows]) for m in cv.ERROR_METRICS}
-        passive = cv.passive_bracket([r["step"] for r in members], [bool(r.get("passive")) for r in members])
-        refined = any(r["role"] == ROLE_REFINE for r in members)
-        passive = cv.PassiveStep(passive.largest, passive.first_failing, refined)
-        groups.append(GroupResult(group, members, ref_row, fits, passive))
+        per_step = cv.per_step(members)
+        grid_stats = [p for p in per_step if p.role == ROLE_GRID]
+        fits = {m: cv.fit_order([p.step for p in grid_stats], [p.worst(m) for p in grid_stats])
+                for m in cv.ERROR_METRICS}
+        median_fits = {m: cv.fit_order([p.step for p in grid_stats], [p.median(m) for p in grid_stats])
+                       for m in cv.ERROR_METRICS}
+        b = bracket(group)
+        kind = failed_check[group].get(b.first_failing, "not passive") if math.isfinite(b.first_failing) else ""
+        passive = cv.PassiveStep(b.largest, b.first_failing, group in refined,
+                                 cv.grid_resolution(study.steps, b.largest), tuple(passes[group]), group in verified,
+                                 kind)
+        groups.append(GroupResult(group, members, ref_row, fits, passive, median_fits, per_step))
     rows = [r for g in groups for r in [g.reference] + g.rows]
     outcome = StudyOutcome(study, rows, groups, runner.computed, runner.failed)
     if write_outputs:
@@ -122,14 +223,14 @@ def run_study(study: Study, fmu_dir: Path, out_dir: Path, executor: Executor, pr
     return outcome
 
 
-IDENTITY = ("key", "role", "case", "algorithm", "step", "stop", "start")
+IDENTITY = ("key", "role", "case", "algorithm", "step", "phase", "stop", "start")
 
 
 def _row(key: str, spec: RunSpec, record: dict, defaults: dict[str, dict[str, float]]) -> dict:
     """The table row of a run: who it is, its grid axes, its record, then every parameter."""
     sc = spec.scenario
     row = {"key": key, "role": spec.role, "case": sc.case, "algorithm": sc.algorithm, "step": sc.step,
-           "stop": sc.stop, "start": sc.start}
+           "phase": sc.phase, "stop": sc.stop, "start": sc.start}
     row.update({name: value for name, value in spec.axes})
     row.update({"status": "missing", "completed": False, "error": "", "passive": False})
     row.update(record)

@@ -1,6 +1,7 @@
-"""A study's plots: errors against h (log-log, fitted orders), max R and max E against h with the
-largest passive step marked, and wall time against h. One line per case and algorithm:
-colour = case (and axes), solid = Gauss-Seidel, dashed = Jacobi."""
+"""A study's plots: errors against h (log-log, worst over phases, fitted orders), max R and max E
+against h (the band from the best to the worst phase, the worst as a line, the largest passive
+step marked), max R against the grid phase at a few steps, and wall time against h. One line
+per case and algorithm: colour = case (and axes), solid = Gauss-Seidel, dashed = Jacobi."""
 from __future__ import annotations
 
 import math
@@ -45,10 +46,12 @@ def _legend(ax) -> None:
         ax.legend(fontsize=6)
 
 
-def _xy(g: "GroupResult", metric: str, grid_only: bool = True) -> tuple[np.ndarray, np.ndarray]:
-    rows = [r for r in g.rows if (r["role"] == "grid" or not grid_only)]
-    h = np.array([r["step"] for r in rows], dtype=float)
-    v = np.array([r.get(metric, np.nan) for r in rows], dtype=float)
+def _xy(g: "GroupResult", metric: str, grid_only: bool = True, how: str = "worst") -> tuple[np.ndarray, np.ndarray]:
+    """Steps and the metric over their phases (``how``: worst, median or best); grid steps only,
+    or grid and refinement steps (the verification's steps are drawn apart)."""
+    steps = [st for st in g.steps if st.role == "grid" or (not grid_only and st.role == "refine")]
+    h = np.array([st.step for st in steps], dtype=float)
+    v = np.array([getattr(st, how)(metric) for st in steps], dtype=float)
     return h, v
 
 
@@ -77,8 +80,8 @@ def errors_figure(outcome: "StudyOutcome", path: Path) -> Path:
         _legend(ax)
     for ax in axes[-1]:
         ax.set_xlabel("communication step h (s)")
-    fig.suptitle(f"Errors against the reference (h_ref = {outcome.study.ref_step:g} s), at each run's own "
-                 "communication points; shaded: the fitted asymptotic range", fontsize=9)
+    fig.suptitle(f"Errors against the reference (h_ref = {outcome.study.ref_step:g} s, phase 0), at each run's own "
+                 "communication points, worst over phases; shaded: the fitted asymptotic range", fontsize=9)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
@@ -92,17 +95,29 @@ def passivity_figure(outcome: "StudyOutcome", path: Path) -> Path:
     for g in outcome.groups:
         c, ls = _colour(g, palette), STYLE.get(g.algorithm, "-")
         h, r = _xy(g, "max_R", grid_only=False)
-        r = np.maximum(r, R_FLOOR)  # max R >= R(0) = 0; on log axes 0 is drawn at the floor
+        _, r_best = _xy(g, "max_R", grid_only=False, how="best")
+        # max R >= R(0) = 0; on log axes 0 is drawn at the floor; a failed phase (NaN) tops the chart
+        r = np.where(np.isfinite(r), np.maximum(r, R_FLOOR), np.inf)
+        r_best = np.maximum(np.nan_to_num(r_best, nan=R_FLOOR), R_FLOOR)
         _, e = _xy(g, "max_E", grid_only=False)
-        _, b = _xy(g, "E0_plus_S0", grid_only=False)
+        _, e_best = _xy(g, "max_E", grid_only=False, how="best")
+        b = [r0.get("E0_plus_S0", np.nan) for r0 in g.rows]
         bounds += [v for v in b if math.isfinite(v)]
+        ax_r.fill_between(h, r_best, np.minimum(r, 1e6), color=c, alpha=0.15, lw=0)
+        ax_e.fill_between(h, e_best, np.where(np.isfinite(e), e, 1e6), color=c, alpha=0.15, lw=0)
         ax_r.semilogx(h, r, ls, color=c, marker="o", ms=3, lw=1.0, label=_label(g))
         ax_e.semilogx(h, e, ls, color=c, marker="o", ms=3, lw=1.0, label=_label(g))
+        ver = [st for st in g.steps if st.role == "verify"]
+        if ver:
+            hv = np.array([st.step for st in ver])
+            rv = np.array([st.worst("max_R") for st in ver])
+            ax_r.semilogx(hv, np.where(np.isfinite(rv), np.maximum(rv, R_FLOOR), 1e6), ".", color=c, ms=3)
         hp = g.passive.largest
         if math.isfinite(hp):
-            i = int(np.argmin(np.abs(h - hp)))
-            for ax, y in ((ax_r, r[i]), (ax_e, e[i])):
-                ax.plot([hp], [y], marker="*", ms=13, color=c, mec="k", mew=0.6, zorder=5)
+            at = [st for st in g.steps if st.step == hp]
+            if at:
+                for ax, y in ((ax_r, max(at[0].worst("max_R"), R_FLOOR)), (ax_e, at[0].worst("max_E"))):
+                    ax.plot([hp], [y], marker="*", ms=13, color=c, mec="k", mew=0.6, zorder=5)
     if bounds:
         bound = float(np.median(bounds))
         ax_r.axhline(R_TOLERANCE_FRACTION * bound, color="k", ls=":", lw=0.9,
@@ -120,7 +135,52 @@ def passivity_figure(outcome: "StudyOutcome", path: Path) -> Path:
         ax.set_xlabel("communication step h (s)")
         ax.grid(True, which="both", lw=0.3)
         _legend(ax)
-    fig.suptitle("Passivity against h; star: the largest passive step of each case and algorithm", fontsize=9)
+    k = outcome.study.phases
+    fig.suptitle(f"Passivity against h over {k} grid phase(s): line = worst phase, band = best to worst, "
+                 "dots = the verification's steps (worst phase); star: the largest passive step", fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return Path(path)
+
+
+def _phase_steps(g: "GroupResult", count: int = 4) -> list:
+    """A few grid steps of a group to show against the phase: the largest passive grid step, the
+    first grid step that is not, and the grid steps just below."""
+    grid = [st for st in g.steps if st.role == "grid"]
+    if not grid:
+        return []
+    bad = [i for i, st in enumerate(grid) if not st.passive]
+    top = bad[0] if bad else len(grid) - 1
+    return grid[max(0, top - count + 1): top + 1]
+
+
+def phase_figure(outcome: "StudyOutcome", path: Path) -> Path:
+    """max R against the grid phase at a few steps, one panel per group."""
+    groups = [g for g in outcome.groups if any(st.role == "grid" for st in g.steps)]
+    n = max(1, len(groups))
+    cols = min(4, n)
+    rows = math.ceil(n / cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(3.6 * cols, 3.2 * rows), squeeze=False)
+    for ax, g in zip(axes.flat, groups):
+        tol = [R_TOLERANCE_FRACTION * r["E0_plus_S0"] for r in g.rows if math.isfinite(r.get("E0_plus_S0", np.nan))]
+        for i, st in enumerate(_phase_steps(g)):
+            rs = sorted((r for r in g.rows if r["step"] == st.step), key=lambda r: r["phase"])
+            th = np.array([r["phase"] for r in rs])
+            R = np.array([r.get("max_R", np.nan) if r.get("status") == "ok" else np.nan for r in rs], dtype=float)
+            ax.semilogy(th, np.maximum(R, R_FLOOR), marker="o", ms=3, lw=1.0, color=f"C{i}",
+                        label=f"h = {st.step * 1e3:.3g} ms" + ("" if st.passive else " (not passive)"))
+        if tol:
+            ax.axhline(float(np.median(tol)), color="k", ls=":", lw=0.9, label="tolerance")
+        ax.set_title(_label(g), fontsize=8)
+        ax.set_xlabel("grid phase theta (first step theta h)")
+        ax.set_ylabel("max R (J)")
+        ax.set_xlim(0, 1)
+        ax.grid(True, which="both", lw=0.3)
+        _legend(ax)
+    for ax in list(axes.flat)[len(groups):]:
+        ax.set_visible(False)
+    fig.suptitle("max R against the grid phase: the same h, the impact at another place within a step", fontsize=9)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
@@ -131,13 +191,13 @@ def wall_time_figure(outcome: "StudyOutcome", path: Path) -> Path:
     fig, ax = plt.subplots(figsize=(6.5, 4.5))
     palette: dict = {}
     for g in outcome.groups:
-        h, w = _xy(g, "wall_time")
+        h, w = _xy(g, "wall_time", how="median")
         ok = np.isfinite(w) & (w > 0)
         if ok.any():
             ax.loglog(h[ok], w[ok], STYLE.get(g.algorithm, "-"), color=_colour(g, palette), marker="o", ms=3,
                       lw=1.0, label=_label(g))
     ax.set_xlabel("communication step h (s)")
-    ax.set_ylabel("wall time of the run (s)")
+    ax.set_ylabel("wall time of the run (s), median over phases")
     ax.grid(True, which="both", lw=0.3)
     _legend(ax)
     fig.tight_layout()
@@ -150,4 +210,5 @@ def write_plots(outcome: "StudyOutcome", out_dir: Path) -> dict[str, Path]:
     out_dir = Path(out_dir)
     return {"errors.png": errors_figure(outcome, out_dir / "errors.png"),
             "passivity.png": passivity_figure(outcome, out_dir / "passivity.png"),
+            "phase.png": phase_figure(outcome, out_dir / "phase.png"),
             "wall_time.png": wall_time_figure(outcome, out_dir / "wall_time.png")}

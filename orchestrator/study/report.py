@@ -1,5 +1,7 @@
-"""A study's tables: one row per run (CSV, and Parquet when pyarrow is installed), the fitted
-orders per group, and a short text summary of orders and largest passive steps."""
+"""A study's tables: one row per run, i.e. per (step, phase) (CSV, and Parquet when pyarrow is
+installed), per group the largest passive step with how it was verified and the orders fitted
+to the worst and to the median error over phases, and a text summary that judges each step by
+its worst phase."""
 from __future__ import annotations
 
 import csv
@@ -14,7 +16,7 @@ from orchestrator.runs.scenario import CASE_LABELS
 if TYPE_CHECKING:
     from orchestrator.study.outcome import GroupResult, StudyOutcome
 
-FIRST = ["key", "role", "case", "algorithm", "step", "stop", "start", "status", "completed", "error", "passive",
+FIRST = ["key", "role", "case", "algorithm", "step", "phase", "stop", "start", "status", "completed", "error", "passive",
          "steps", "wall_time", "analysis_time", "task_time", "stopped_at", "first_contact", "peak_fe", "final_fe", "E0_plus_S0",
          "max_E", "max_R", "min_S", "max_wall_work", "coupling_energy", "max_abs_coupling_energy",
          "reference_step", *ERROR_METRICS]
@@ -61,14 +63,23 @@ def _label(g: "GroupResult") -> str:
 
 
 def convergence_rows(groups: Sequence["GroupResult"]) -> list[dict]:
+    """Per group: the largest passive step (every step tried up to it passive at every phase
+    tried), the first step that is not, how the answer was found and verified, and the orders
+    (``order_worst_*`` from the worst error over phases at each grid step, ``order_median_*``
+    from the median)."""
     out = []
     for g in groups:
+        p = g.passive
         row = {"case": g.case, "algorithm": g.algorithm, **dict(g.axes),
-               "largest_passive_step": g.passive.largest, "first_non_passive_step": g.passive.first_failing,
-               "refined": g.passive.refined}
-        for m, fit in g.fits.items():
-            row.update({f"order_{m}": fit.order, f"order_{m}_h_min": fit.h_min, f"order_{m}_h_max": fit.h_max,
-                        f"order_{m}_points": fit.points, f"order_{m}_asymptotic": fit.asymptotic})
+               "largest_passive_step": p.largest, "first_non_passive_step": p.first_failing,
+               "first_failure": p.failure, "grid_resolution": p.resolution, "refined": p.refined, "verified": p.verified,
+               "lowered_by_verification": p.lowered, "verification_passes": len(p.passes),
+               "verification_steps": sum(v.steps for v in p.passes), "verification": p.verification()}
+        for kind, fits in (("worst", g.fits), ("median", g.median_fits)):
+            for m, fit in fits.items():
+                row.update({f"order_{kind}_{m}": fit.order, f"order_{kind}_{m}_h_min": fit.h_min,
+                            f"order_{kind}_{m}_h_max": fit.h_max, f"order_{kind}_{m}_points": fit.points,
+                            f"order_{kind}_{m}_asymptotic": fit.asymptotic})
         out.append(row)
     return out
 
@@ -77,15 +88,51 @@ def _fmt(v: float, spec: str = ".3g") -> str:
     return format(v, spec) if math.isfinite(v) else "-"
 
 
+def _order(g: "GroupResult", metric: str) -> str:
+    worst, median = g.fits[metric], g.median_fits.get(metric)
+    text = worst.describe()
+    if median is not None and math.isfinite(median.order):
+        text += f"; median {median.order:.2f}"
+    return text
+
+
+def _three(st, metric: str) -> str:
+    return " / ".join(_fmt(f(metric)) for f in (st.worst, st.median, st.best))
+
+
+def step_table(g: "GroupResult") -> list[str]:
+    """One line per step of a group: the verdict over phases, max R and the errors as worst /
+    median / best over phases."""
+    head = ["h (s)", "role", "passive phases", "worst phase", "max R (J) worst / median / best",
+            "max E (J) worst / median / best", "max |x - x_ref| (m) worst / median / best",
+            "rms |f_e - f_e_ref| (N) worst / median / best"]
+    lines = ["| " + " | ".join(_cell(h) for h in head) + " |", "|" + "---|" * len(head)]
+    for st in g.steps:
+        verdict = f"{st.passive_phases}/{st.phases}" + ("" if st.passive else " **not passive**")
+        role = st.role + (" + verify" if st.checked and st.role != "verify" else "")
+        cells = [f"{st.step:.4g}", role, verdict, _fmt(st.worst_phase, ".4g"), _three(st, "max_R"),
+                 _three(st, "max_E"), _three(st, "x_err_max"), _three(st, "fe_err_rms")]
+        lines.append("| " + " | ".join(_cell(c) for c in cells) + " |")
+    return lines
+
+
 def summary_text(outcome: "StudyOutcome") -> str:
-    """Markdown: per case, Gauss-Seidel and Jacobi side by side."""
+    """Markdown: per case, Gauss-Seidel and Jacobi side by side; then every group's steps."""
     st = outcome.study
-    lines = [f"Step-size study: {len(st.steps)} steps {st.steps[0]:g}-{st.steps[-1]:g} s, stop {st.base.stop:g} s, "
-             f"reference step {st.ref_step:g} s, {len(outcome.rows)} runs.",
-             f"Passive: run completed, max R <= {R_TOLERANCE_FRACTION:g} (E0 + S0) and min S > 0.", ""]
+    lines = [f"Step-size study: {len(st.steps)} steps {st.steps[0]:g}-{st.steps[-1]:g} s at {st.phases} grid "
+             f"phase(s) theta = j/{st.phases} each, stop {st.base.stop:g} s, reference step {st.ref_step:g} s "
+             f"(phase 0), {len(outcome.rows)} runs.",
+             f"Passive: run completed, max R <= {R_TOLERANCE_FRACTION:g} (E0 + S0) and min S > 0. A step is passive "
+             f"when it is passive at every phase tried (its worst phase). The largest passive step is the largest "
+             f"step tried such that every step tried up to it is passive; "
+             + (f"each answer was then checked by verification passes of {st.verify} steps over [h/2, h) and "
+                f"{st.verify // 2} below, at {2 * st.phases} phases each (theta = j/{2 * st.phases}); a failing "
+                f"step lowers the answer below it and the pass repeats." if st.verify else
+                "no verification pass was run (verify = 0): the answer is the grid's alone."),
+             "Orders: from the worst error over phases at each grid step (the median's order after it).", ""]
     algs = list(st.algorithms)
-    head = ["case"] + [f"{a}: {what}" for what in ("largest passive step", "order of max |x - x_ref|", "order of rms |f_e - f_e_ref|")
-                       for a in algs]
+    head = ["case"] + [f"{a}: {what}" for what in ("largest passive step", "order of max |x - x_ref|",
+                                                   "order of rms |f_e - f_e_ref|") for a in algs]
     lines += ["| " + " | ".join(_cell(h) for h in head) + " |", "|" + "---|" * len(head)]
     by = {(g.case, g.axes): {} for g in outcome.groups}
     for g in outcome.groups:
@@ -94,9 +141,16 @@ def summary_text(outcome: "StudyOutcome") -> str:
         label = _label(next(iter(per.values())))
         cells = [label]
         cells += [per[a].passive.describe() if a in per else "-" for a in algs]
-        cells += [per[a].fits["x_err_max"].describe() if a in per else "-" for a in algs]
-        cells += [per[a].fits["fe_err_rms"].describe() if a in per else "-" for a in algs]
+        cells += [_order(per[a], "x_err_max") if a in per else "-" for a in algs]
+        cells += [_order(per[a], "fe_err_rms") if a in per else "-" for a in algs]
         lines.append("| " + " | ".join(_cell(c) for c in cells) + " |")
+    lines += ["", "How each answer was verified:", ""]
+    for g in outcome.groups:
+        res = g.passive.resolution
+        grid = f"grid resolution {res:.3g}x between steps; " if math.isfinite(res) else ""
+        lines.append(f"- {_label(g)}, {g.algorithm}: {grid}{g.passive.verification()}")
+    for g in outcome.groups:
+        lines += ["", f"### {_label(g)}, {g.algorithm}", ""] + step_table(g)
     failed = [r for r in outcome.rows if r.get("status") != "ok"]
     if failed:
         lines += ["", f"{len(failed)} run(s) did not end well (status stopped / error / nan / lost): see runs.csv."]
