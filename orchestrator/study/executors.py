@@ -126,6 +126,20 @@ class DaskExecutor:
                 fut.release()
 
 
+#: The local cluster's settings: one retry for a run whose worker died; and as little as possible
+#: beside the runs on the workers' cores: no statistical profiler sampling every worker's thread
+#: every 10 ms, and the servers' event loops (worker, nanny, scheduler) woken rarely. A worker's
+#: event loop runs beside the task's thread in the same process: each wake-up takes the GIL from
+#: the run (every 20 ms for the tick alone by default).
+LOCAL_CLUSTER_CONFIG = {
+    "distributed.scheduler.allowed-failures": 1,
+    "distributed.worker.profile.enabled": False,
+    "distributed.admin.tick.interval": "1s",
+    "distributed.admin.tick.limit": "30s",
+    "distributed.admin.system-monitor.interval": "2s",
+    "distributed.worker.memory.monitor-interval": "1s",
+}
+
 _ADDRESS = re.compile(r"^(tcp|tls|ws|wss|inproc|ucx)://[^\s:/]+(:\d+)?$")
 
 
@@ -163,9 +177,7 @@ def dask_client(scheduler: Optional[str] = None, workers: Optional[int] = None,
             client.close()
         return
     n = workers or os.cpu_count() or 1
-    # one retry for a run whose worker died; no statistical profiler sampling every worker's
-    # thread every 10 ms (it costs a CPU-bound run several per cent and nothing here reads it)
-    with dask.config.set({"distributed.scheduler.allowed-failures": 1, "distributed.worker.profile.enabled": False}):
+    with dask.config.set(LOCAL_CLUSTER_CONFIG):
         import logging
 
         with LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None,
