@@ -30,8 +30,11 @@ class RunStore:
         path = self.path(key)
         fd, tmp = tempfile.mkstemp(dir=self.root, prefix=f".{key}.", suffix=".npz")
         with os.fdopen(fd, "wb") as fh:
-            np.savez_compressed(fh, record=np.array(json.dumps(outcome.record)),
-                                **{_safe(n): a for n, a in outcome.trajectory.items()})
+            # uncompressed: deflating float64 trajectories saves a fifth of the bytes and costs
+            # the client about 10 us per point (0.85 s for an 8 s run at 0.1 ms), on a core
+            # that the workers need
+            np.savez(fh, record=np.array(json.dumps(outcome.record)),
+                     **{_safe(n): a for n, a in outcome.trajectory.items()})
         os.chmod(tmp, 0o644)  # mkstemp makes it private; a result is not
         os.replace(tmp, path)  # a sweep killed mid-write leaves no half file under the real name
         return path

@@ -20,7 +20,7 @@ FREE = Scenario(stop=0.5, plant={"wall_point[1]": 5.0})
 
 @pytest.fixture(scope="module")
 def free_space(fmu_dir, tmp_path_factory):
-    study = Study(steps=(1e-3, 2e-3, 4e-3, 8e-3), cases=("pic_exact",), base=FREE)
+    study = Study(steps=(1e-3, 2e-3, 4e-3, 8e-3), cases=("pic_exact",), base=FREE, phases=1, verify=0)
     return run_study(study, fmu_dir, tmp_path_factory.mktemp("free"), InProcessExecutor(), progress=False,
                      write_outputs=False)
 
@@ -77,7 +77,7 @@ def test_the_largest_passive_step_is_the_end_of_the_passive_prefix():
 def test_refine_bisects_between_the_bracketing_grid_steps(fmu_dir, tmp_path):
     # R tolerance is 1e-3 J; with contact, Gauss-Seidel is passive at 1 ms and not at 4 ms
     study = Study(steps=(1e-3, 4e-3, 1.6e-2), cases=("pic_exact",), algorithms=("gauss-seidel",),
-                  base=Scenario(stop=1.2, plant={"wall_point[1]": 0.52}), refine=2)
+                  base=Scenario(stop=1.2, plant={"wall_point[1]": 0.52}), refine=2, phases=1, verify=0)
     out = run_study(study, fmu_dir, tmp_path, InProcessExecutor(), progress=False, write_outputs=False)
     g = out.groups[0]
     grid = cv.passive_bracket([r["step"] for r in g.rows if r["role"] == "grid"],

@@ -27,7 +27,7 @@ cloudpickle.register_pickle_by_value(sys.modules[__name__])
 
 TIMING = ("wall_time", "analysis_time", "task_time")
 # first contact at 0.35-0.46 s with the wall at 0.52 m: the runs see impact and contact
-SMALL = Study(steps=(2e-3, 4e-3, 8e-3), cases=("pic_exact", "rpic"),
+SMALL = Study(steps=(2e-3, 4e-3, 8e-3), cases=("pic_exact", "rpic"), phases=1, verify=0,
               base=Scenario(stop=0.55, plant={"wall_point[1]": 0.52}))
 
 
@@ -83,7 +83,7 @@ def test_dask_gives_exactly_the_in_process_numbers_and_a_rerun_computes_nothing(
 
 def test_a_run_that_raises_is_recorded_and_the_others_are_intact(client, fmu_dir, tmp_path):
     # c = 0.3 1/W is below 0.5569: the controller FMU refuses it when the run initializes
-    study = Study(steps=(4e-3, 8e-3), cases=("pic_exact",), algorithms=("jacobi",),
+    study = Study(steps=(4e-3, 8e-3), cases=("pic_exact",), algorithms=("jacobi",), phases=1, verify=0,
                   grid=(("controller.c", (1.0, 0.3)),), base=Scenario(stop=0.2, plant={"wall_point[1]": 0.52}))
     out = run_study(study, fmu_dir, tmp_path, DaskExecutor(client), progress=False)
     bad = [r for r in out.rows if r["controller.c"] == 0.3]
@@ -92,7 +92,7 @@ def test_a_run_that_raises_is_recorded_and_the_others_are_intact(client, fmu_dir
     assert all(r["status"] == "error" and "c must be at least 0.5569" in r["error"] for r in bad)
     assert all(r["status"] == "ok" and r["completed"] and math.isfinite(r["max_R"]) for r in good)
     # the good runs are the very runs a study without the bad axis value gives
-    alone = run_study(Study(steps=study.steps, cases=study.cases, algorithms=study.algorithms,
+    alone = run_study(Study(steps=study.steps, cases=study.cases, algorithms=study.algorithms, phases=1, verify=0,
                             grid=(("controller.c", (1.0,)),), base=study.base),
                       fmu_dir, tmp_path / "alone", InProcessExecutor(), progress=False)
     assert [r["max_R"] for r in alone.rows] == [r["max_R"] for r in good]
@@ -115,7 +115,7 @@ def _task_that_kills_its_worker(scenario: Scenario, bundle, marks: str):
 def test_a_worker_that_dies_is_retried_once_then_the_run_is_lost(client, fmu_dir, tmp_path):
     marks = tmp_path / "marks"
     marks.mkdir()
-    study = Study(steps=(4e-3, DEADLY_STEP), cases=("pic_exact",), base=Scenario(stop=0.2))
+    study = Study(steps=(4e-3, DEADLY_STEP), cases=("pic_exact",), base=Scenario(stop=0.2), phases=1, verify=0)
     out = run_study(study, fmu_dir, tmp_path / "out", DaskExecutor(client, task=partial(_task_that_kills_its_worker, marks=str(marks))),
                     progress=False)
     lost = [r for r in out.rows if r["status"] == "lost"]

@@ -54,7 +54,8 @@ def test_bad_input_is_refused_before_any_run(tmp_path, fmu_dir, capsys, args, wo
 
 
 def test_argparse_level_errors_exit_non_zero(tmp_path, fmu_dir, capsys):
-    for args in (["--workers", "0"], ["--refine", "-1"], ["--stop", "-2"]):
+    for args in (["--workers", "0"], ["--refine", "-1"], ["--stop", "-2"], ["--phases", "0"], ["--phases", "1.5"],
+                 ["--verify", "-1"]):
         with pytest.raises(SystemExit) as e:
             main(_sweep(tmp_path, fmu_dir, *args))
         assert e.value.code == 2
@@ -92,7 +93,7 @@ def test_study_file(tmp_path, fmu_dir, capsys):
     study = Study(**kw)
     assert study.steps == (0.01, 0.02, 0.04) and study.refine == 4 and study.base.stop == 0.1
     assert study.grid == (("controller.gamma", (20.0, 50.0)),) and study.base.plant == {"wall_point[1]": 0.6}
-    assert len(study.runs()) == 2 * (3 + 1)
+    assert len(study.runs()) == 2 * (1 + 3 * 8)  # a reference and every step at the 8 default phases
     for text, words in [("steps = [2e-3, 1e-3]\n", ["sorted"]), ("stpes = [1e-3]\n", ["unknown key", "stpes"]),
                         ("steps = [1e-3,\n", ["not valid TOML"]), ("[grid]\n\"controller.gamma\" = []\n",
                                                                     ["controller.gamma", "no values"]),
@@ -107,22 +108,23 @@ def test_default_grid_and_step_parsing():
     steps = log_steps(1e-4, 2e-2, 13)
     assert len(steps) == 13 and steps[0] == 1e-4 and steps[-1] == 2e-2
     assert all(b / a == pytest.approx((2e-2 / 1e-4) ** (1 / 12), rel=0.01) for a, b in zip(steps, steps[1:]))
-    assert Study().steps == steps and len(Study().runs()) == 4 * 2 * 14
+    assert Study().steps == steps and len(Study().runs()) == 4 * 2 * (1 + 13 * 8)
     assert parse_steps("1e-3, 2e-3") == (1e-3, 2e-3)
     with pytest.raises(StudyError, match="min < max"):
         parse_steps("1e-2:1e-3:5")
 
 
 def test_an_in_process_sweep_from_the_command_line(tmp_path, fmu_dir, capsys):
-    code = main(_sweep(tmp_path, fmu_dir, *TINY, "--steps", "1e-2,2e-2", "--grid", "controller.gamma=20,50"))
+    one = ["--phases", "1", "--verify", "0"]
+    code = main(_sweep(tmp_path, fmu_dir, *TINY, *one, "--steps", "1e-2,2e-2", "--grid", "controller.gamma=20,50"))
     out = capsys.readouterr().out
     assert code == 0
     assert "gamma=20" in out and "gamma=50" in out and "6 runs (6 computed now" in out
-    for name in ("runs.csv", "summary.md", "errors.png", "passivity.png", "wall_time.png"):
+    for name in ("runs.csv", "summary.md", "errors.png", "passivity.png", "phase.png", "wall_time.png"):
         assert (tmp_path / "out" / name).is_file()
     assert (tmp_path / "out" / "runs.parquet").is_file() == HAVE_PYARROW
     header = (tmp_path / "out" / "runs.csv").read_text().splitlines()[0].split(",")
     assert {"controller.gamma", "plant.ke", "controller.c", "x_err_max", "coupling_energy", "wall_time",
             "steps"} <= set(header)
-    assert main(_sweep(tmp_path, fmu_dir, *TINY, "--steps", "1e-2,2e-2", "--grid", "controller.gamma=20,50")) == 0
+    assert main(_sweep(tmp_path, fmu_dir, *TINY, *one, "--steps", "1e-2,2e-2", "--grid", "controller.gamma=20,50")) == 0
     assert "6 runs (0 computed now" in capsys.readouterr().out
