@@ -97,9 +97,11 @@ def test_verification_steps_are_spread_reproducible_and_off_the_grid():
 
 
 def test_the_verification_pass_lowers_an_answer_in_the_default_scenario(fmu_dir, tmp_path):
-    """PIC with the exact model under Gauss-Seidel, default scenario (2 s of it): at 4 phases the
-    grid's answer is 1.4 ms; run at 8 phases, 1.4 ms and steps below it do not hold, and the
-    verification lowers the answer below the failing steps, then confirms the lower one."""
+    """PIC with the exact model under Gauss-Seidel, default scenario (its first 2 s, impact
+    included): at 4 phases the grid's answer is 1.4 ms. The verification runs it at 8 phases,
+    where its worst max R (0.92 mJ) comes within the 10 % margin of the 1 mJ tolerance: the
+    answer is lowered below it (to 1.158 ms, a step of the pass), and the next pass confirms
+    that one."""
     study = Study(steps=(1e-3, 1.4e-3), cases=("pic_exact",), algorithms=("gauss-seidel",), phases=4, verify=2,
                   base=Scenario(stop=2.0), reference_step=5e-4)
     grid_only = run_study(replace(study, verify=0), fmu_dir, tmp_path, InProcessExecutor(),
