@@ -29,7 +29,7 @@ from pathlib import Path
 from fmus.build import ensure_fmus
 from orchestrator.runs.scenario import Scenario
 from orchestrator.study.executors import DaskExecutor, InProcessExecutor, dask_client
-from orchestrator.study.task import FmuBundle, execute_run, run_key
+from orchestrator.study.task import FmuBundle, execute_run, run_key, warm_up
 
 
 def scenarios(n: int, stop: float) -> list[Scenario]:
@@ -47,7 +47,7 @@ def main(argv: list[str] | None = None) -> int:
     load_before = os.getloadavg()[0]
     fmu_dir = next(iter(ensure_fmus().values())).parent
     bundle = FmuBundle.from_dir(fmu_dir)
-    bundle.materialize()  # both sides then find the FMUs written
+    warm_up(bundle)  # every side starts warm: FMUs written, modules imported, the FMUs' code loaded
     jobs = [(run_key(s, bundle.digest), s) for s in scenarios(args.runs, args.stop)]
 
     serial: dict = {}
@@ -57,7 +57,7 @@ def main(argv: list[str] | None = None) -> int:
 
     # what the machine gives two plain processes, without Dask: the ceiling for the engine
     with ProcessPoolExecutor(args.workers) as pool:
-        list(pool.map(FmuBundle.materialize, [bundle] * args.workers))  # start the processes
+        list(pool.map(warm_up, [bundle] * args.workers))  # start the processes
         t = time.perf_counter()
         list(pool.map(execute_run, [s for _, s in jobs], [bundle] * len(jobs)))
         t_pool = time.perf_counter() - t
@@ -65,8 +65,8 @@ def main(argv: list[str] | None = None) -> int:
     t = time.perf_counter()
     with dask_client(workers=args.workers) as client:
         t_start = time.perf_counter() - t
-        client.run(bundle.materialize)  # warm each worker's imports, as a long sweep would be
         ex = DaskExecutor(client)
+        ex.warm_up(bundle)  # as warm as the other sides (a worker process starts cold), as in a long sweep
         dask: dict = {}
         t = time.perf_counter()
         ex.map(jobs, bundle, lambda k, o: dask.__setitem__(k, o.record))

@@ -17,7 +17,7 @@ from typing import Callable, Iterator, Optional, Sequence
 from orchestrator.errors import BadInput, EnvironmentProblem
 from orchestrator.runs.scenario import Scenario
 from orchestrator.study.task import STATUS_ERROR, STATUS_LOST, FmuBundle, RunOutcome, Task, execute_run, \
-    failed_outcome
+    failed_outcome, warm_up
 
 
 class Progress:
@@ -86,6 +86,10 @@ class DaskExecutor:
         self.task = task
         #: (key, submitted, received) in time.perf_counter() seconds, for overhead measurements
         self.timeline: list[tuple[str, float, float]] = []
+
+    def warm_up(self, bundle: FmuBundle) -> dict:
+        """Every worker ready to run (task.warm_up): seconds it took, by worker address."""
+        return self.client.run(warm_up, bundle)
 
     def map(self, jobs: Sequence[tuple[str, Scenario]], bundle: FmuBundle, on_done: OnDone) -> None:
         from distributed import KilledWorker, as_completed

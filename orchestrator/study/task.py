@@ -135,6 +135,15 @@ def execute_run(scenario: Scenario, bundle: FmuBundle) -> RunOutcome:
 Task = Callable[[Scenario, FmuBundle], RunOutcome]
 
 
+def warm_up(bundle: FmuBundle) -> float:
+    """Make this process ready to run: the FMUs written, the modules a run and its analysis
+    import, and the FMUs' own code loaded, by a run of a few steps. Returns its seconds (a
+    worker process starts cold: these imports cost it about half a second)."""
+    t0 = time.perf_counter()
+    execute_run(Scenario(step=1e-3, stop=5e-3), bundle)
+    return time.perf_counter() - t0
+
+
 def failed_outcome(status: str, error: str) -> RunOutcome:
     return RunOutcome({"status": status, "completed": False, "error": error, "steps": 0,
                        "wall_time": float("nan"), "passive": False})
