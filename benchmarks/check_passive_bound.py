@@ -88,15 +88,23 @@ def simulate(case: str, algorithm: str, h: float, theta: float, stop: float, fmu
         put(plant, torques, get(cont, torques))
         for f in fmus.values():
             f[0].exitInitializationMode()
+        p_vr = [plant[1][n] for n in plant[3]]
+        c_vr = [cont[1][n] for n in cont[3]]
+        p_sensed = [plant[3].index(n) for n in sensed]
+        c_tau = [cont[3].index(n) for n in torques]
+        c_in = [cont[1][n] for n in sensed]
+        p_in = [plant[1][n] for n in torques]
         for i, t in enumerate(points):
-            if algorithm == "gauss-seidel":
-                put(cont, sensed, get(plant, sensed))
-                put(plant, torques, get(cont, torques))
+            y = plant[0].getReal(p_vr)
+            if algorithm == "gauss-seidel":  # plant outputs -> controller inputs -> tau -> plant
+                cont[0].setReal(c_in, [y[j] for j in p_sensed])
+                u = cont[0].getReal(c_vr)
+                plant[0].setReal(p_in, [u[j] for j in c_tau])
             else:  # Jacobi: every output read before any input is set
-                y, u = get(plant, sensed), get(cont, torques)
-                put(cont, sensed, y)
-                put(plant, torques, u)
-            rows.append((t, get(plant, plant[3]), get(cont, cont[3])))
+                u = cont[0].getReal(c_vr)
+                cont[0].setReal(c_in, [y[j] for j in p_sensed])
+                plant[0].setReal(p_in, [u[j] for j in c_tau])
+            rows.append((t, y, u))
             if i + 1 == len(points):
                 break
             dt = points[i + 1] - t
