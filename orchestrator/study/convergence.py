@@ -28,6 +28,10 @@ ERROR_METRICS = ("x_err_max", "x_err_rms", "fe_err_max", "fe_err_rms")
 #: Local slopes may differ from the fitted order by this much inside the asymptotic range.
 SLOPE_TOLERANCE = 0.3
 MIN_FIT_POINTS = 3
+#: A verification step fails when a phase is not passive or its max R exceeds this fraction of
+#: the tolerance: the margin covers the places of the impact within a step that no phase
+#: sampled (at one step, the worst of 64 phases was up to 10 % above the worst of 8).
+VERIFY_MARGIN = 0.9
 
 
 def trajectory_errors(run: Mapping[str, np.ndarray], ref: Mapping[str, np.ndarray]) -> dict[str, float]:

@@ -53,10 +53,7 @@ class _Runner:
 
 #: Verification passes per group at most: each lowers the answer or confirms it.
 MAX_VERIFY_PASSES = 8
-#: A verification step fails when a phase is not passive or its max R exceeds this fraction of
-#: the tolerance: the margin covers the places of the impact within a step that no phase
-#: sampled (at one step, the worst of 64 phases is up to 10 % above the worst of 8).
-VERIFY_MARGIN = 0.9
+VERIFY_MARGIN = cv.VERIFY_MARGIN
 
 
 def _passive(rec: dict | None) -> bool:

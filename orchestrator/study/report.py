@@ -10,7 +10,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Sequence
 
 from orchestrator.runs.analysis import R_TOLERANCE_FRACTION
-from orchestrator.study.convergence import ERROR_METRICS
+from orchestrator.study.convergence import ERROR_METRICS, VERIFY_MARGIN
 from orchestrator.runs.scenario import CASE_LABELS
 
 if TYPE_CHECKING:
@@ -125,9 +125,11 @@ def summary_text(outcome: "StudyOutcome") -> str:
              f"Passive: run completed, max R <= {R_TOLERANCE_FRACTION:g} (E0 + S0) and min S > 0. A step is passive "
              f"when it is passive at every phase tried (its worst phase). The largest passive step is the largest "
              f"step tried such that every step tried up to it is passive; "
-             + (f"each answer was then checked by verification passes of {st.verify} steps over [h/2, h) and "
-                f"{st.verify // 2} below, at {2 * st.phases} phases each (theta = j/{2 * st.phases}); a failing "
-                f"step lowers the answer below it and the pass repeats." if st.verify else
+             + (f"each answer h was then checked by verification passes: h itself and {st.verify} steps drawn "
+                f"over [h/2, h) at {2 * st.phases} phases (theta = j/{2 * st.phases}), on the first pass "
+                f"{st.verify // 2} more below h/2 at {st.phases}; a step fails when a phase is not passive or "
+                f"has max R above {VERIFY_MARGIN:g} of the tolerance, and a failure lowers the answer below "
+                f"it and the pass repeats." if st.verify else
                 "no verification pass was run (verify = 0): the answer is the grid's alone."),
              "Orders: from the worst error over phases at each grid step (the median's order after it).", ""]
     algs = list(st.algorithms)
