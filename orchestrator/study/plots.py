@@ -161,7 +161,7 @@ def phase_figure(outcome: "StudyOutcome", path: Path) -> Path:
     n = max(1, len(groups))
     cols = min(4, n)
     rows = math.ceil(n / cols)
-    fig, axes = plt.subplots(rows, cols, figsize=(3.6 * cols, 3.2 * rows), squeeze=False)
+    fig, axes = plt.subplots(rows, cols, figsize=(max(4.2 * cols, 7.0), 3.4 * rows + 0.4), squeeze=False)
     for ax, g in zip(axes.flat, groups):
         tol = [R_TOLERANCE_FRACTION * r["E0_plus_S0"] for r in g.rows if math.isfinite(r.get("E0_plus_S0", np.nan))]
         for i, st in enumerate(_phase_steps(g)):
@@ -180,7 +180,8 @@ def phase_figure(outcome: "StudyOutcome", path: Path) -> Path:
         _legend(ax)
     for ax in list(axes.flat)[len(groups):]:
         ax.set_visible(False)
-    fig.suptitle("max R against the grid phase: the same h, the impact at another place within a step", fontsize=9)
+    fig.suptitle("max R against the grid phase theta at a few grid steps: the same h, the impact at another place "
+                 "within a step", fontsize=9)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
