@@ -7,8 +7,6 @@ ended).
 """
 from __future__ import annotations
 
-import math
-
 from rpic_fmi import ContractSlave as Fmi2Slave  # the name pythonfmu's binary looks for
 from rpic_fmi import Var, vector
 
@@ -104,10 +102,7 @@ class ArmWall(Fmi2Slave):
                        arm.kinetic_energy(m.arm, y[1], y[2], y[3]), y[5], y[4]]
 
     def do_step(self, current_time: float, step_size: float) -> bool:
-        if self._rpic_error is not None and self.step_refused():
-            return False
-        if not 0.0 < step_size < math.inf:  # also false for NaN
-            self.fail(f"ArmWall: communication step size must be positive, got {step_size!r}")
+        if not self.may_step(step_size):
             return False
         u = self.u
         tau = self.tau_held = (u[0], u[1])

@@ -18,6 +18,9 @@ from orchestrator.runs.runner import fmu_paths
 from orchestrator.runs.scenario import CONTROLLER, LOOP, PLANT, Scenario
 from orchestrator.master.simulator import Simulator
 
+pytestmark = pytest.mark.external  # drives libcosim
+
+
 class LibcosimTime(TimeGrid):
     """libcosim's time points: t_k = (t0 + k h) / 1e9 in integer nanoseconds. With them our Jacobi
     reproduces libcosim's fixed-step run bit for bit, which shows that the ulp-level differences
@@ -27,7 +30,6 @@ class LibcosimTime(TimeGrid):
         if 0 < self.steps <= k:
             return self.stop
         return (round(self.start * NS_PER_S) + k * round(self.step * NS_PER_S)) / NS_PER_S
-
 
 SIGNALS = [f"{v}[{i}]" for v in ("q", "qd", "fe") for i in (1, 2)]
 # with contact (first contact near 0.7 s), and a case away from the defaults
