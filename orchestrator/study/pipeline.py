@@ -128,7 +128,6 @@ def run_study(study: Study, fmu_dir: Path, out_dir: Path, executor: Executor, pr
     # verification: try to break each group's answer; repeat on the lowered answer until a pass
     # confirms it (or the passes run out, which is reported)
     passes: dict[tuple, list[cv.VerificationPass]] = {g: [] for g in study.groups()}
-    pending: dict[tuple, list[float]] = {}
     verified: set[tuple] = set()
     grid_steps = set(study.steps)
     for rnd in range(MAX_VERIFY_PASSES if study.verify else 0):

@@ -5,6 +5,7 @@ its worst phase."""
 from __future__ import annotations
 
 import csv
+import math
 from pathlib import Path
 from typing import TYPE_CHECKING, Sequence
 
