@@ -1,13 +1,16 @@
 """Speed-up of a study on 2 local Dask workers over the same study run serially in one process,
 and the per-run overhead of the engine. Both from one invocation; per-run figures are medians.
 
-    python benchmarks/sweep_speedup.py [--runs 8] [--stop 12] [--workers 2]
+    python benchmarks/sweep_speedup.py [--runs 8] [--stop 12] [--workers 2] [--repeats 3]
 
 The study: ``--runs`` closed-loop runs of the default scenario (cases and algorithms alternate,
 steps 2e-4 s and 2.5e-4 s), each at least 2 s of work. Both sides run the very task of
 ``rpic sweep`` (FMU bytes in, record and trajectory out), without the store.
 
-- speed-up = serial wall time / Dask wall time (cluster start-up not included; printed apart)
+- speed-up = serial wall time / Dask wall time (cluster start-up not included; printed apart),
+  per round; the median of the rounds and every round's figure (the spread) are printed
+- every side starts warm (task.warm_up: FMUs written, modules imported, the FMUs' code loaded),
+  as the processes of a long sweep are
 - engine overhead of a run = the client's submit-to-result time minus the task's own duration
   on the worker: scheduling, moving the task (with the FMU bytes) and its result
 - FMU load of a run = task duration - step loop (run_scenario) - analysis: writing the FMU
@@ -42,6 +45,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--runs", type=int, default=8)
     p.add_argument("--stop", type=float, default=12.0)
     p.add_argument("--workers", type=int, default=2)
+    p.add_argument("--repeats", type=int, default=3, help="rounds of serial, plain processes and Dask (default 3)")
     args = p.parse_args(argv)
 
     load_before = os.getloadavg()[0]
@@ -50,27 +54,33 @@ def main(argv: list[str] | None = None) -> int:
     warm_up(bundle)  # every side starts warm: FMUs written, modules imported, the FMUs' code loaded
     jobs = [(run_key(s, bundle.digest), s) for s in scenarios(args.runs, args.stop)]
 
-    serial: dict = {}
-    t = time.perf_counter()
-    InProcessExecutor().map(jobs, bundle, lambda k, o: serial.__setitem__(k, o.record))
-    t_serial = time.perf_counter() - t
-
-    # what the machine gives two plain processes, without Dask: the ceiling for the engine
-    with ProcessPoolExecutor(args.workers) as pool:
-        list(pool.map(warm_up, [bundle] * args.workers))  # start the processes
+    rounds = []  # (t_serial, t_pool, t_dask, t_start) per repeat, each side alone on the machine
+    for _ in range(args.repeats):
+        serial: dict = {}
         t = time.perf_counter()
-        list(pool.map(execute_run, [s for _, s in jobs], [bundle] * len(jobs)))
-        t_pool = time.perf_counter() - t
+        InProcessExecutor().map(jobs, bundle, lambda k, o: serial.__setitem__(k, o.record))
+        t_serial = time.perf_counter() - t
 
-    t = time.perf_counter()
-    with dask_client(workers=args.workers) as client:
-        t_start = time.perf_counter() - t
-        ex = DaskExecutor(client)
-        ex.warm_up(bundle)  # as warm as the other sides (a worker process starts cold), as in a long sweep
-        dask: dict = {}
+        # what the machine gives two plain processes, without Dask: the ceiling for the engine
+        with ProcessPoolExecutor(args.workers) as pool:
+            list(pool.map(warm_up, [bundle] * args.workers))  # start the processes
+            t = time.perf_counter()
+            list(pool.map(execute_run, [s for _, s in jobs], [bundle] * len(jobs)))
+            t_pool = time.perf_counter() - t
+
         t = time.perf_counter()
-        ex.map(jobs, bundle, lambda k, o: dask.__setitem__(k, o.record))
-        t_dask = time.perf_counter() - t
+        with dask_client(workers=args.workers) as client:
+            t_start = time.perf_counter() - t
+            ex = DaskExecutor(client)
+            ex.warm_up(bundle)  # as warm as the other sides (a worker process starts cold), as in a long sweep
+            dask: dict = {}
+            t = time.perf_counter()
+            ex.map(jobs, bundle, lambda k, o: dask.__setitem__(k, o.record))
+            t_dask = time.perf_counter() - t
+        rounds.append((t_serial, t_pool, t_dask, t_start))
+    t_serial, t_pool, t_dask, t_start = (statistics.median(r[i] for r in rounds) for i in range(4))
+    speedups = sorted(r[0] / r[2] for r in rounds)
+    ceilings = sorted(r[0] / r[1] for r in rounds)
 
     bad = [k for k, r in {**serial, **dask}.items() if r.get("status") != "ok"]
     if bad:
@@ -84,11 +94,13 @@ def main(argv: list[str] | None = None) -> int:
     med = statistics.median
     print(f"study: {len(jobs)} runs of {args.stop:g} s (steps 2e-4 / 2.5e-4 s), median task {med(task):.2f} s "
           f"(step loop {med(loop):.2f} s, analysis {med(r['analysis_time'] for r in serial.values()):.2f} s)")
+    print(f"medians of {args.repeats} rounds (serial, plain processes, Dask, one after the other in each):")
     print(f"serial, one process:         {t_serial:7.2f} s")
     print(f"Dask, {args.workers} local workers:      {t_dask:7.2f} s   (cluster start-up {t_start:.2f} s, not included)")
-    print(f"speed-up:                    {t_serial / t_dask:7.2f} x   (same numbers both ways: {same})")
-    print(f"same runs, {args.workers} plain processes:  {t_pool:7.2f} s   ({t_serial / t_pool:.2f} x: what this machine "
-          "allows without Dask)")
+    print(f"speed-up:                    {statistics.median(speedups):7.2f} x   (rounds: "
+          f"{', '.join(f'{v:.2f}' for v in speedups)}; same numbers both ways: {same})")
+    print(f"same runs, {args.workers} plain processes:  {t_pool:7.2f} s   ({statistics.median(ceilings):.2f} x, rounds: "
+          f"{', '.join(f'{v:.2f}' for v in ceilings)}: what this machine allows without Dask)")
     print(f"a task on a worker takes     {med(r['task_time'] for r in dask.values()) / med(task):7.2f} x  its serial "
           f"time (1.00 on an idle machine); load average {load_before:.2f} before, {os.getloadavg()[0]:.2f} after, "
           f"{os.cpu_count()} cores")
