@@ -114,13 +114,13 @@ class VerificationPass:
 
     answer: float  # the answer this pass tried to break
     steps: int  # how many steps it checked (the answer, steps over [h/2, h) and below h/2)
-    phases: int  # at how many phases the answer and the steps over [h/2, h) (fewer below h/2)
+    phases: int  # at how many phases the steps (the answer itself at twice as many)
     failing: tuple[float, ...] = ()  # the steps of this pass that failed at some phase
     upper: int = 0  # of ``steps``, how many lie in [h/2, h) (the answer not counted)
 
     def describe(self) -> str:
-        what = (f"{self.upper} steps in [h/2, h) and {self.steps - self.upper - 1} below, x {self.phases} phases "
-                f"(below h/2: {self.phases // 2})")
+        what = (f"{self.upper} steps in [h/2, h) and {self.steps - self.upper - 1} below, x {self.phases} phases; "
+                f"the answer x {2 * self.phases}")
         if not self.failing:
             return f"{self.answer:.4g} s held ({what})"
         return (f"{self.answer:.4g} s broken at {', '.join(f'{h:.4g}' for h in self.failing)} s "
@@ -195,7 +195,7 @@ def verification_steps(answer: float, count: int, smallest: float, seed: str, av
 
     [answer/2, answer) is cut into ``count`` equal slices and every slice gets one step: a step
     of an earlier pass that lies in it (``reuse``: checked already, at every phase), else one
-    drawn uniformly in it. With ``below``, ``count // 2`` more are drawn log-uniformly, one per
+    drawn uniformly in it. With ``below``, ``count // 4`` more are drawn log-uniformly, one per
     slice, over [smallest, answer/2) when that range is not empty. New steps are rounded to 4
     significant digits; steps in ``avoid`` (the grid and every step tried) are left out.
 
@@ -214,8 +214,8 @@ def verification_steps(answer: float, count: int, smallest: float, seed: str, av
             kept.append(inside[0])
         else:
             fresh.append(a + u * width)
-    if below and smallest < lo and count // 2:
-        n = count // 2
+    if below and smallest < lo and count // 4:
+        n = count // 4
         x, y = math.log(smallest), math.log(lo)
         fresh += [math.exp(x + (i + rng.random()) * (y - x) / n) for i in range(n)]
     seen = set(avoid) | set(kept)

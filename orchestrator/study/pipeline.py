@@ -54,6 +54,9 @@ class _Runner:
 #: Verification passes per group at most: each lowers the answer or confirms it.
 MAX_VERIFY_PASSES = 8
 VERIFY_MARGIN = cv.VERIFY_MARGIN
+#: The verification's steps below h/2 are drawn over [h / BELOW_FLOOR, h/2) (and not below the
+#: smallest grid step): R falls like h, and further down the grid's steps have said enough.
+BELOW_FLOOR = 8.0
 
 
 def _passive(rec: dict | None) -> bool:
@@ -80,9 +83,9 @@ def run_study(study: Study, fmu_dir: Path, out_dir: Path, executor: Executor, pr
     Per group: every grid step at every grid phase; ``study.refine`` rounds of bisection of the
     largest passive step (all grid phases at each midpoint); then verification passes on the
     answer, each of which either confirms the answer or lowers it below the steps that failed: the
-    answer itself at 2K phases, ``study.verify`` steps over [h/2, h) at 2K phases (steps of an
-    earlier pass reused where they fall), on the first pass ``study.verify // 2`` steps below
-    h/2 at K phases; every run judged with VERIFY_MARGIN.
+    answer itself at 2K phases, ``study.verify`` steps over [h/2, h) (steps of an earlier pass
+    reused where they fall) and on the first pass ``study.verify // 4`` over [h/8, h/2), at the
+    K grid phases; every run judged with VERIFY_MARGIN.
     """
     fmu_dir, out_dir = Path(fmu_dir), Path(out_dir)
     check_parameters(study)  # before any run
@@ -140,17 +143,16 @@ def run_study(study: Study, fmu_dir: Path, out_dir: Path, executor: Executor, pr
                 continue
             known = {s.step for _, s in tried[group]}
             earlier = {s.step for _, s in tried[group] if s.role == ROLE_VERIFY and s.step != answer}
-            fresh, kept = cv.verification_steps(answer, study.verify, study.steps[0],
+            fresh, kept = cv.verification_steps(answer, study.verify, max(study.steps[0], answer / BELOW_FLOOR),
                                                 seed=f"{group!r}|{answer!r}", avoid=sorted(grid_steps | known),
                                                 reuse=sorted(earlier), below=not passes[group])
-            # the answer itself at the phases it has not been run at yet; the new steps of [h/2, h)
-            # at the verification's phases (2K), those below h/2 at the grid's (K)
+            # the answer itself at the phases it has not been run at yet (2K in all); the new
+            # steps at the grid's K phases
             have = {s.phase for _, s in tried[group] if s.step == answer}
             items = keyed_specs(study.at_step(group, answer, ROLE_VERIFY,
                                               [t for t in study.verify_phase_values() if t not in have]))
             for h in fresh:
-                phases = study.verify_phase_values() if h >= answer / 2 else study.phase_values()
-                items += keyed_specs(study.at_step(group, h, ROLE_VERIFY, phases))
+                items += keyed_specs(study.at_step(group, h, ROLE_VERIFY, study.phase_values()))
             tried[group] += items
             new += items
             this[group] = (answer, [answer] + kept + fresh)
@@ -167,8 +169,8 @@ def run_study(study: Study, fmu_dir: Path, out_dir: Path, executor: Executor, pr
             for h in bad:
                 plain = all(_passive(store.record(k)) for k, sp in tried[group] if sp.step == h)
                 failed_check[group][h] = "within the margin" if plain else "not passive"
-            passes[group].append(cv.VerificationPass(answer, len(steps), len(study.verify_phase_values()),
-                                                     tuple(bad), sum(answer / 2 <= h < answer for h in steps)))
+            passes[group].append(cv.VerificationPass(answer, len(steps), study.phases, tuple(bad),
+                                                     sum(answer / 2 <= h < answer for h in steps)))
             if not bad:
                 verified.add(group)
 

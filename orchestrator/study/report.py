@@ -125,9 +125,9 @@ def summary_text(outcome: "StudyOutcome") -> str:
              f"Passive: run completed, max R <= {R_TOLERANCE_FRACTION:g} (E0 + S0) and min S > 0. A step is passive "
              f"when it is passive at every phase tried (its worst phase). The largest passive step is the largest "
              f"step tried such that every step tried up to it is passive; "
-             + (f"each answer h was then checked by verification passes: h itself and {st.verify} steps drawn "
-                f"over [h/2, h) at {2 * st.phases} phases (theta = j/{2 * st.phases}), on the first pass "
-                f"{st.verify // 2} more below h/2 at {st.phases}; a step fails when a phase is not passive or "
+             + (f"each answer h was then checked by verification passes: h itself at {2 * st.phases} phases "
+                f"(theta = j/{2 * st.phases}), {st.verify} steps drawn over [h/2, h) and, on the first pass, "
+                f"{st.verify // 4} over [h/8, h/2), at the {st.phases} grid phases; a step fails when a phase is not passive or "
                 f"has max R above {VERIFY_MARGIN:g} of the tolerance, and a failure lowers the answer below "
                 f"it and the pass repeats." if st.verify else
                 "no verification pass was run (verify = 0): the answer is the grid's alone."),

@@ -82,7 +82,7 @@ def test_orders_come_from_the_worst_and_the_median_error_over_phases(phased):
 def test_verification_steps_are_spread_reproducible_and_off_the_grid():
     grid = (1e-4, 1e-3, 1.4e-3)
     new, kept = cv.verification_steps(1.4e-3, 16, 1e-4, seed="g|0.0014", avoid=grid)
-    assert kept == [] and len(new) == 16 + 8
+    assert kept == [] and len(new) == 16 + 4
     upper = [h for h in new if h >= 0.7e-3]
     assert len(upper) == 16 and all(0.7e-3 <= h < 1.4e-3 for h in upper)
     width = 0.7e-3 / 16  # one step in each sixteenth of [h/2, h)
