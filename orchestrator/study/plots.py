@@ -96,17 +96,23 @@ def passivity_figure(outcome: "StudyOutcome", path: Path) -> Path:
         c, ls = _colour(g, palette), STYLE.get(g.algorithm, "-")
         h, r = _xy(g, "max_R", grid_only=False)
         _, r_best = _xy(g, "max_R", grid_only=False, how="best")
-        # max R >= R(0) = 0; on log axes 0 is drawn at the floor; a failed phase (NaN) tops the chart
-        r = np.where(np.isfinite(r), np.maximum(r, R_FLOOR), np.inf)
-        r_best = np.maximum(np.nan_to_num(r_best, nan=R_FLOOR), R_FLOOR)
+        # max R >= R(0) = 0; on log axes 0 is drawn at the floor. A step where some phase has no
+        # finite value (the run stopped or blew up) has no worst: it is marked x at the top
+        ok = np.isfinite(r)
+        r = np.maximum(r, R_FLOOR)
+        r_best = np.maximum(r_best, R_FLOOR)
         _, e = _xy(g, "max_E", grid_only=False)
         _, e_best = _xy(g, "max_E", grid_only=False, how="best")
         b = [r0.get("E0_plus_S0", np.nan) for r0 in g.rows]
         bounds += [v for v in b if math.isfinite(v)]
-        ax_r.fill_between(h, r_best, np.minimum(r, 1e6), color=c, alpha=0.15, lw=0)
-        ax_e.fill_between(h, e_best, np.where(np.isfinite(e), e, 1e6), color=c, alpha=0.15, lw=0)
+        ax_r.fill_between(h, r_best, r, where=ok, color=c, alpha=0.15, lw=0)
+        ax_e.fill_between(h, e_best, e, where=np.isfinite(e), color=c, alpha=0.15, lw=0)
         ax_r.semilogx(h, r, ls, color=c, marker="o", ms=3, lw=1.0, label=_label(g))
         ax_e.semilogx(h, e, ls, color=c, marker="o", ms=3, lw=1.0, label=_label(g))
+        for ax in (ax_r, ax_e):
+            if (~ok).any():
+                ax.plot(h[~ok], np.full((~ok).sum(), 1.0), "x", color=c, ms=5,
+                        transform=ax.get_xaxis_transform())
         ver = [st for st in g.steps if st.role == "verify"]
         if ver:
             hv = np.array([st.step for st in ver])
@@ -137,7 +143,8 @@ def passivity_figure(outcome: "StudyOutcome", path: Path) -> Path:
         _legend(ax)
     k = outcome.study.phases
     fig.suptitle(f"Passivity against h over {k} grid phase(s): line = worst phase, band = best to worst, "
-                 "dots = the verification's steps (worst phase); star: the largest passive step", fontsize=9)
+                 "dots = the verification's steps (worst phase),\nx = a phase stopped or blew up; "
+                 "star: the largest passive step", fontsize=9)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
@@ -157,7 +164,8 @@ def _phase_steps(g: "GroupResult", count: int = 4) -> list:
 
 def phase_figure(outcome: "StudyOutcome", path: Path) -> Path:
     """max R against the grid phase at a few steps, one panel per group."""
-    groups = [g for g in outcome.groups if any(st.role == "grid" for st in g.steps)]
+    groups = [g for g in outcome.groups
+              if any(st.role == "grid" and math.isfinite(st.worst("max_R")) for st in g.steps)]
     n = max(1, len(groups))
     cols = min(4, n)
     rows = math.ceil(n / cols)
