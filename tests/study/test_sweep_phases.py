@@ -97,25 +97,26 @@ def test_verification_steps_are_spread_reproducible_and_off_the_grid():
 
 
 def test_the_verification_pass_lowers_an_answer_in_the_default_scenario(fmu_dir, tmp_path):
-    """PIC with the exact model under Gauss-Seidel, default scenario (its first 2 s, impact
-    included): at 4 phases the grid's answer is 1.4 ms. The verification runs it at 8 phases,
-    where its worst max R (0.92 mJ) comes within the 10 % margin of the 1 mJ tolerance: the
-    answer is lowered below it (to 1.158 ms, a step of the pass), and the next pass confirms
-    that one."""
-    study = Study(steps=(1e-3, 1.4e-3), cases=("pic_exact",), algorithms=("gauss-seidel",), phases=4, verify=2,
-                  base=Scenario(stop=2.0), reference_step=5e-4)
-    grid_only = run_study(replace(study, verify=0), fmu_dir, tmp_path, InProcessExecutor(),
-                          progress=False, write_outputs=False)
-    assert find_group(grid_only, "pic_exact", "gauss-seidel").passive.largest == 1.4e-3
+    """PIC with the exact model under Gauss-Seidel, the default scenario (8 s): at the grid's 8
+    phases 1.45 ms is passive (the default study's bisection stopped there), but the verification
+    runs it at 16 phases and at theta = 11/16 it is not. The answer is lowered below it, and the
+    next pass confirms the lower one."""
+    study = Study(steps=(1e-3, 1.45e-3), cases=("pic_exact",), algorithms=("gauss-seidel",), verify=2,
+                  reference_step=5e-4)
+    assert study.base == Scenario() and study.phases == 8
+    grid_only = run_study(replace(study, verify=0), fmu_dir, tmp_path, InProcessExecutor(), progress=False,
+                          write_outputs=False)
+    assert find_group(grid_only, "pic_exact", "gauss-seidel").passive.largest == 1.45e-3
     outcome = run_study(study, fmu_dir, tmp_path, InProcessExecutor(), progress=False)
-    p = find_group(outcome, "pic_exact", "gauss-seidel").passive
-    assert p.passes[0].answer == 1.4e-3 and p.passes[0].failing  # the grid's answer was broken
+    g = find_group(outcome, "pic_exact", "gauss-seidel")
+    p = g.passive
+    assert p.passes[0].answer == 1.45e-3 and 1.45e-3 in p.passes[0].failing  # the grid's answer was broken
+    at = [r for r in g.rows if r["step"] == 1.45e-3]
+    assert len(at) == 16 and [r["phase"] for r in at if not r["passive"]] == [11 / 16]  # plainly not passive
     assert p.lowered and p.largest < min(p.passes[0].failing)
     assert p.first_failing == min(f for v in p.passes for f in v.failing)
     assert p.verified and not p.passes[-1].failing and p.passes[-1].answer == p.largest
-    # the answer: every step tried up to it holds at every phase tried, within the margin where checked
-    g = find_group(outcome, "pic_exact", "gauss-seidel")
-    for st in g.steps:
+    for st in g.steps:  # every step tried up to the answer holds at every phase tried
         if st.step <= p.largest:
             assert st.passive, st.step
     summary = (tmp_path / "summary.md").read_text()
