@@ -101,17 +101,18 @@ def _three(st, metric: str) -> str:
 
 
 def step_table(g: "GroupResult") -> list[str]:
-    """One line per step of a group: the verdict over phases, max R and the errors as worst /
-    median / best over phases."""
+    """One line per step of a group: the verdict over phases, max R, max E and the four error
+    measures as worst / median / best over phases."""
     head = ["h (s)", "role", "passive phases", "worst phase", "max R (J) worst / median / best",
             "max E (J) worst / median / best", "max |x - x_ref| (m) worst / median / best",
+            "rms |x - x_ref| (m) worst / median / best", "max |f_e - f_e_ref| (N) worst / median / best",
             "rms |f_e - f_e_ref| (N) worst / median / best"]
     lines = ["| " + " | ".join(_cell(h) for h in head) + " |", "|" + "---|" * len(head)]
     for st in g.steps:
         verdict = f"{st.passive_phases}/{st.phases}" + ("" if st.passive else " **not passive**")
         role = st.role + (" + verify" if st.checked and st.role != "verify" else "")
         cells = [f"{st.step:.4g}", role, verdict, _fmt(st.worst_phase, ".4g"), _three(st, "max_R"),
-                 _three(st, "max_E"), _three(st, "x_err_max"), _three(st, "fe_err_rms")]
+                 _three(st, "max_E"), *(_three(st, m) for m in ERROR_METRICS)]
         lines.append("| " + " | ".join(_cell(c) for c in cells) + " |")
     return lines
 
