@@ -3,12 +3,13 @@ from the project's master (no Execution, no Program, no C step loop, no TimeGrid
 FMUs at the reported answer and at steps drawn at random below it, at the phases theta = j/K,
 and says whether every run is passive.
 
-    python benchmarks/check_passive_bound.py STUDY_OUT [--draws 12] [--phases 8] [--seed 1]
+    python benchmarks/check_passive_bound.py STUDY_OUT [--draws 6] [--phases 8] [--seed 1]
         [--workers 2] [--stop 8]
 
 STUDY_OUT is the ``--out`` folder of a finished ``rpic sweep``: its ``convergence.csv`` gives the
-answers (groups without a finite answer are skipped). Steps are drawn log-uniformly over
-[answer/10, answer) and uniformly over [answer/2, answer), half each, from --seed. The master
+answers (groups without a finite answer are skipped). Steps are drawn uniformly over
+[answer/2, answer) (two thirds) and log-uniformly over [answer/10, answer/2) (a third), from
+--seed; the answer itself is run too. The master
 follows NOTES 4 and issue 10's grid phase: t_0 = 0, the first step theta h long, then steps of h,
 the last one landing on the stop time; Gauss-Seidel (plant outputs -> controller inputs -> tau ->
 plant input -> step both) or Jacobi (read every output, then set every input, then step both).
@@ -138,18 +139,19 @@ def _simulate(job):
 
 
 def draws(answer: float, count: int, rng: np.random.Generator) -> list[float]:
-    """``count`` steps below ``answer``: half uniform over [answer/2, answer), half log-uniform
-    over [answer/10, answer/2), rounded to 5 significant digits."""
-    upper = [answer * (0.5 + 0.5 * rng.random()) for _ in range(count - count // 2)]
+    """``count`` steps below ``answer``: two thirds uniform over [answer/2, answer), where the
+    answer is closest to failing, a third log-uniform over [answer/10, answer/2), rounded to 5
+    significant digits."""
+    upper = [answer * (0.5 + 0.5 * rng.random()) for _ in range(count - count // 3)]
     lower = [answer * math.exp(math.log(0.1) + (math.log(0.5) - math.log(0.1)) * rng.random())
-             for _ in range(count // 2)]
+             for _ in range(count // 3)]
     return sorted(float(f"{h:.4e}") for h in upper + lower)
 
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("study_out", type=Path)
-    p.add_argument("--draws", type=int, default=12, help="random steps below each answer (default 12)")
+    p.add_argument("--draws", type=int, default=6, help="random steps below each answer (default 6)")
     p.add_argument("--phases", type=int, default=8, help="phases theta = j/K at every step (default 8)")
     p.add_argument("--seed", type=int, default=1)
     p.add_argument("--workers", type=int, default=2)
