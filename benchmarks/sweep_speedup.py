@@ -81,6 +81,9 @@ def main(argv: list[str] | None = None) -> int:
     t_serial, t_pool, t_dask, t_start = (statistics.median(r[i] for r in rounds) for i in range(4))
     speedups = sorted(r[0] / r[2] for r in rounds)
     ceilings = sorted(r[0] / r[1] for r in rounds)
+    # what Dask gets of what the machine gave plain processes in the same round (less sensitive
+    # to other jobs on the machine than either speed-up alone)
+    shares = sorted(r[1] / r[2] for r in rounds)
 
     bad = [k for k, r in {**serial, **dask}.items() if r.get("status") != "ok"]
     if bad:
@@ -101,6 +104,8 @@ def main(argv: list[str] | None = None) -> int:
           f"{', '.join(f'{v:.2f}' for v in speedups)}; same numbers both ways: {same})")
     print(f"same runs, {args.workers} plain processes:  {t_pool:7.2f} s   ({statistics.median(ceilings):.2f} x, rounds: "
           f"{', '.join(f'{v:.2f}' for v in ceilings)}: what this machine allows without Dask)")
+    print(f"Dask / plain processes:      {statistics.median(shares):7.2f}     (rounds: "
+          f"{', '.join(f'{v:.2f}' for v in shares)}: 1.00 = no engine cost)")
     print(f"a task on a worker takes     {med(r['task_time'] for r in dask.values()) / med(task):7.2f} x  its serial "
           f"time (1.00 on an idle machine); load average {load_before:.2f} before, {os.getloadavg()[0]:.2f} after, "
           f"{os.cpu_count()} cores")
