@@ -120,19 +120,22 @@ def requirepositive(name: str, value: float) -> float:
     return v
 
 
+_D = {name: p.default for name, p in PLANT_PARAMETERS.items()}  # the defaults, as the tables give them
+
+
 @dataclass(frozen=True)
 class ArmParams:
     """Table 1: masses (kg), inertias about the centres of mass (kg m^2), centre-of-mass
     distances l (m) and link lengths L (m); each checked against ARM_TABLE."""
 
-    m1: float = 5.0
-    m2: float = 5.0
-    I1: float = 0.3125
-    I2: float = 0.3125
-    l1: float = 0.25
-    l2: float = 0.25
-    L1: float = 0.5
-    L2: float = 0.5
+    m1: float = _D["m1"]
+    m2: float = _D["m2"]
+    I1: float = _D["I1"]
+    I2: float = _D["I2"]
+    l1: float = _D["l1"]
+    l2: float = _D["l2"]
+    L1: float = _D["L1"]
+    L2: float = _D["L2"]
 
     def __post_init__(self) -> None:
         for p in ARM_TABLE:
@@ -154,10 +157,10 @@ class WallParams:
     """Kelvin-Voigt wall (NOTES 1): stiffness ke (N/m), damping de (N s/m), a point on the wall
     and the normal pointing from the wall into free space (normalised on construction)."""
 
-    ke: float = 375.0
-    de: float = 200.0
-    point: tuple[float, float] = (0.55, 0.0)
-    normal: tuple[float, float] = (-1.0, 0.0)
+    ke: float = _D["ke"]
+    de: float = _D["de"]
+    point: tuple[float, float] = (_D["wall_point[1]"], _D["wall_point[2]"])
+    normal: tuple[float, float] = (_D["wall_normal[1]"], _D["wall_normal[2]"])
 
     def __post_init__(self) -> None:
         t = PLANT_PARAMETERS

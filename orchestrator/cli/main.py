@@ -7,11 +7,12 @@ code by its kind (orchestrator.errors): 2 bad input, 3 a run that failed or stop
 from __future__ import annotations
 
 import sys
+import warnings
 from typing import Optional, Sequence
 
 from orchestrator.cli import runs, ssp, sweep
 from orchestrator.cli.shared import OneLineParser
-from orchestrator.errors import RpicError
+from orchestrator.errors import RpicError, show_warning_in_one_line
 
 
 def build_parser() -> OneLineParser:
@@ -25,11 +26,13 @@ def build_parser() -> OneLineParser:
 
 def main(argv: Optional[Sequence[str]] = None) -> int:
     args = build_parser().parse_args(argv)
-    try:
-        return args.func(args)
-    except RpicError as e:
-        print(f"rpic: error: {e}", file=sys.stderr)
-        return e.exit_code
+    with warnings.catch_warnings():
+        warnings.showwarning = show_warning_in_one_line
+        try:
+            return args.func(args)
+        except RpicError as e:
+            print(f"rpic: error: {e}", file=sys.stderr)
+            return e.exit_code
 
 
 if __name__ == "__main__":
