@@ -104,7 +104,7 @@ def main(argv: list[str] | None = None) -> int:
           f"{', '.join(f'{v:.2f}' for v in speedups)}; same numbers both ways: {same})")
     print(f"same runs, {args.workers} plain processes:  {t_pool:7.2f} s   ({statistics.median(ceilings):.2f} x, rounds: "
           f"{', '.join(f'{v:.2f}' for v in ceilings)}: what this machine allows without Dask)")
-    print(f"Dask / plain processes:      {statistics.median(shares):7.2f}     (rounds: "
+    print(f"plain processes' / Dask's:   {statistics.median(shares):7.2f}     (time, rounds: "
           f"{', '.join(f'{v:.2f}' for v in shares)}: 1.00 = no engine cost)")
     print(f"a task on a worker takes     {med(r['task_time'] for r in dask.values()) / med(task):7.2f} x  its serial "
           f"time (1.00 on an idle machine); load average {load_before:.2f} before, {os.getloadavg()[0]:.2f} after, "
