@@ -127,3 +127,16 @@ def test_a_worker_that_dies_is_retried_once_then_the_run_is_lost(client, fmu_dir
     # a lost run is not a result: the rerun tries it again (and, with a healthy task, gets it)
     again = run_study(study, fmu_dir, tmp_path / "out", DaskExecutor(client), progress=False)
     assert again.computed == 1 and all(r["status"] == "ok" for r in again.rows)
+
+
+def test_a_phased_and_verified_study_gives_the_same_numbers_on_dask(client, fmu_dir, tmp_path):
+    study = Study(steps=(2e-3, 4e-3), cases=("rpic",), algorithms=("jacobi",), phases=2, verify=2,
+                  base=Scenario(stop=0.55, plant={"wall_point[1]": 0.52}))
+    serial = run_study(study, fmu_dir, tmp_path / "serial", InProcessExecutor(), progress=False, write_outputs=False)
+    dask = run_study(study, fmu_dir, tmp_path / "dask", DaskExecutor(client), progress=False, write_outputs=False)
+    assert any(r["role"] == "verify" for r in dask.rows)  # the verification ran
+    a, b = _numbers(serial.rows), _numbers(dask.rows)
+    assert [(r["key"], r["role"], r["phase"]) for r in a] == [(r["key"], r["role"], r["phase"]) for r in b]
+    assert all(_same(ra[k], rb[k]) for ra, rb in zip(a, b) for k in ra)
+    p, q = serial.groups[0].passive, dask.groups[0].passive  # (NaN fields: compare what they say)
+    assert (p.describe(), p.verification(), p.passes) == (q.describe(), q.verification(), q.passes)
