@@ -18,7 +18,7 @@ from typing import Callable, Iterator, Optional, Sequence
 from orchestrator.errors import BadInput, EnvironmentProblem
 from orchestrator.runs.scenario import Scenario
 from orchestrator.study.task import STATUS_ERROR, STATUS_LOST, FmuBundle, RunOutcome, Task, execute_run, \
-    failed_outcome
+    failed_outcome, warm_up
 
 
 class Progress:
@@ -93,6 +93,10 @@ class DaskExecutor:
         self.task = task
         #: (key, submitted, received) in time.perf_counter() seconds, for overhead measurements
         self.timeline: list[tuple[str, float, float]] = []
+
+    def warm_up(self, bundle: FmuBundle) -> dict:
+        """Every worker ready to run (task.warm_up): seconds it took, by worker address."""
+        return self.client.run(warm_up, bundle)
 
     def map(self, jobs: Sequence[tuple[str, Scenario]], bundle: FmuBundle, on_done: OnDone) -> None:
         from distributed import KilledWorker, as_completed
@@ -203,6 +207,20 @@ def _local_cluster(**kw):
         signal.signal(signal.SIGINT, previous)
 
 
+#: The local cluster's settings: one retry for a run whose worker died; and as little as possible
+#: beside the runs on the workers' cores: no statistical profiler sampling every worker's thread
+#: every 10 ms, and the servers' event loops (worker, nanny, scheduler) woken rarely. A worker's
+#: event loop runs beside the task's thread in the same process: each wake-up takes the GIL from
+#: the run (every 20 ms for the tick alone by default).
+LOCAL_CLUSTER_CONFIG = {
+    "distributed.scheduler.allowed-failures": 1,
+    "distributed.worker.profile.enabled": False,
+    "distributed.admin.tick.interval": "1s",
+    "distributed.admin.tick.limit": "30s",
+    "distributed.admin.system-monitor.interval": "2s",
+    "distributed.worker.memory.monitor-interval": "1s",
+}
+
 _ADDRESS = re.compile(r"^(tcp|tls|ws|wss|inproc|ucx)://[^\s:/]+(:\d+)?$")
 
 
@@ -242,9 +260,7 @@ def dask_client(scheduler: Optional[str] = None, workers: Optional[int] = None,
             _close_client(client, timeout)
         return
     n = workers or os.cpu_count() or 1
-    # one retry for a run whose worker died; no statistical profiler sampling every worker's
-    # thread every 10 ms (it costs a CPU-bound run several per cent and nothing here reads it)
-    with dask.config.set({"distributed.scheduler.allowed-failures": 1, "distributed.worker.profile.enabled": False}):
+    with dask.config.set(LOCAL_CLUSTER_CONFIG):
         import logging
 
         with _local_cluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None,

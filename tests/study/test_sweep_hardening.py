@@ -30,7 +30,8 @@ from orchestrator.study.task import STATUS_ENVIRONMENT, STATUS_OK, FmuBundle, ex
 ROOT = Path(__file__).resolve().parents[2]
 #: a cache that cannot be used also costs the C step loop: its one-line warning is expected here
 NO_CACHE = pytest.mark.filterwarnings("ignore:the C step loop cannot be cached")
-TINY = ["--stop", "0.1", "--cases", "pic_exact", "--algorithms", "jacobi", "--steps", "1e-2,2e-2"]
+TINY = ["--stop", "0.1", "--cases", "pic_exact", "--algorithms", "jacobi", "--steps", "1e-2,2e-2", "--phases", "1",
+        "--verify", "0"]  # one phase, no verification pass: the runs these tests count
 SCENARIO = Scenario(stop=0.1, step=1e-2)
 
 
@@ -213,7 +214,7 @@ def test_ctrl_c_during_a_sweep_stops_it_in_one_line_and_keeps_the_store(tmp_path
     env = {**os.environ, "PYTHONPATH": os.pathsep.join(filter(None, [str(ROOT), os.environ.get("PYTHONPATH")]))}
     argv = [sys.executable, "-m", "orchestrator.cli", "sweep", *where, "--out", str(out),
             "--fmu-dir", str(fmu_dir), "--stop", "2", "--cases", "pic_exact", "--algorithms", "jacobi",
-            "--steps", "1e-4,1.5e-4,1e-2", "--reference-step", "5e-5"]  # longest first: 1.3 s left after one
+            "--steps", "1e-4,1.5e-4,1e-2", "--reference-step", "5e-5", "--phases", "1", "--verify", "0"]  # longest first
 
     proc = subprocess.Popen(argv, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=tmp_path,
                             start_new_session=True)
