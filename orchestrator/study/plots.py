@@ -28,6 +28,14 @@ ERROR_PANELS = [("x_err_max", "max |x - x_ref| (m)"), ("x_err_rms", "RMS |x - x_
                 ("fe_err_max", "max |f_e - f_e_ref| (N)"), ("fe_err_rms", "RMS |f_e - f_e_ref| (N)")]
 
 
+
+def _save(fig, path: Path) -> Path:
+    """Lay the figure out, write it to ``path`` and release it."""
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return Path(path)
+
 def _colour(g: "GroupResult", palette: dict) -> str:
     key = (g.case, g.axes)
     if key not in palette:
@@ -82,10 +90,7 @@ def errors_figure(outcome: "StudyOutcome", path: Path) -> Path:
         ax.set_xlabel("communication step h (s)")
     fig.suptitle(f"Errors against the reference (h_ref = {outcome.study.ref_step:g} s, phase 0), at each run's own "
                  "communication points, worst over phases; shaded: the fitted asymptotic range", fontsize=9)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return Path(path)
+    return _save(fig, path)
 
 
 def passivity_figure(outcome: "StudyOutcome", path: Path) -> Path:
@@ -145,10 +150,7 @@ def passivity_figure(outcome: "StudyOutcome", path: Path) -> Path:
     fig.suptitle(f"Passivity against h over {k} grid phase(s): line = worst phase, band = best to worst, "
                  "dots = the verification's steps (worst phase),\nx = a phase stopped or blew up; "
                  "star: the largest passive step", fontsize=9)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return Path(path)
+    return _save(fig, path)
 
 
 def _phase_steps(g: "GroupResult", count: int = 4) -> list:
@@ -190,10 +192,7 @@ def phase_figure(outcome: "StudyOutcome", path: Path) -> Path:
         ax.set_visible(False)
     fig.suptitle("max R against the grid phase theta at a few grid steps: the same h, the impact at another place "
                  "within a step", fontsize=9)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return Path(path)
+    return _save(fig, path)
 
 
 def wall_time_figure(outcome: "StudyOutcome", path: Path) -> Path:
@@ -209,10 +208,7 @@ def wall_time_figure(outcome: "StudyOutcome", path: Path) -> Path:
     ax.set_ylabel("wall time of the run (s), median over phases")
     ax.grid(True, which="both", lw=0.3)
     _legend(ax)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return Path(path)
+    return _save(fig, path)
 
 
 def write_plots(outcome: "StudyOutcome", out_dir: Path) -> dict[str, Path]:
