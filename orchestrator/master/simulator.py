@@ -8,7 +8,6 @@ raw fmi2 functions, and raises FmuError (with what the FMU logged) on a status a
 from __future__ import annotations
 
 import ctypes
-import os
 import shutil
 import zipfile
 from dataclasses import dataclass
@@ -29,6 +28,7 @@ from fmpy.fmi1 import calloc, free
 
 from orchestrator.errors import BadInput, RunFailed
 from orchestrator.master.algorithms import READ, STEP, WRITE
+from orchestrator.master.limits import environment_limit
 
 STATUS_NAMES = ["OK", "Warning", "Discard", "Error", "Fatal", "Pending"]
 
@@ -47,16 +47,7 @@ MAX_ARCHIVE_ENTRIES = 100_000
 
 def max_archive_bytes() -> int:
     """The size limit in force (RPIC_MAX_ARCHIVE_BYTES, default 256 MiB)."""
-    raw = os.environ.get("RPIC_MAX_ARCHIVE_BYTES")
-    if raw is None:
-        return DEFAULT_MAX_ARCHIVE_BYTES
-    try:
-        limit = int(float(raw))
-    except ValueError:
-        limit = 0
-    if limit <= 0:
-        raise BadInput(f"RPIC_MAX_ARCHIVE_BYTES must be a positive number of bytes, got {raw!r}")
-    return limit
+    return environment_limit("RPIC_MAX_ARCHIVE_BYTES", DEFAULT_MAX_ARCHIVE_BYTES, "a positive number of bytes", int)
 
 
 def size_refused(what: str, size: int, limit: int) -> BadInput:

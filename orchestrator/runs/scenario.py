@@ -6,7 +6,6 @@ tables of plant/params.py and controller/params.py), so a scenario only records 
 from __future__ import annotations
 
 import math
-import os
 import re
 import tomllib
 from dataclasses import dataclass, field, replace
@@ -17,6 +16,7 @@ from controller.centre import MAX_SUBSTEP as CONTROLLER_SUBSTEP
 from controller.params import CONTROLLER_PARAMETERS
 from orchestrator.errors import BadInput
 from orchestrator.master.algorithms import ALGORITHMS
+from orchestrator.master.limits import environment_limit
 from plant.params import PLANT_PARAMETERS, Parameter
 
 PLANT, CONTROLLER = "plant", "controller"
@@ -57,16 +57,7 @@ DEFAULT_MAX_SUBSTEPS = 1e9
 
 def max_substeps() -> float:
     """The bound in force: RPIC_MAX_SUBSTEPS, default 1e9."""
-    raw = os.environ.get("RPIC_MAX_SUBSTEPS")
-    if raw is None:
-        return DEFAULT_MAX_SUBSTEPS
-    try:
-        v = float(raw)
-    except ValueError:
-        v = math.nan
-    if not v > 0:
-        raise ScenarioError(f"RPIC_MAX_SUBSTEPS must be a positive number, got {raw!r}")
-    return v
+    return environment_limit("RPIC_MAX_SUBSTEPS", DEFAULT_MAX_SUBSTEPS, error=ScenarioError)
 
 
 def work_estimate(span: float, step: float, max_substep: float) -> tuple[float, float]:
