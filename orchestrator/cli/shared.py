@@ -3,11 +3,12 @@ the FMUs, and how a finished run is reported."""
 from __future__ import annotations
 
 import argparse
+import contextlib
 import math
 import sys
 from dataclasses import replace
 from pathlib import Path
-from typing import Callable
+from typing import Callable, Iterator
 
 from orchestrator.errors import EXIT_BAD_INPUT, EnvironmentProblem
 from orchestrator.master.algorithms import ALGORITHMS
@@ -101,19 +102,14 @@ def scenario_from(args: argparse.Namespace) -> Scenario:
     return scenario.with_overrides(parse_assignments(getattr(args, "set", None) or []))
 
 
-def writing(out: Path):
+@contextlib.contextmanager
+def writing(out: Path) -> Iterator[None]:
     """Context: an OSError while writing under ``out`` is the environment's, said as such."""
-    import contextlib
-
-    @contextlib.contextmanager
-    def guard():
-        try:
-            yield
-        except OSError as e:
-            raise EnvironmentProblem(f"cannot write the results to {str(out)!r} ({e}); choose a writable "
-                                     f"--out") from None
-
-    return guard()
+    try:
+        yield
+    except OSError as e:
+        raise EnvironmentProblem(f"cannot write the results to {str(out)!r} ({e}); choose a writable "
+                                 f"--out") from None
 
 
 def run_and_report(scenario: Scenario, fmus: Path, out: Path, source: str = "") -> int:
