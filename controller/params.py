@@ -8,7 +8,7 @@ from enum import IntEnum
 from functools import cached_property
 from typing import Mapping
 
-from plant.params import ARM_TABLE, ArmParams, Parameter, bounded, positive, table
+from plant.params import ARM_TABLE, ArmParams, Parameter, bounded, defaults, positive, table
 
 #: Smallest c for which Eq. (12) satisfies condition (11): max_u 2u / (1 + e^u) (NOTES 2.3).
 C_MIN = 0.5569
@@ -46,7 +46,7 @@ CONTROLLER_PARAMETERS: dict[str, Parameter] = table((
     bounded("V[2]", "m/s", "nominal velocity of the impedance centre, y", 0.0, 1e3),
 ))
 _SCALARS = ("mass_scale", "md", "dd", "kd", "S0", "gamma", "c")
-_D = {name: p.default for name, p in CONTROLLER_PARAMETERS.items()}  # the defaults, as the table gives them
+_D = defaults(CONTROLLER_PARAMETERS)
 
 
 @dataclass(frozen=True)

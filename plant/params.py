@@ -63,6 +63,11 @@ def table(parameters: Sequence[Parameter]) -> dict[str, Parameter]:
     return {p.name: p for p in parameters}
 
 
+def defaults(parameters: Mapping[str, Parameter]) -> dict[str, float]:
+    """Name -> default of a table."""
+    return {name: p.default for name, p in parameters.items()}
+
+
 def checked(parameters: Mapping[str, Parameter], values: Mapping[str, float]) -> dict[str, float]:
     """Every parameter of the table with ``values`` over the defaults, each checked; ValueError
     naming an unknown name or the first value out of range."""
@@ -120,7 +125,7 @@ def requirepositive(name: str, value: float) -> float:
     return v
 
 
-_D = {name: p.default for name, p in PLANT_PARAMETERS.items()}  # the defaults, as the tables give them
+_D = defaults(PLANT_PARAMETERS)
 
 
 @dataclass(frozen=True)

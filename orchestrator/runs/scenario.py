@@ -17,12 +17,14 @@ from controller.params import CONTROLLER_PARAMETERS
 from orchestrator.errors import BadInput
 from orchestrator.master.algorithms import ALGORITHMS
 from orchestrator.master.limits import environment_limit
-from plant.params import PLANT_PARAMETERS, Parameter
+from plant.params import PLANT_PARAMETERS, Parameter, defaults
 
 PLANT, CONTROLLER = "plant", "controller"
 FMU_OF = {PLANT: "ArmWall", CONTROLLER: "ImpedanceController"}
 #: Each FMU's parameter table (plant/params.py, controller/params.py), by simulator.
 PARAMETERS_OF: dict[str, Mapping[str, Parameter]] = {PLANT: PLANT_PARAMETERS, CONTROLLER: CONTROLLER_PARAMETERS}
+#: Every parameter's default, by simulator.
+DEFAULTS_OF: dict[str, dict[str, float]] = {who: defaults(table) for who, table in PARAMETERS_OF.items()}
 
 #: The paper's three cases (Section 5) and the non-passive IC baseline.
 CASES: dict[str, dict[str, float]] = {
@@ -148,7 +150,7 @@ class Scenario:
                     table[name].check(v)
             except ValueError as e:
                 raise ScenarioError(f"{who}.{e}") from None
-            out[who] = {n: float(values.get(n, p.default)) for n, p in table.items()}
+            out[who] = {n: float(v) for n, v in {**DEFAULTS_OF[who], **values}.items()}
         self.check_work(out[PLANT]["max_substep"])
         return out
 
