@@ -12,10 +12,14 @@ from typing import Callable, Iterator
 
 from orchestrator.errors import EXIT_BAD_INPUT, EnvironmentProblem
 from orchestrator.master.algorithms import ALGORITHMS
+from orchestrator.runs.coupling import COUPLINGS
 from orchestrator.runs.scenario import CASES, Scenario, load_toml, parse_assignments
 
 CASE_HELP = "pic_exact (default), pic_mass1.8, rpic or ic"
-SET_HELP = "override an FMU parameter, e.g. controller.gamma=50 or plant.wall_point[1]=0.57"
+SET_HELP = ("override an FMU parameter, e.g. controller.gamma=50, plant.wall_point[1]=0.57 or (with "
+            "--coupling layer) layer.inertia_bound=0.1")
+COUPLING_HELP = ("how the torque reaches the plant: " + "; ".join(f"{c.name}: {c.description}" for c in COUPLINGS.values())
+                 + " (default zoh)")
 FMU_DIR_HELP = "use or build the FMUs in this folder (default: a cache per source version)"
 
 
@@ -66,17 +70,19 @@ def whole(name: str, minimum: int) -> Callable[[str], int]:
     return parse
 
 
-def add_scenario_options(q: argparse.ArgumentParser, *, case: bool = True,
+def add_scenario_options(q: argparse.ArgumentParser, *, case: bool = True, coupling: bool = True,
                          algorithm_help: str = "coupling order (default gauss-seidel)") -> None:
-    """--case, --step, --stop, --algorithm, --set, --scenario and --fmu-dir."""
+    """--case, --step, --stop, --algorithm, --coupling, --set, --scenario and --fmu-dir."""
     if case:
         q.add_argument("--case", choices=list(CASES), help=CASE_HELP)
     q.add_argument("--step", type=positive("--step"), help="communication step h in s (default 1e-3)")
     q.add_argument("--stop", type=positive("--stop"), help="stop time in s (default 8)")
     q.add_argument("--algorithm", choices=list(ALGORITHMS), help=algorithm_help)
+    if coupling:
+        q.add_argument("--coupling", choices=list(COUPLINGS), help=COUPLING_HELP)
     q.add_argument("--set", action="append", metavar="WHO.NAME=VALUE", help=SET_HELP)
     q.add_argument("--scenario", metavar="FILE.toml",
-                   help="scenario file (case, step, stop, algorithm, [plant], [controller])")
+                   help="scenario file (case, step, stop, algorithm, phase, coupling, [plant], [controller], [layer])")
     q.add_argument("--fmu-dir", help=FMU_DIR_HELP)
 
 
@@ -96,7 +102,7 @@ def fmu_dir(args: argparse.Namespace) -> Path:
 def scenario_from(args: argparse.Namespace) -> Scenario:
     """The scenario file (if any), then --case, --step, --stop, --algorithm and --set on top."""
     base = load_toml(Path(args.scenario)) if getattr(args, "scenario", None) else Scenario()
-    fields = {k: getattr(args, k) for k in ("case", "step", "stop", "algorithm", "phase")
+    fields = {k: getattr(args, k) for k in ("case", "step", "stop", "algorithm", "phase", "coupling")
               if getattr(args, k, None) is not None}
     scenario = replace(base, **fields)
     return scenario.with_overrides(parse_assignments(getattr(args, "set", None) or []))

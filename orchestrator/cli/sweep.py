@@ -7,6 +7,7 @@ from dataclasses import replace
 from pathlib import Path
 
 from orchestrator.cli.shared import FMU_DIR_HELP, SET_HELP, fmu_dir, positive, whole, writing
+from orchestrator.runs.coupling import COUPLINGS
 from orchestrator.runs.scenario import Scenario, parse_assignments
 from orchestrator.study.grid import DEFAULT_PHASES, DEFAULT_REFINE_ROUNDS, DEFAULT_VERIFY_STEPS, Study, \
     check_parameters, load_study, parse_axis, parse_list, parse_steps
@@ -25,6 +26,8 @@ def study_from(args: argparse.Namespace) -> Study:
         kw["cases"] = parse_list(args.cases, "--cases")
     if args.algorithms is not None:
         kw["algorithms"] = parse_list(args.algorithms, "--algorithms")
+    if args.couplings is not None:
+        kw["couplings"] = parse_list(args.couplings, "--couplings")
     if args.grid:
         axes = dict(kw.get("grid", ()))
         axes.update(parse_axis(a) for a in args.grid)
@@ -111,13 +114,15 @@ def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
         description="Run a step-size study on Dask: every step x case x algorithm x --grid combination, "
                     "at every grid phase, with a reference run per group, the largest passive step verified; rerunning "
                     "the same study computes only what is missing.")
-    s.add_argument("--study", metavar="FILE.toml", help="study file (steps, cases, algorithms, stop, phases, "
+    s.add_argument("--study", metavar="FILE.toml", help="study file (steps, cases, algorithms, couplings, stop, phases, "
                                                        "verify, [grid], [plant], [controller]); options below "
                                                        "override it")
     s.add_argument("--steps", metavar="H1,H2,...|MIN:MAX:N",
                    help="communication steps in s, ascending, or MIN:MAX:N log-spaced (default 1e-4:2e-2:13)")
     s.add_argument("--cases", metavar="A,B", help="cases (default: pic_exact,pic_mass1.8,rpic,ic)")
     s.add_argument("--algorithms", metavar="A,B", help="coupling orders (default: gauss-seidel,jacobi)")
+    s.add_argument("--couplings", metavar="A,B",
+                   help="couplings compared, an axis of the study: " + ", ".join(COUPLINGS) + " (default: zoh only)")
     s.add_argument("--grid", action="append", metavar="WHO.NAME=V1,V2",
                    help="a further axis over an FMU parameter, e.g. controller.gamma=20,50,100 (repeatable)")
     s.add_argument("--set", action="append", metavar="WHO.NAME=VALUE", help=SET_HELP + " (in every run)")

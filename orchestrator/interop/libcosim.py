@@ -31,7 +31,8 @@ import numpy as np
 
 from orchestrator.errors import RunFailed
 from orchestrator.runs.runner import fmu_paths
-from orchestrator.runs.scenario import CONTROLLER, LOOP, PLANT, Scenario
+from orchestrator.runs.coupling import COUPLINGS, column_name
+from orchestrator.runs.scenario import CONTROLLER, PLANT, Scenario
 
 NS_PER_S = 1_000_000_000
 ALGORITHMS = ("fixed-step", "ecco")
@@ -166,10 +167,10 @@ def run_libcosim(scenario: Scenario, fmu_dir: Optional[Path] = None, algorithm: 
             ex = CosimExecution.from_ssp_file(ssp_path=str(ssp), step_size=h_ns)
         except AssertionError:
             raise LibcosimError(f"libcosim could not load {ssp}: {get_last_error_message()}") from None
-        idx = {who: ex.slave_index_from_instance_name(who) for who in (PLANT, CONTROLLER)}
+        idx = {who: ex.slave_index_from_instance_name(who) for who in scenario.simulators}
         algo = None
     else:
-        paths = fmu_paths(fmu_dir)
+        paths = fmu_paths(fmu_dir, scenario.simulators)
         if algorithm == "ecco":
             algo = CosimAlgorithm.create_ecco_algorithm(EccoParams(**asdict(ecco)))
             ex = CosimExecution.from_algorithm(algo)
@@ -178,7 +179,7 @@ def run_libcosim(scenario: Scenario, fmu_dir: Optional[Path] = None, algorithm: 
             algo = None
             ex = CosimExecution.from_step_size(step_size=h_ns)
         idx = {}
-        for who in (PLANT, CONTROLLER):
+        for who in scenario.simulators:
             slave = CosimLocalSlave(fmu_path=str(paths[who]), instance_name=who)
             keep.append(slave)
             idx[who] = ex.add_local_slave(local_slave=slave)
@@ -188,7 +189,7 @@ def run_libcosim(scenario: Scenario, fmu_dir: Optional[Path] = None, algorithm: 
         variables = {who: {v.name.decode(): v for v in ex.slave_variables(i)} for who, i in idx.items()}
         refs = {who: {n: v.reference for n, v in vs.items()} for who, vs in variables.items()}
         if ssp is None:
-            for src, out, dst, inp in LOOP:
+            for src, out, dst, inp in COUPLINGS[scenario.coupling].connections:
                 if ex.connect_real_variables(idx[src], refs[src][out], idx[dst], refs[dst][inp]) != 0:
                     raise LibcosimError(f"libcosim refused {src}.{out} -> {dst}.{inp}: {get_last_error_message()}")
             for who, values in scenario.parameters().items():
@@ -201,10 +202,13 @@ def run_libcosim(scenario: Scenario, fmu_dir: Optional[Path] = None, algorithm: 
                     if not ok:
                         raise LibcosimError(f"libcosim refused {who}.{name} = {value}: {get_last_error_message()}")
         if algo is not None:
-            for i in (1, 2):  # one bond per joint: plant (out qd, in tau) <-> controller (out tau, in qd)
+            # one bond per joint: plant (out qd, in tau) <-> what drives its tau (out tau, in qd)
+            driver = next(src for src, out, dst, inp in COUPLINGS[scenario.coupling].connections
+                          if (dst, inp) == (PLANT, "tau[1]"))
+            for i in (1, 2):
                 if algo.add_power_bond(idx[PLANT], refs[PLANT][f"qd[{i}]"], refs[PLANT][f"tau[{i}]"],
-                                       idx[CONTROLLER], refs[CONTROLLER][f"tau[{i}]"],
-                                       refs[CONTROLLER][f"qd[{i}]"]) != 0:
+                                       idx[driver], refs[driver][f"tau[{i}]"],
+                                       refs[driver][f"qd[{i}]"]) != 0:
                     raise LibcosimError(f"libcosim refused the power bond of joint {i}: {get_last_error_message()}")
         real = CosimVariableType.REAL.value
         INPUT, OUTPUT = CosimVariableCausality.INPUT.value, CosimVariableCausality.OUTPUT.value
@@ -235,7 +239,7 @@ def run_libcosim(scenario: Scenario, fmu_dir: Optional[Path] = None, algorithm: 
                 ts, vals = _samples(observer, idx[who], refs[who][n], n_max + 1)
                 t_ns = ts if t_ns is None or len(ts) < len(t_ns) else t_ns
                 if variables[who][n].causality == OUTPUT:
-                    columns[n] = vals
+                    columns[column_name(who, n)] = vals
                 else:
                     inputs[f"{who}.{n}"] = vals
         n = len(t_ns)
@@ -254,7 +258,7 @@ def run_isolated(scenario: Scenario, fmu_dir: Optional[Path] = None, algorithm: 
     """:func:`run_libcosim` in a child process, so that a libcosim crash is an exception here."""
     with tempfile.TemporaryDirectory(prefix="rpic_libcosim_") as tmp:
         request = {"scenario": {**asdict(scenario), "plant": dict(scenario.plant),
-                                "controller": dict(scenario.controller)},
+                                "controller": dict(scenario.controller), "layer": dict(scenario.layer)},
                    "fmu_dir": str(fmu_dir) if fmu_dir else None, "algorithm": algorithm,
                    "ecco": asdict(ecco) if ecco else None, "ssp": str(ssp) if ssp else None}
         req, out = Path(tmp) / "request.json", Path(tmp) / "result.npz"

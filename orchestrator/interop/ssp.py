@@ -26,7 +26,8 @@ from fmpy import read_model_description
 from orchestrator.errors import BadInput
 from orchestrator.master.simulator import check_fmu_archive, max_archive_bytes, size_refused, unsafe_entry_name
 from orchestrator.runs.runner import fmu_paths
-from orchestrator.runs.scenario import CASES, CONTROLLER, FMU_OF, LOOP, PLANT, Scenario, ScenarioError
+from orchestrator.runs.coupling import COUPLING_PARAMETERS, COUPLINGS, LAYER
+from orchestrator.runs.scenario import CASES, CONTROLLER, FMU_OF, PLANT, Scenario, ScenarioError
 
 SSD_NAME = "SystemStructure.ssd"
 NS = {
@@ -75,7 +76,7 @@ class SspComponent:
 
     @property
     def role(self) -> str:
-        """plant or controller, from the FMU it runs."""
+        """plant, controller or layer, from the FMU it runs."""
         return {v: k for k, v in FMU_OF.items()}[self.fmu.model_identifier]
 
 
@@ -84,8 +85,9 @@ class SspSystem:
     """A validated SSP package of the closed loop."""
 
     path: Path
-    components: dict[str, SspComponent]  # by role (plant, controller)
-    connections: list[tuple[str, str, str, str]]  # by role, like scenario.LOOP
+    components: dict[str, SspComponent]  # by role (plant, controller, layer)
+    connections: list[tuple[str, str, str, str]]  # by role, like a coupling's connections
+    coupling: str  # the coupling whose simulators and connections these are
     start: float
     stop: Optional[float]
     step: Optional[float]
@@ -107,13 +109,17 @@ class SspSystem:
             for name in CASES[overrides["case"]]:
                 controller.pop(name, None)
         case = overrides.get("case") or self.case or _infer_case(controller)
-        return Scenario(case=case, plant=dict(self.components[PLANT].parameters), controller=dict(controller),
+        # the coupling's own parameters are the coupling's, not overrides (Scenario refuses those)
+        plant = {k: v for k, v in self.components[PLANT].parameters.items() if (PLANT, k) not in COUPLING_PARAMETERS}
+        layer = dict(self.components[LAYER].parameters) if LAYER in self.components else {}
+        return Scenario(case=case, plant=plant, controller=dict(controller), layer=layer,
                         step=float(step), stop=float(stop), start=self.start,
-                        algorithm=overrides.get("algorithm") or self.algorithm or "gauss-seidel")
+                        algorithm=overrides.get("algorithm") or self.algorithm or "gauss-seidel",
+                        coupling=self.coupling)
 
     def extract_fmus(self, dest: Path) -> Path:
-        """Write the package's FMUs into dest as ArmWall.fmu and ImpedanceController.fmu
-        (the names the master expects); returns dest."""
+        """Write the package's FMUs into dest as ArmWall.fmu, ImpedanceController.fmu (and
+        PassivityLayer.fmu): the names the master expects; returns dest."""
         dest = Path(dest)
         dest.mkdir(parents=True, exist_ok=True)
         with zipfile.ZipFile(self.path) as z:
@@ -155,7 +161,7 @@ def system_structure(scenario: Scenario, fmus: Mapping[str, FmuInterface],
     system = ET.SubElement(root, ssd + "System", name="loop",
                            description=f"2-link arm on a Kelvin-Voigt wall with the {scenario.case} controller")
     elements = ET.SubElement(system, ssd + "Elements")
-    for role in (PLANT, CONTROLLER):
+    for role in scenario.simulators:
         fmu = fmus[role]
         comp = ET.SubElement(elements, ssd + "Component", name=role, source=f"resources/{FMU_OF[role]}.fmu",
                              type=FMU_TYPE)
@@ -176,7 +182,7 @@ def system_structure(scenario: Scenario, fmus: Mapping[str, FmuInterface],
             else:
                 ET.SubElement(p, ssv + "Real", value=_num(value))
     connections = ET.SubElement(system, ssd + "Connections")
-    for src, out, dst, inp in LOOP:
+    for src, out, dst, inp in COUPLINGS[scenario.coupling].connections:
         ET.SubElement(connections, ssd + "Connection", startElement=src, startConnector=out,
                       endElement=dst, endConnector=inp)
     exp = ET.SubElement(root, ssd + "DefaultExperiment", startTime=_num(scenario.start), stopTime=_num(scenario.stop))
@@ -185,18 +191,19 @@ def system_structure(scenario: Scenario, fmus: Mapping[str, FmuInterface],
     ET.SubElement(ET.SubElement(osp, f"{{{NS['osp']}}}Algorithm"), f"{{{NS['osp']}}}FixedStepAlgorithm",
                   baseStepSize=_num(scenario.step))
     ours = ET.SubElement(annotations, ssc + "Annotation", type=RPIC_ANNOTATION)
-    ET.SubElement(ours, f"{{{NS['rpic']}}}Scenario", case=scenario.case, algorithm=scenario.algorithm)
+    ET.SubElement(ours, f"{{{NS['rpic']}}}Scenario", case=scenario.case, algorithm=scenario.algorithm,
+                  coupling=scenario.coupling)
     ET.indent(root)
     return '<?xml version="1.0" encoding="UTF-8"?>\n' + ET.tostring(root, encoding="unicode") + "\n"
 
 
 def write_ssp(scenario: Scenario, fmu_dir: Path, out: Path) -> Path:
-    """Write an SSP 1.0 package of the scenario: SystemStructure.ssd and both FMUs under
-    resources/. ``out`` must end in .ssp (libcosim loads only that suffix as a package)."""
+    """Write an SSP 1.0 package of the scenario: SystemStructure.ssd and the FMUs of its coupling
+    under resources/. ``out`` must end in .ssp (libcosim loads only that suffix as a package)."""
     out = Path(out)
     if out.suffix != ".ssp":
         raise ScenarioError(f"--out {str(out)!r}: an SSP package must end in .ssp")
-    paths = fmu_paths(fmu_dir)
+    paths = fmu_paths(fmu_dir, scenario.simulators)
     fmus = {role: FmuInterface.read(str(p)) for role, p in paths.items()}
     values = parameter_values(scenario, fmus)
     text = system_structure(scenario, fmus, values)
@@ -368,11 +375,14 @@ def read_ssp(path: Path) -> SspSystem:
                 raise SspError(f"{label}: {element}.{connector} is an {causality}, not an {want}")
             resolved += [comp.role, connector]
         connections.append(tuple(resolved))
-    missing_c = [c for c in LOOP if c not in connections]
-    extra_c = [c for c in connections if c not in LOOP]
+    coupling = _coupling_of(roles, path)
+    want = COUPLINGS[coupling].connections
+    missing_c = [c for c in want if c not in connections]
+    extra_c = [c for c in connections if c not in want]
     if missing_c or extra_c:
         fmt = lambda cs: ", ".join(f"{a}.{b} -> {c}.{d}" for a, b, c, d in cs)  # noqa: E731
-        raise SspError(f"{path}: this master runs the 8 connections of the rpic loop; "
+        raise SspError(f"{path}: this master runs the {len(want)} connections of the rpic loop with coupling "
+                       f"{coupling}; "
                        + (f"missing: {fmt(missing_c)}" if missing_c else "")
                        + ("; " if missing_c and extra_c else "") + (f"extra: {fmt(extra_c)}" if extra_c else ""))
     start, stop, step, case, algorithm = 0.0, None, None, None, None
@@ -388,4 +398,20 @@ def read_ssp(path: Path) -> SspSystem:
             ours = a.find(_q("rpic", "Scenario"))
             if a.get("type") == RPIC_ANNOTATION and ours is not None:
                 case, algorithm = ours.get("case"), ours.get("algorithm")
-    return SspSystem(path, roles, connections, start, stop, step, case, algorithm)
+    return SspSystem(path, roles, connections, coupling, start, stop, step, case, algorithm)
+
+
+def _coupling_of(roles: Mapping[str, SspComponent], path: Path) -> str:
+    """The coupling a package's components make: the one whose simulators and parameter values
+    they are (PassivityLayer present: layer; ArmWall's port_guard = 1: guard; else zoh)."""
+    for c in COUPLINGS.values():
+        if set(c.simulators) != set(roles):
+            continue
+        own = {(who, k): v for who, vals in c.parameters.items() for k, v in vals.items()}
+        given = {(who, k): roles[who].parameters.get(k, 0.0) for who, k in COUPLING_PARAMETERS if who in roles}
+        if all(given.get(key, 0.0) == own.get(key, 0.0) for key in set(own) | set(given)):
+            return c.name
+    settings = ", ".join(f"{who}.{k} = {roles[who].parameters[k]:g}" for who, k in sorted(COUPLING_PARAMETERS)
+                         if who in roles and k in roles[who].parameters)
+    raise SspError(f"{path}: components {', '.join(FMU_OF[r] for r in roles)}{' with ' + settings if settings else ''} "
+                   f"make none of the couplings {', '.join(COUPLINGS)}")

@@ -86,6 +86,7 @@ class Summary:
     #: what the run is, from its parameters (Scenario.label): the case's label or, with another
     #: mass_scale, the model error actually used
     label: str = ""
+    coupling: str = "zoh"
 
     def as_dict(self) -> dict:
         return asdict(self)
@@ -104,6 +105,12 @@ def plant_energy_tolerance(bound: float) -> float:
     return max(PLANT_ENERGY_TOLERANCE_FRACTION * bound, PLANT_ENERGY_FLOOR) if bound == bound else PLANT_ENERGY_FLOOR
 
 
+def applied_torque(result: RunResult) -> np.ndarray:
+    """(n, 2) torque held at the plant's input from each point on: the controller's, or with the
+    layer coupling the PassivityLayer's output."""
+    return result.vector("layer.tau") if "layer.tau[1]" in result.columns else result.vector("tau")
+
+
 def series(result: RunResult, origin: "tuple[float, float] | None" = None) -> Series:
     """The analysis quantities at every recorded point, all points at once: plant/arm.py and
     controller/impedance.py take an array over the run in place of each float.
@@ -114,7 +121,7 @@ def series(result: RunResult, origin: "tuple[float, float] | None" = None) -> Se
     cp = ControllerParams.from_values(result.parameters["controller"])
     q, qd = tuple(result.vector("q").T), tuple(result.vector("qd").T)
     x, xdot, x_d = tuple(result.vector("x").T), tuple(result.vector("xdot").T), tuple(result.vector("x_d").T)
-    fe, tau = result.vector("fe"), result.vector("tau")
+    fe, tau = result.vector("fe"), applied_torque(result)
     e4 = task_energy(cp.md, cp.kd, xdot, x, x_d)
     e17 = robust_energy(result["kinetic_energy"], cp.kd, x, x_d)
     with np.errstate(all="ignore"):  # non-finite or singular points become NaN, masked below
@@ -234,6 +241,7 @@ class Accumulator:
             min_margin=self._min["margin"].get(),
             passive=passivity_verdict(max_R, min_S, self.bound, result.completed) and resolved,
             plant_energy_error=balance, plant_resolved=resolved, label=result.scenario.label,
+            coupling=result.scenario.coupling,
         )
 
 
@@ -249,14 +257,15 @@ def coupling_energy(result: RunResult) -> np.ndarray:
 
     The plant integrates tau . qd continuously over a step (actuator_work) while the controller
     only sees the samples: its own account is sum_j tau_j . qd_j (t_{j+1} - t_j), with tau_j the
-    torque held over [t_j, t_{j+1}) (as recorded) and qd_j the sample it was computed from.
+    torque held at the plant's input over [t_j, t_{j+1}) (as recorded) and qd_j the plant's
+    velocity at t_j.
     Positive: the zero-order hold delivered more energy than the controller believes it did.
     Any recording with ``time``, ``vector(prefix)`` and ``columns`` will do (libcosim's too).
     """
     t = result.time
     if len(t) == 0:
         return np.empty(0)
-    power = np.einsum("ij,ij->i", result.vector("tau"), result.vector("qd"))
+    power = np.einsum("ij,ij->i", applied_torque(result), result.vector("qd"))
     sampled = np.concatenate([[0.0], np.cumsum(power[:-1] * np.diff(t))])
     work = result.columns["actuator_work"]
     return work - work[0] - sampled

@@ -11,7 +11,8 @@ import numpy as np
 from orchestrator.master.algorithms import algorithm_named
 from orchestrator.master.execution import Execution
 from orchestrator.master.observers import Observer, ProgressBar, TimeSeriesRecorder
-from orchestrator.runs.scenario import CONTROLLER, FMU_OF, LOOP, PLANT, Scenario, ScenarioError
+from orchestrator.runs.coupling import COUPLINGS, FMU_OF, column_name
+from orchestrator.runs.scenario import Scenario, ScenarioError
 from orchestrator.master.simulator import FmuError, LogEntry, Simulator
 
 
@@ -73,9 +74,10 @@ def write_csv_rows(fh: TextIO, cols: Mapping[str, np.ndarray]) -> None:
     np.savetxt(fh, data, delimiter=",", fmt="%.12g")
 
 
-def fmu_paths(fmu_dir: Path) -> dict[str, Path]:
-    """The loop's FMU files in ``fmu_dir``, by simulator; FileNotFoundError when one is missing."""
-    paths = {who: Path(fmu_dir) / f"{name}.fmu" for who, name in FMU_OF.items()}
+def fmu_paths(fmu_dir: Path, simulators: Sequence[str] = tuple(FMU_OF)) -> dict[str, Path]:
+    """The FMU files of ``simulators`` (default: every one a coupling may use) in ``fmu_dir``, by
+    simulator; FileNotFoundError when one is missing."""
+    paths = {who: Path(fmu_dir) / f"{FMU_OF[who]}.fmu" for who in simulators}
     for p in paths.values():
         if not p.is_file():
             raise FileNotFoundError(f"no {p.name} in {fmu_dir} (rpic build-fmus --out DIR writes them)")
@@ -89,7 +91,8 @@ STREAM_BLOCK = 1 << 16
 def run_scenario(scenario: Scenario, fmu_dir: Path, progress: bool = False,
                  observers: Sequence[Observer] = (), sink: Optional[Callable[["RunResult"], None]] = None,
                  block: int = STREAM_BLOCK) -> RunResult:
-    """Couple ArmWall and ImpedanceController at a fixed step and record every output.
+    """Couple ArmWall and ImpedanceController (and the coupling's own FMU, if it has one) at a
+    fixed step and record every output.
 
     An FMU error after initialization ends the run early: the result keeps everything recorded
     up to the last communication point and says at what time and why it stopped. Errors before
@@ -100,10 +103,11 @@ def run_scenario(scenario: Scenario, fmu_dir: Path, progress: bool = False,
     (``streamed_rows``, ``end_time``): memory stays flat however long the run.
     """
     params = scenario.effective_parameters()  # bad names and values are refused before any FMU is loaded
-    paths = fmu_paths(fmu_dir)
+    roles = scenario.simulators
+    paths = fmu_paths(fmu_dir, roles)
     sims: dict[str, Simulator] = {}
     try:
-        for who in (PLANT, CONTROLLER):
+        for who in roles:
             sims[who] = Simulator(paths[who], who)
     except BaseException:  # nothing unpacked is left behind by an early failure
         for sim in sims.values():
@@ -122,9 +126,9 @@ def run_scenario(scenario: Scenario, fmu_dir: Path, progress: bool = False,
     last = LogEntry(0, "", "")
     t0 = time.perf_counter()
     with ex:  # every FMU unpacked is closed and its folder removed on every path
-        for who in (PLANT, CONTROLLER):
+        for who in roles:
             ex.add_simulator(sims[who])
-        for conn in LOOP:
+        for conn in COUPLINGS[scenario.coupling].connections:
             ex.connect(*conn)
         try:
             ex.initialize(scenario.parameters(), stop_time=scenario.stop)
@@ -137,10 +141,10 @@ def run_scenario(scenario: Scenario, fmu_dir: Path, progress: bool = False,
             last = e.entries[-1] if e.entries else LogEntry(e.status, "", f"{e.function} returned {e.status}")
     wall = time.perf_counter() - t0
     columns = {}
-    for who in (PLANT, CONTROLLER):
+    for who in roles:
         data = recorder.series(who)
         for i, name in enumerate(sims[who].output_names):
-            columns[name] = data[:, i].copy()
+            columns[column_name(who, name)] = data[:, i].copy()
     # steps whose end point was settled and recorded (a failure may strike while settling one)
     steps = max(0, recorder.total_rows - 1)
     return RunResult(scenario, recorder.time.copy(), columns, params, error is None, error, wall, steps,
@@ -157,7 +161,8 @@ class _Chunks:
         self.rows, self.end = 0, float("nan")
 
     def __call__(self, t: np.ndarray, data: Mapping[str, np.ndarray]) -> None:
-        columns = {name: data[who][:, i] for who in (PLANT, CONTROLLER) for i, name in enumerate(self.names[who])}
+        columns = {column_name(who, name): data[who][:, i] for who in self.names
+                   for i, name in enumerate(self.names[who])}
         self.rows += len(t)
         self.end = float(t[-1])
         self.sink(RunResult(self.scenario, t, columns, self.params, True, None, 0.0, 0))

@@ -17,11 +17,12 @@ from controller.params import CONTROLLER_PARAMETERS
 from orchestrator.errors import BadInput
 from orchestrator.master.algorithms import ALGORITHMS
 from orchestrator.master.limits import environment_limit
+from orchestrator.runs.coupling import (COUPLING_PARAMETERS, COUPLINGS, CONTROLLER, FMU_OF, LAYER, LOOP,  # noqa: F401
+                                        PLANT)
 from plant.params import PLANT_PARAMETERS, Parameter, defaults
 
-PLANT, CONTROLLER = "plant", "controller"
-FMU_OF = {PLANT: "ArmWall", CONTROLLER: "ImpedanceController"}
-#: Each FMU's parameter table (plant/params.py, controller/params.py), by simulator.
+#: Each FMU's parameter table (plant/params.py, controller/params.py, controller/passivity_layer.py),
+#: by simulator.
 PARAMETERS_OF: dict[str, Mapping[str, Parameter]] = {PLANT: PLANT_PARAMETERS, CONTROLLER: CONTROLLER_PARAMETERS}
 #: Every parameter's default, by simulator.
 DEFAULTS_OF: dict[str, dict[str, float]] = {who: defaults(table) for who, table in PARAMETERS_OF.items()}
@@ -40,11 +41,6 @@ CASE_LABELS = {
     "ic": "IC (alpha = 1)",
 }
 PAPER_CASES = ("pic_exact", "pic_mass1.8", "rpic")
-
-#: Connections of the closed loop: (source, output, target, input).
-LOOP = [(PLANT, f"{v}[{i}]", CONTROLLER, f"{v}[{i}]") for v in ("q", "qd", "fe") for i in (1, 2)] + [
-    (CONTROLLER, f"tau[{i}]", PLANT, f"tau[{i}]") for i in (1, 2)
-]
 
 
 class ScenarioError(BadInput):
@@ -86,6 +82,9 @@ class Scenario:
     algorithm: str = "gauss-seidel"
     #: grid phase theta in [0, 1): the first communication step is theta h long (0: none)
     phase: float = 0.0
+    #: how the torque reaches the plant (orchestrator/runs/coupling.py)
+    coupling: str = "zoh"
+    layer: Mapping[str, float] = field(default_factory=dict)  # PassivityLayer overrides (coupling layer)
 
     def __post_init__(self) -> None:
         if self.case not in CASES:
@@ -109,6 +108,21 @@ class Scenario:
                                 f"communication steps, above the limit of {limit:.3g} steps and substeps of a run; "
                                 f"lengthen the step or shorten the run (RPIC_MAX_SUBSTEPS raises the limit)")
         self._check_case_parameters()
+        self._check_coupling()
+
+    def _check_coupling(self) -> None:
+        """A known coupling; its own parameters set by it, not by overrides; layer overrides only
+        with the layer."""
+        if self.coupling not in COUPLINGS:
+            raise ScenarioError(f"unknown coupling {self.coupling!r}; choose one of {', '.join(COUPLINGS)}")
+        for who, name in COUPLING_PARAMETERS:
+            if name in getattr(self, who):
+                owner = [c for c in COUPLINGS.values() if name in c.parameters.get(who, {})]
+                raise ScenarioError(f"{who}.{name} is set by the coupling: use --coupling "
+                                    f"{' or '.join(c.name for c in owner) or 'zoh'} instead of setting it")
+        if self.layer and LAYER not in COUPLINGS[self.coupling].simulators:
+            raise ScenarioError(f"layer.{next(iter(self.layer))} is a parameter of PassivityLayer.fmu, which "
+                                f"coupling {self.coupling!r} does not use; add --coupling layer")
 
     def _check_case_parameters(self) -> None:
         """The case is the controller's mode: a ``mode`` override that contradicts it is refused
@@ -126,17 +140,29 @@ class Scenario:
     @property
     def label(self) -> str:
         """What the run is, from its parameters: the case's label, or, when mass_scale is not the
-        case's, the mode with the model error that is actually used (e.g. "PIC, m_hat = 1.5 m")."""
+        case's, the mode with the model error that is actually used (e.g. "PIC, m_hat = 1.5 m");
+        a coupling other than zoh in brackets ("RPIC (guard)")."""
         values = {**CASES[self.case], **self.controller}
         scale, mode = values["mass_scale"], values["mode"]
+        via = "" if self.coupling == "zoh" else f" ({self.coupling})"
         if scale == CASES[self.case]["mass_scale"] or mode == 2:  # RPIC uses no estimate
-            return CASE_LABELS[self.case]
+            return CASE_LABELS[self.case] + via
         name = {0: "IC (alpha = 1)", 1: "PIC"}[int(mode)]
-        return f"{name}, {'exact model' if scale == 1.0 else f'm_hat = {scale:g} m'}"
+        return f"{name}, {'exact model' if scale == 1.0 else f'm_hat = {scale:g} m'}{via}"
+
+    @property
+    def simulators(self) -> tuple[str, ...]:
+        """The simulators of the run's coupling, in the order the master adds them."""
+        return COUPLINGS[self.coupling].simulators
 
     def parameters(self) -> dict[str, dict[str, float]]:
-        """FMU parameters to set, by simulator: the case's, then the overrides."""
-        return {PLANT: dict(self.plant), CONTROLLER: {**CASES[self.case], **self.controller}}
+        """FMU parameters to set, by simulator: the case's and the coupling's, then the overrides."""
+        own = COUPLINGS[self.coupling].parameters
+        out = {PLANT: {**self.plant, **own.get(PLANT, {})},
+               CONTROLLER: {**CASES[self.case], **self.controller, **own.get(CONTROLLER, {})}}
+        if LAYER in self.simulators:
+            out[LAYER] = {**own.get(LAYER, {}), **self.layer}
+        return out
 
     def effective_parameters(self) -> dict[str, dict[str, float]]:
         """Every parameter's value for the run, by simulator: the defaults, then the case's and
@@ -170,6 +196,7 @@ class Scenario:
             self,
             plant={**self.plant, **assignments.get(PLANT, {})},
             controller={**self.controller, **assignments.get(CONTROLLER, {})},
+            layer={**self.layer, **assignments.get(LAYER, {})},
         )
 
 
@@ -182,7 +209,7 @@ def check_names(who: str, names: Iterable[str]) -> None:
                             f"known: {', '.join(known)}")
 
 
-_ASSIGNMENT = re.compile(r"^\s*(plant|controller)\.([A-Za-z_][A-Za-z0-9_]*(?:\[[0-9]+\])?)\s*=\s*(.+?)\s*$")
+_ASSIGNMENT = re.compile(r"^\s*(plant|controller|layer)\.([A-Za-z_][A-Za-z0-9_]*(?:\[[0-9]+\])?)\s*=\s*(.+?)\s*$")
 
 
 def parse_assignment(text: str) -> tuple[str, str, float]:
@@ -190,7 +217,7 @@ def parse_assignment(text: str) -> tuple[str, str, float]:
     m = _ASSIGNMENT.match(text)
     if not m:
         raise ScenarioError(
-            f"--set {text!r} is not of the form plant.NAME=VALUE or controller.NAME=VALUE "
+            f"--set {text!r} is not of the form plant.NAME=VALUE, controller.NAME=VALUE or layer.NAME=VALUE "
             f"(e.g. controller.gamma=50 or plant.wall_point[1]=0.57)"
         )
     who, name, raw = m.groups()
@@ -202,7 +229,7 @@ def parse_assignment(text: str) -> tuple[str, str, float]:
 
 
 def parse_assignments(texts: Sequence[str]) -> dict[str, dict[str, float]]:
-    out: dict[str, dict[str, float]] = {PLANT: {}, CONTROLLER: {}}
+    out: dict[str, dict[str, float]] = {PLANT: {}, CONTROLLER: {}, LAYER: {}}
     for t in texts:
         who, name, value = parse_assignment(t)
         out[who][name] = value
@@ -226,10 +253,12 @@ def read_toml(path: Path, what: str, known: set[str], error: type[ScenarioError]
 
 
 def load_toml(path: Path) -> Scenario:
-    """A scenario file: top-level case, step, stop, start, algorithm, phase; tables [plant], [controller]."""
-    data = read_toml(path, "scenario file", {"case", "step", "stop", "start", "algorithm", "phase", PLANT, CONTROLLER})
+    """A scenario file: top-level case, step, stop, start, algorithm, phase, coupling; tables
+    [plant], [controller], [layer]."""
+    top = ("case", "step", "stop", "start", "algorithm", "phase", "coupling")
+    data = read_toml(path, "scenario file", {*top, PLANT, CONTROLLER, LAYER})
     tables = {}
-    for who in (PLANT, CONTROLLER):
+    for who in (PLANT, CONTROLLER, LAYER):
         table = data.get(who, {})
         if not isinstance(table, dict):
             raise ScenarioError(f"scenario file {str(path)!r}: [{who}] must be a table of NAME = number")
@@ -237,5 +266,5 @@ def load_toml(path: Path) -> Scenario:
             if isinstance(v, bool) or not isinstance(v, (int, float)):
                 raise ScenarioError(f"scenario file {str(path)!r}: {who}.{k} = {v!r} is not a number")
         tables[who] = {k: float(v) for k, v in table.items()}
-    kwargs = {k: data[k] for k in ("case", "step", "stop", "start", "algorithm", "phase") if k in data}
-    return Scenario(plant=tables[PLANT], controller=tables[CONTROLLER], **kwargs)
+    kwargs = {k: data[k] for k in top if k in data}
+    return Scenario(plant=tables[PLANT], controller=tables[CONTROLLER], layer=tables[LAYER], **kwargs)

@@ -2,7 +2,8 @@
 they make.
 
 A study is a grid: every communication step x every grid phase x every case x every algorithm x
-every combination of the extra parameter axes (``controller.gamma=20,50,100``). Each (case,
+every combination of the extra parameter axes (``controller.gamma=20,50,100``) and couplings
+(``--couplings zoh,guard``: an axis named ``coupling`` whose values are coupling names). Each (case,
 algorithm, combination) is a *group*: its runs differ only in the step and the phase, and one
 reference run at a finer step (default: a quarter of the smallest, phase 0) is the truth that the
 group's errors are measured against.
@@ -17,11 +18,12 @@ from __future__ import annotations
 
 import itertools
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Iterable, Optional, Sequence
 
 from orchestrator.master.algorithms import ALGORITHMS
+from orchestrator.runs.coupling import COUPLINGS, LAYER
 from orchestrator.runs.scenario import (
     CASES,
     CONTROLLER,
@@ -46,6 +48,15 @@ DEFAULT_PHASES = 8
 DEFAULT_VERIFY_STEPS = 16
 
 ROLE_GRID, ROLE_REFERENCE, ROLE_REFINE, ROLE_VERIFY = "grid", "reference", "refine", "verify"
+#: The axis of the couplings (its values are names, not numbers).
+COUPLING_AXIS = "coupling"
+
+
+def axis_text(name: str, value: "float | str", short: bool = False) -> str:
+    """An axis value in words: "controller.gamma=20" ("gamma=20" when ``short``), "coupling=guard"."""
+    if name == COUPLING_AXIS:
+        return f"{name}={value}"
+    return f"{name.split('.', 1)[1] if short else name}={value:g}"
 
 
 class StudyError(ScenarioError):
@@ -147,13 +158,16 @@ class Study:
     refine: int = 0  # bisection rounds for the largest passive step
     phases: int = DEFAULT_PHASES  # K: every step is run at the grid phases theta = j/K
     verify: int = DEFAULT_VERIFY_STEPS  # steps per verification pass over [h/2, h]; 0: no verification
+    #: the couplings compared; only zoh (the default): no coupling axis, the study of before
+    couplings: tuple[str, ...] = ("zoh",)
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "steps", tuple(float(h) for h in self.steps))
         object.__setattr__(self, "grid", tuple((n, tuple(float(v) for v in vs)) for n, vs in self.grid))
         validate_steps(self.steps, self.base.stop - self.base.start)
-        _check_members(self.cases, CASES, "case")
-        _check_members(self.algorithms, ALGORITHMS, "algorithm")
+        check_members(self.cases, CASES, "case")
+        check_members(self.algorithms, ALGORITHMS, "algorithm")
+        check_members(self.couplings, COUPLINGS, "coupling")
         seen = set()
         for name, values in self.grid:
             who, _, pname = name.partition(".")
@@ -194,23 +208,36 @@ class Study:
     def combinations(self) -> list[tuple[tuple[str, float], ...]]:
         """Every combination of the extra axes (one empty combination when there are none)."""
         names = [n for n, _ in self.grid]
-        return [tuple(zip(names, vals)) for vals in itertools.product(*(v for _, v in self.grid))]
+        combos = [tuple(zip(names, vals)) for vals in itertools.product(*(v for _, v in self.grid))]
+        if self.couplings == ("zoh",):
+            return combos
+        return [((COUPLING_AXIS, c),) + combo for c in self.couplings for combo in combos]
 
     def scenario(self, case: str, algorithm: str, step: float, axes: Sequence[tuple[str, float]],
                  phase: float = 0.0) -> Scenario:
         over: dict[str, dict[str, float]] = {PLANT: dict(self.base.plant), CONTROLLER: dict(self.base.controller)}
+        coupling = self.base.coupling
         for name, value in axes:
+            if name == COUPLING_AXIS:
+                coupling = value
+                continue
             who, _, pname = name.partition(".")
             over[who][pname] = value
+        layer = dict(self.base.layer) if LAYER in COUPLINGS[coupling].simulators else {}
         return Scenario(case=case, plant=over[PLANT], controller=over[CONTROLLER], step=step,
-                        stop=self.base.stop, start=self.base.start, algorithm=algorithm, phase=phase)
+                        stop=self.base.stop, start=self.base.start, algorithm=algorithm, phase=phase,
+                        coupling=coupling, layer=layer)
 
     def groups(self) -> list[tuple]:
         return [group_of(c, a, ax) for c in self.cases for a in self.algorithms for ax in self.combinations()]
 
     def reference(self, group: tuple) -> RunSpec:
+        """The group's truth: its case and parameters at the reference step, with the torque held
+        (zoh) whatever the group's coupling: every element vanishes as h shrinks, so all couplings
+        are measured against the same continuous-time limit (and share its run)."""
         case, algorithm, axes = group
-        return RunSpec(self.scenario(case, algorithm, self.ref_step, axes), ROLE_REFERENCE, axes)
+        truth = replace(self.scenario(case, algorithm, self.ref_step, axes), coupling="zoh", layer={})
+        return RunSpec(truth, ROLE_REFERENCE, axes)
 
     def at_step(self, group: tuple, step: float, role: str, phases: Optional[Sequence[float]] = None) -> list[RunSpec]:
         """The runs of ``group`` at ``step``, one per phase (default: the grid phases)."""
@@ -250,7 +277,7 @@ def validate_steps(steps: Sequence[float], span: float) -> None:
         raise StudyError(f"the largest step {steps[-1]!r} s is not shorter than the run ({span!r} s)")
 
 
-def _check_members(items: Sequence[str], known: Iterable[str], what: str) -> None:
+def check_members(items: Sequence[str], known: Iterable[str], what: str) -> None:
     known = list(known)
     if not items:
         raise StudyError(f"no {what} given (empty grid)")
@@ -271,13 +298,13 @@ def check_parameters(study: Study) -> None:
 
 
 # -- the study file -----------------------------------------------------------------------------
-STUDY_KEYS = {"steps", "cases", "algorithms", "grid", "stop", "start", "reference_step", "refine", "phases", "verify",
+STUDY_KEYS = {"steps", "cases", "algorithms", "couplings", "grid", "stop", "start", "reference_step", "refine", "phases", "verify",
               PLANT, CONTROLLER}
 
 
 def load_study(path: Path) -> dict:
     """Read a TOML study file into keyword arguments of :class:`Study` (validated when the
-    Study is made). Keys: steps (a list, or {min, max, count}), cases, algorithms, stop, start,
+    Study is made). Keys: steps (a list, or {min, max, count}), cases, algorithms, couplings, stop, start,
     reference_step, refine, phases, verify, [grid] (NAME = [values]), [plant] and [controller]
     (base overrides).
     """
@@ -296,7 +323,7 @@ def load_study(path: Path) -> dict:
             out["steps"] = tuple(_num(v, where, "steps") for v in s)
         else:
             raise StudyError(f"{where}: steps must be a list of seconds or {{min, max, count}}, got {s!r}")
-    for key in ("cases", "algorithms"):
+    for key in ("cases", "algorithms", "couplings"):
         if key in data:
             v = data[key]
             if not isinstance(v, list) or not all(isinstance(x, str) for x in v):

@@ -17,6 +17,7 @@ import numpy as np  # noqa: E402
 from orchestrator.runs.analysis import R_TOLERANCE_FRACTION  # noqa: E402
 from orchestrator.runs.figures import COLOURS  # noqa: E402
 from orchestrator.runs.scenario import CASE_LABELS  # noqa: E402
+from orchestrator.study.grid import axis_text  # noqa: E402
 
 if TYPE_CHECKING:
     from orchestrator.study.outcome import GroupResult, StudyOutcome
@@ -45,7 +46,7 @@ def _colour(g: "GroupResult", palette: dict) -> str:
 
 
 def _label(g: "GroupResult") -> str:
-    axes = ", ".join(f"{n.split('.', 1)[1]}={v:g}" for n, v in g.axes)
+    axes = ", ".join(axis_text(n, v, short=True) for n, v in g.axes)
     return f"{CASE_LABELS.get(g.case, g.case)}{' [' + axes + ']' if axes else ''}, {SHORT.get(g.algorithm, g.algorithm)}"
 
 

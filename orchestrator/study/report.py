@@ -12,6 +12,7 @@ from typing import TYPE_CHECKING, Sequence
 from orchestrator.runs.analysis import R_TOLERANCE_FRACTION
 from orchestrator.study.convergence import ERROR_METRICS, VERIFY_MARGIN
 from orchestrator.runs.scenario import CASE_LABELS
+from orchestrator.study.grid import axis_text
 
 if TYPE_CHECKING:
     from orchestrator.study.outcome import GroupResult, StudyOutcome
@@ -58,7 +59,7 @@ def write_parquet(rows: Sequence[dict], path: Path) -> Path | None:
 
 
 def _label(g: "GroupResult") -> str:
-    axes = ", ".join(f"{n}={v:g}" for n, v in g.axes)
+    axes = ", ".join(axis_text(n, v) for n, v in g.axes)
     return CASE_LABELS.get(g.case, g.case) + (f" [{axes}]" if axes else "")
 
 

@@ -128,6 +128,8 @@ def run_key(scenario: Scenario, fmu_digest: str) -> str:
     }
     if scenario.phase:  # phase 0 keeps the keys of the runs stored before phases existed
         config["phase"] = repr(float(scenario.phase))
+    if scenario.coupling != "zoh":  # and zoh those of the runs stored before couplings existed
+        config["coupling"] = scenario.coupling
     return hashlib.sha256(json.dumps(config, sort_keys=True).encode()).hexdigest()[:24]
 
 

@@ -11,6 +11,7 @@ import pytest
 from orchestrator.master.execution import Execution
 from orchestrator.runs.analysis import coupling_energy
 from orchestrator.interop.libcosim import NS_PER_S, EccoSettings, run_isolated
+from orchestrator.runs.coupling import COUPLINGS
 from orchestrator.master.algorithms import Jacobi
 from orchestrator.master.timegrid import TimeGrid
 from orchestrator.master.observers import TimeSeriesRecorder
@@ -77,7 +78,7 @@ def test_libcosim_time_representation_explains_the_rest(fmu_dir, libcosim):
     """libcosim hands the FMUs t_k = k h_ns / 1e9 and h_k = t_k+1 - t_k, which is off h by an
     ulp on some steps; our Jacobi given the same doubles reproduces it bit for bit."""
     scenario = SCENARIOS["pic_exact"]
-    sims = {who: Simulator(p, who) for who, p in fmu_paths(fmu_dir).items()}
+    sims = {who: Simulator(p, who) for who, p in fmu_paths(fmu_dir, (PLANT, CONTROLLER)).items()}
     ex = Execution(scenario.step, 0.0, Jacobi())
     ex.grid = LibcosimTime(ex.grid.start, ex.grid.step)
     rec = TimeSeriesRecorder()
@@ -140,3 +141,20 @@ def test_ecco_with_a_power_bond_per_joint(run, libcosim):
     assert abs(ec) < abs(oc) and len(h) < len(ours.time) - 1
     x_ecco = np.interp(ours.time, e.time, e.columns["x[1]"])
     assert np.max(np.abs(x_ecco - ours.columns["x[1]"])) < 2e-3  # the same motion
+
+
+@pytest.mark.parametrize("coupling", [c for c in COUPLINGS if c != "zoh"])
+def test_exported_package_with_a_coupling_element_runs_in_libcosim_like_our_jacobi(tmp_path, fmu_dir, run, coupling):
+    """Each coupling is FMU parameters and connections only: libcosim runs the exported package
+    (three FMUs for the layer) and agrees with our Jacobi to 1e-9, the impact included."""
+    from orchestrator.interop.ssp import write_ssp
+
+    scenario = Scenario(case="pic_exact", stop=1.2, step=4e-3, algorithm="jacobi", coupling=coupling)
+    path = write_ssp(scenario, fmu_dir, tmp_path / "loop.ssp")
+    theirs, ours = run_isolated(scenario, ssp=path), run(scenario)
+    assert theirs.completed, theirs.error
+    assert len(theirs.time) == len(ours.time)
+    names = SIGNALS + ["S", "actuator_work"] + [n for n in ours.columns if n.startswith("layer.")]
+    errors = {n: relative_error(theirs.columns[n], ours.columns[n]) for n in names}
+    assert max(errors.values()) <= 1e-9, errors
+    assert np.abs(ours.vector("fe")).max() > 5.0

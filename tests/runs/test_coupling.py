@@ -1,0 +1,40 @@
+"""Couplings (orchestrator/runs/coupling.py) in the master: zoh is the loop of before, bit for bit;
+each element is parameters and connections; a coupling's own parameters cannot be set by hand."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from orchestrator.runs.coupling import COUPLINGS
+from orchestrator.runs.scenario import Scenario, ScenarioError, parse_assignments
+from orchestrator.study.task import run_key
+
+
+def test_zoh_is_the_loop_of_before_bit_for_bit(run):
+    a, b = run(Scenario(stop=1.0)), run(Scenario(stop=1.0, coupling="zoh"))
+    assert a.columns.keys() == b.columns.keys()
+    for n in a.columns:
+        np.testing.assert_array_equal(a[n], b[n], err_msg=n)
+    # the keys of runs stored before couplings existed (computed with the code of then)
+    assert run_key(Scenario(), "digest") == "a6c6f7f7d562f4486f2470e2"
+    assert run_key(Scenario(case="rpic", algorithm="jacobi", step=2e-3, phase=0.25), "digest") == "43026c14827512bf4d64ca87"
+
+
+@pytest.mark.parametrize("coupling", list(COUPLINGS))
+def test_every_coupling_runs_the_default_scenario_and_is_labelled(run, coupling):
+    r = run(Scenario(stop=1.0, step=5e-3, coupling=coupling))
+    assert r.completed, r.error
+    assert (coupling == "zoh") == (r.scenario.label == "PIC, exact model")
+    assert r.parameters.keys() == set(COUPLINGS[coupling].simulators)
+    for who, values in COUPLINGS[coupling].parameters.items():
+        for name, v in values.items():
+            assert r.parameters[who][name] == v
+
+
+def test_unknown_coupling_and_hand_set_coupling_parameters_are_refused():
+    with pytest.raises(ScenarioError, match="unknown coupling 'foh'"):
+        Scenario(coupling="foh")
+    with pytest.raises(ScenarioError, match="coupling_tank is set by the coupling: use --coupling tank"):
+        Scenario(controller={"coupling_tank": 1})
+    with pytest.raises(ScenarioError, match="layer.inertia_bound .* add --coupling layer"):
+        Scenario().with_overrides(parse_assignments(["layer.inertia_bound=0.1"]))
