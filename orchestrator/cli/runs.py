@@ -4,8 +4,9 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from orchestrator.cli.shared import add_scenario_options, fmu_dir, fraction, run_and_report, scenario_from, \
-    whole, writing
+from orchestrator.cli.shared import add_scenario_options, fmu_dir, fraction, positive, run_and_report, \
+    scenario_from, whole, writing
+from orchestrator.runs.scenario import CASES
 
 
 def cmd_build_fmus(args: argparse.Namespace) -> int:
@@ -40,6 +41,26 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_budget(args: argparse.Namespace) -> int:
+    from orchestrator.runs.budget_report import DEFAULT_CASES, DEFAULT_STEPS, run_budget
+    from orchestrator.runs.coupling import COUPLINGS
+    from orchestrator.master.algorithms import ALGORITHMS
+    from orchestrator.study.grid import check_members, parse_list, parse_steps
+
+    out, base, fmus = Path(args.out), scenario_from(args), fmu_dir(args)
+    cases = parse_list(args.cases, "--cases") if args.cases else DEFAULT_CASES
+    algorithms = parse_list(args.algorithms, "--algorithms") if args.algorithms else tuple(ALGORITHMS)
+    couplings = parse_list(args.couplings, "--couplings") if args.couplings else (base.coupling,)
+    for name, given, known in (("case", cases, CASES), ("algorithm", algorithms, ALGORITHMS),
+                               ("coupling", couplings, COUPLINGS)):
+        check_members(given, known, name)
+    steps = parse_steps(args.steps) if args.steps else DEFAULT_STEPS
+    with writing(out):
+        rows = run_budget(out, fmus, base, cases, algorithms, couplings, steps, args.trace_step, args.workers)
+    print(f"wrote budget.csv ({len(rows)} runs), budget.png and trace.png to {out}")
+    return 0
+
+
 def register(sub: "argparse._SubParsersAction") -> None:
     b = sub.add_parser("build-fmus", help="write ArmWall.fmu and ImpedanceController.fmu")
     b.add_argument("--out", default="fmus-build", help="folder for the FMUs (default: %(default)s)")
@@ -60,3 +81,16 @@ def register(sub: "argparse._SubParsersAction") -> None:
     rep.add_argument("--workers", type=whole("--workers", 1), default=None,
                      help="worker processes (default: one per core)")
     rep.set_defaults(func=cmd_reproduce)
+
+    bud = sub.add_parser("budget", help="the energy budget of the sampled loop: where R comes from, per step")
+    add_scenario_options(bud, case=False, coupling=True)
+    bud.add_argument("--cases", metavar="A,B", help="cases (default: pic_exact,pic_mass1.8,rpic)")
+    bud.add_argument("--algorithms", metavar="A,B", help="coupling orders (default: gauss-seidel,jacobi)")
+    bud.add_argument("--couplings", metavar="A,B", help="couplings (default: --coupling, zoh)")
+    bud.add_argument("--steps", metavar="H1,H2,...", help="communication steps in s (default 1e-3,2e-3,5e-3,1e-2,2e-2)")
+    bud.add_argument("--trace-step", type=positive("--trace-step"), default=5e-3,
+                     help="the step of trace.png, the parts over time (default %(default)s s)")
+    bud.add_argument("--out", default="results/budget", help="output folder (default: %(default)s)")
+    bud.add_argument("--workers", type=whole("--workers", 1), default=None,
+                     help="worker processes (default: one per core)")
+    bud.set_defaults(func=cmd_budget)

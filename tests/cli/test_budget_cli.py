@@ -1,0 +1,39 @@
+"""``rpic budget``: a table, two figures, and one-line refusals."""
+import csv
+
+import pytest
+
+from orchestrator.cli.main import main
+from orchestrator.errors import EXIT_BAD_INPUT
+
+
+@pytest.fixture(autouse=True)
+def fmus_here(fmu_dir, monkeypatch):
+    monkeypatch.setenv("RPIC_FMU_DIR", str(fmu_dir))
+
+
+def test_budget_writes_its_table_and_figures(capsys, tmp_path):
+    code = main(["budget", "--cases", "rpic", "--algorithms", "jacobi", "--steps", "5e-3,1e-2",
+                 "--trace-step", "1e-2", "--stop", "1.5", "--out", str(tmp_path), "--workers", "1"])
+    assert code == 0
+    rows = list(csv.DictReader((tmp_path / "budget.csv").open()))
+    assert [float(r["step"]) for r in rows] == [5e-3, 1e-2]
+    for r in rows:
+        assert float(r["residual_max"]) < 1e-12
+        parts = sum(float(r[f"{p}_sum"]) for p in "GLCHP")
+        assert parts == pytest.approx(float(r["final_R"]), abs=1e-12)
+    assert (tmp_path / "budget.png").stat().st_size > 0 and (tmp_path / "trace.png").stat().st_size > 0
+
+
+@pytest.mark.parametrize("argv,word", [
+    (["--cases", "pic"], "'pic'"), (["--couplings", "foh"], "'foh'"), (["--algorithms", "rk4"], "'rk4'"),
+    (["--steps", "0"], "step"),
+])
+def test_budget_refuses_bad_input_in_one_line(capsys, tmp_path, argv, word):
+    try:
+        code = main(["budget", "--out", str(tmp_path), *argv])
+    except SystemExit as e:
+        code = e.code
+    err = capsys.readouterr().err.strip()
+    assert code == EXIT_BAD_INPUT and len(err.splitlines()) == 1 and word in err, err
+    assert not (tmp_path / "budget.csv").exists()
