@@ -44,6 +44,8 @@ CONTROLLER_PARAMETERS: dict[str, Parameter] = table((
               minimum_reason="for Eq. (12) to satisfy condition (11)"),
     bounded("V[1]", "m/s", "nominal velocity of the impedance centre, x", 1.0, 1e3),
     bounded("V[2]", "m/s", "nominal velocity of the impedance centre, y", 0.0, 1e3),
+    Parameter("coupling_tank", "1", "0 = off, 1 = the storage S pays for the energy the sampled loop creates "
+              "(needs the input actuator_work from the plant)", 0, choices={0: "off", 1: "on"}),
 ))
 _SCALARS = ("mass_scale", "md", "dd", "kd", "S0", "gamma", "c")
 _D = defaults(CONTROLLER_PARAMETERS)
@@ -64,10 +66,12 @@ class ControllerParams:
     gamma: float = _D["gamma"]
     c: float = _D["c"]
     V: tuple[float, float] = (_D["V[1]"], _D["V[2]"])
+    coupling_tank: bool = bool(_D["coupling_tank"])  # controller/tank.py
 
     def __post_init__(self) -> None:
         t = CONTROLLER_PARAMETERS
         object.__setattr__(self, "mode", Mode(t["mode"].check(self.mode)))
+        object.__setattr__(self, "coupling_tank", bool(t["coupling_tank"].check(self.coupling_tank)))
         object.__setattr__(self, "valve", Valve(t["valve"].check(self.valve)))
         for name in _SCALARS:
             object.__setattr__(self, name, t[name].check(getattr(self, name)))
@@ -77,7 +81,8 @@ class ControllerParams:
     def from_values(cls, values: Mapping[str, float]) -> "ControllerParams":
         """The settings of a parameter mapping with every name of CONTROLLER_PARAMETERS."""
         return cls(mode=values["mode"], valve=values["valve"], model=ArmParams.from_values(values),
-                   V=(values["V[1]"], values["V[2]"]), **{n: values[n] for n in _SCALARS})
+                   V=(values["V[1]"], values["V[2]"]), coupling_tank=values["coupling_tank"],
+                   **{n: values[n] for n in _SCALARS})
 
     @cached_property
     def estimate(self) -> ArmParams:

@@ -13,8 +13,8 @@ import math
 from rpic_fmi import ContractSlave as Fmi2Slave  # the name pythonfmu's binary looks for
 from rpic_fmi import Var, vector
 
-from controller import centre, law
-from controller.impedance import SINGULAR_POSE_CATEGORY, SingularJacobianError
+from controller import centre, law, tank
+from controller.impedance import SINGULAR_POSE_CATEGORY, SingularJacobianError, kinematics
 from controller.params import CONTROLLER_PARAMETERS, ControllerParams
 from plant import arm
 
@@ -23,6 +23,9 @@ INPUTS = [
     ("qd", "rad/s", "measured joint velocity", (0.0, 0.0)),
     ("fe", "N", "measured contact force on the end effector", (0.0, 0.0)),
 ]
+#: The plant's actuator_work, which only the coupling tank reads (controller/tank.py).
+WORK_INPUT = ("actuator_work", "J", "energy the plant's actuators received since t0 (from ArmWall; read "
+              "only with coupling_tank = 1)")
 
 
 class ImpedanceController(Fmi2Slave):
@@ -38,6 +41,7 @@ class ImpedanceController(Fmi2Slave):
         self.state = None  # (x_d[1], x_d[2], S) from the first step on
         self.last_out = [0.0] * 8
         self.held = None  # (x, xdot^T Dd xdot) of the inputs the outputs were computed from
+        self.tank_origin = None  # the coupling tank's balance at t0, fixed by the first step
 
         variables = self.parameter_variables()
         slot = 0
@@ -45,22 +49,23 @@ class ImpedanceController(Fmi2Slave):
             for i, n in enumerate(vector(prefix)):
                 variables.append(Var(n, "input", unit, f"{desc}, component {i + 1}", start=start[i], slot=slot))
                 slot += 1
-        q, qd, fe = vector("q"), vector("qd"), vector("fe")
+        variables.append(Var(WORK_INPUT[0], "input", WORK_INPUT[1], WORK_INPUT[2], start=0.0, slot=slot))
+        q, qd, fe, w = vector("q"), vector("qd"), vector("fe"), [WORK_INPUT[0]]
         params = list(self.parameters)
         outputs = [
             ("tau[1]", "N.m", "joint torque 1, Eq. (14)", q + qd + fe),
             ("tau[2]", "N.m", "joint torque 2, Eq. (14)", q + qd + fe),
             ("x_d[1]", "m", "impedance centre, x", ()),
             ("x_d[2]", "m", "impedance centre, y", ()),
-            ("S", "J", "storage of the valve, Eq. (10)", ()),
-            ("alpha", "1", "scaling of the centre velocity, Eqs. (8), (11), (12)", q + qd),
+            ("S", "J", "storage of the valve, Eq. (10) (with coupling_tank, after the tank paid)", q + qd + w),
+            ("alpha", "1", "scaling of the centre velocity, Eqs. (8), (11), (12)", q + qd + w),
             ("z", "W", "z = V^T Kd (x - x_d), Eq. (9)", q),
             ("E", "J", "mechanic energy, Eq. (4)", q + qd),
         ]
         for slot, (n, unit, desc, deps) in enumerate(outputs):
             init_deps = params + (q if n.startswith("x_d") else list(deps))
             variables.append(Var(n, "output", unit, desc, slot=slot, depends_on=deps, initial_depends_on=init_deps))
-        # u: q qd fe (2 each); out: tau x_d S alpha z E, computed on demand while valid[0] is 0
+        # u: q qd fe (2 each), actuator_work; out: tau x_d S alpha z E, computed on demand while valid[0] is 0
         self.declare(variables)
         self._configure()
         self.attach_fast_path()
@@ -107,7 +112,7 @@ class ImpedanceController(Fmi2Slave):
         if self.params is not None:
             u = self.u
             try:
-                s = self.state or self._current_state()
+                s = self._paid_state(self.state or self._current_state())
                 o = law.evaluate(self.params, (u[0], u[1]), (u[2], u[3]), (u[4], u[5]), s)
                 new = [o.tau[0], o.tau[1], s[0], s[1], s[2], o.alpha, o.z, o.E]
                 total = sum(new)
@@ -123,6 +128,24 @@ class ImpedanceController(Fmi2Slave):
         self.valid[0] = 1
         return self.out
 
+    def _tank_origin(self, s: centre.CentreState) -> tank.TankOrigin:
+        u = self.u
+        kin = kinematics(self.params.model, (u[0], u[1]), (u[2], u[3]))
+        return tank.origin(self.params, kin, (s[0], s[1]), s[2], u[6])
+
+    def _paid_state(self, s: centre.CentreState) -> centre.CentreState:
+        """The state with the coupling tank's payment for the current inputs (s itself when the
+        tank is off): what the outputs show and what the next step starts from."""
+        if not self.params.coupling_tank:
+            return s
+        u = self.u
+        kin = kinematics(self.params.model, (u[0], u[1]), (u[2], u[3]))
+        origin = self.tank_origin or tank.origin(self.params, kin, (s[0], s[1]), s[2], u[6])
+        created = tank.created_energy(self.params, kin, (s[0], s[1]), s[2], u[6], origin)
+        if created != created or abs(created) == float("inf"):
+            raise ValueError(f"actuator_work = {u[6]!r} J makes the balance non-finite")
+        return (s[0], s[1], tank.paid(s[2], created))
+
     def do_step(self, current_time: float, step_size: float) -> bool:
         if not self.may_step(step_size):
             return False
@@ -131,6 +154,15 @@ class ImpedanceController(Fmi2Slave):
         # inputs changed after the read and only x and P are needed, not a whole evaluation
         held = self.held if self.valid[0] else None
         x, P = held or law.held_motion(self.params, (u[0], u[1]), (u[2], u[3]))
-        self.state = centre.advance(self.params, x, P, self.state or self._current_state(), step_size)
+        s = self.state or self._current_state()
+        if self.params.coupling_tank:
+            if self.tank_origin is None:
+                self.tank_origin = self._tank_origin(s)
+            try:
+                s = self._paid_state(s)
+            except (ArithmeticError, ValueError) as e:
+                self.fail(f"ImpedanceController: the coupling tank's balance at t = {current_time!r} s: {e}")
+                return False
+        self.state = centre.advance(self.params, x, P, s, step_size)
         self.valid[0] = 0
         return True

@@ -22,8 +22,8 @@ PLANT_PARAMETERS = ["m1", "m2", "I1", "I2", "l1", "l2", "L1", "L2", "ke", "de", 
 PLANT_OUTPUTS = ["q[1]", "q[2]", "qd[1]", "qd[2]", "fe[1]", "fe[2]", "x[1]", "x[2]", "xdot[1]", "xdot[2]",
                  "qdd[1]", "qdd[2]", "kinetic_energy", "wall_work", "actuator_work"]
 CONTROLLER_PARAMETERS = ["mode", "valve", "mass_scale", "m1", "m2", "I1", "I2", "l1", "l2", "L1", "L2",
-                         "md", "dd", "kd", "S0", "gamma", "c", "V[1]", "V[2]"]
-CONTROLLER_INPUTS = ["q[1]", "q[2]", "qd[1]", "qd[2]", "fe[1]", "fe[2]"]
+                         "md", "dd", "kd", "S0", "gamma", "c", "V[1]", "V[2]", "coupling_tank"]
+CONTROLLER_INPUTS = ["q[1]", "q[2]", "qd[1]", "qd[2]", "fe[1]", "fe[2]", "actuator_work"]
 CONTROLLER_OUTPUTS = ["tau[1]", "tau[2]", "x_d[1]", "x_d[2]", "S", "alpha", "z", "E"]
 PAPER_DEFAULTS = {"m1": 5, "m2": 5, "I1": 0.3125, "I2": 0.3125, "l1": 0.25, "l2": 0.25, "L1": 0.5, "L2": 0.5,
                   "ke": 375, "de": 200, "md": 1, "dd": 10, "kd": 25, "S0": 0.02}
@@ -88,7 +88,7 @@ def test_armwall_contract_and_model_structure(fmu_dir):
 def test_controller_contract_and_model_structure(fmu_dir):
     root = description(fmu_dir / "ImpedanceController.fmu")
     vs = check_contract(root, CONTROLLER_PARAMETERS, CONTROLLER_INPUTS, CONTROLLER_OUTPUTS)
-    assert vs["mode"][1][0].tag == "Integer" and vs["valve"][1][0].tag == "Integer"
+    assert all(vs[n][1][0].tag == "Integer" for n in ("mode", "valve", "coupling_tank"))
     for n, v in PAPER_DEFAULTS.items():
         if n in vs:
             assert float(vs[n][1][0].get("start")) == v, n
@@ -96,9 +96,11 @@ def test_controller_contract_and_model_structure(fmu_dir):
     assert float(vs["q[2]"][1][0].get("start")) == pytest.approx(math.pi / 2)
     deps = {vs_name: u.get("dependencies") for u in root.find("ModelStructure").find("Outputs")
             for vs_name, (i, _) in vs.items() if i == int(u.get("index"))}
-    feed = " ".join(str(vs[n][0]) for n in CONTROLLER_INPUTS)
+    feed = " ".join(str(vs[n][0]) for n in CONTROLLER_INPUTS[:6])
     assert deps["tau[1]"] == feed and deps["tau[2]"] == feed
-    assert deps["S"] == "" and deps["x_d[1]"] == ""
+    assert deps["x_d[1]"] == ""
+    # with the coupling tank on, S (and alpha) are the storage after the tank paid at this point
+    assert deps["S"] == " ".join(str(vs[n][0]) for n in ("q[1]", "q[2]", "qd[1]", "qd[2]", "actuator_work"))
 
 
 @pytest.mark.parametrize("model", reference.MODELS)

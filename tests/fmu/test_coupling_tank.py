@@ -1,0 +1,127 @@
+"""ImpedanceController's coupling tank (controller/tank.py): the storage S pays for the energy
+the loop created, as the controller can tell it from its inputs and the plant's actuator_work."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from controller import tank
+from controller.impedance import kinematics
+from controller.params import ControllerParams
+from orchestrator.master.simulator import FmuError, Simulator
+from orchestrator.runs import analysis
+from orchestrator.runs.scenario import Scenario
+from plant import arm
+
+
+def open_controller(fmu_dir, **params):
+    sim = Simulator(fmu_dir / "ImpedanceController.fmu", "controller")
+    sim.instantiate(0.0)
+    sim.set_parameters(params)
+    sim.enter_initialization_mode()
+    sim.exit_initialization_mode()
+    return sim
+
+
+def _set(sim, values):
+    for n, v in values.items():
+        sim.inputs[sim.input_index[n]] = v
+    sim.write_inputs()
+    sim.read_outputs()
+    return {n: sim.outputs[i] for n, i in sim.output_index.items()}
+
+
+def _random_inputs(rng, w):
+    q = (rng.uniform(-0.5, 0.5), rng.uniform(0.6, 2.4))  # away from the singular poses
+    return {"q[1]": q[0], "q[2]": q[1], "qd[1]": rng.normal(0, 0.5), "qd[2]": rng.normal(0, 0.5),
+            "fe[1]": rng.normal(0, 2.0), "fe[2]": rng.normal(0, 2.0), "actuator_work": w}
+
+
+@pytest.mark.parametrize("mode,scale", [(1, 1.0), (1, 1.8), (2, 1.0)])
+def test_balance_after_payment_is_never_positive_on_random_inputs(fmu_dir, mode, scale):
+    """At every point, E + S - (E0 + S0) + (W - W0) - (KE_hat - KE_hat0) <= 0 from the outputs
+    and inputs alone, for any sequence of inputs at any steps, while the tank holds anything;
+    S never goes below 0."""
+    rng = np.random.default_rng(20261214 + mode)
+    cp = ControllerParams(mode=mode, mass_scale=scale, coupling_tank=True)
+    est = cp.model if mode == 2 else cp.estimate
+    sim = open_controller(fmu_dir, mode=mode, mass_scale=scale, coupling_tank=1)
+    try:
+        t, w = 0.0, 0.0
+        first = _set(sim, _random_inputs(rng, w))
+        u0 = {n: sim.inputs[sim.input_index[n]] for n in sim.input_index}
+        ke = lambda u: arm.kinetic_energy(est, u["q[2]"], u["qd[1]"], u["qd[2]"])  # noqa: E731
+        energy = lambda o, u: (o["E"] if mode == 1 else  # noqa: E731
+                               ke(u) + o["E"] - 0.5 * cp.md * (kinematics(cp.model, (u["q[1]"], u["q[2]"]),
+                                                                         (u["qd[1]"], u["qd[2]"])).xdot[0] ** 2
+                                                                + kinematics(cp.model, (u["q[1]"], u["q[2]"]),
+                                                                             (u["qd[1]"], u["qd[2]"])).xdot[1] ** 2))
+        origin = energy(first, u0) + first["S"] - ke(u0)
+        S_before, paid = first["S"], 0
+        for _ in range(300):
+            h = float(rng.uniform(1e-4, 3e-2))
+            sim.do_step(t, h)
+            t += h
+            w += float(rng.normal(0.0, 2e-3))  # any work the plant may report
+            u = _random_inputs(rng, w)
+            o = _set(sim, u)
+            R_hat = energy(o, u) + o["S"] - origin + (w - u0["actuator_work"]) - ke(u)
+            assert o["S"] >= 0.0 and o["S"] <= S_before + 1e-15 + h * 1e3  # pays at most what it holds
+            if o["S"] > 0.0:  # the tank had enough: nothing created is left unpaid
+                assert R_hat <= 1e-12 * max(1.0, abs(w)), R_hat
+            paid = max(paid, int(o["S"] < S_before))
+            S_before = o["S"]
+        assert paid
+    finally:
+        sim.close()
+
+
+def test_tank_off_ignores_actuator_work_bit_for_bit(fmu_dir):
+    rng = np.random.default_rng(7)
+    a, b = open_controller(fmu_dir), open_controller(fmu_dir)
+    try:
+        t = 0.0
+        for _ in range(100):
+            u = _random_inputs(rng, 0.0)
+            oa = _set(a, u)
+            ob = _set(b, {**u, "actuator_work": float(rng.normal(0, 10.0))})
+            assert oa == ob
+            h = float(rng.uniform(1e-4, 1e-2))
+            a.do_step(t, h)
+            b.do_step(t, h)
+            t += h
+    finally:
+        a.close()
+        b.close()
+
+
+@pytest.mark.parametrize("value", [2, -1])
+def test_bad_coupling_tank_is_fmi2error_naming_it(fmu_dir, value):
+    sim = Simulator(fmu_dir / "ImpedanceController.fmu", "controller")
+    sim.instantiate(0.0)
+    try:
+        sim.set_parameters({"coupling_tank": value})
+        with pytest.raises(FmuError) as e:
+            sim.enter_initialization_mode()
+            sim.exit_initialization_mode()
+        assert e.value.status == 3 and "coupling_tank" in str(e.value)
+    finally:
+        sim.close()
+
+
+def test_pure_payment():
+    assert tank.paid(0.02, -1.0) == 0.02 and tank.paid(0.02, 0.005) == pytest.approx(0.015)
+
+
+@pytest.mark.parametrize("case", ["pic_exact", "rpic"])
+@pytest.mark.parametrize("step,phase", [(2e-3, 0.0), (7.3e-3, 0.4), (2e-2, 0.85)])
+def test_closed_loop_R_stays_at_round_off_with_gauss_seidel(run, case, step, phase):
+    """With the exact model and Gauss-Seidel, the controller's balance is R itself (to the plant's
+    integration error): R <= 0 at every communication point where the tank still holds energy,
+    at any step; an empty tank stays at S = 0."""
+    r = run(Scenario(case=case, coupling="tank", step=step, phase=phase, stop=3.0))
+    s = analysis.series(r)
+    assert r.completed and np.all(r["S"] >= 0.0)
+    holding = r["S"] > 0.0
+    assert holding[:10].all()
+    assert np.nanmax(s.R[holding]) <= 1e-9
