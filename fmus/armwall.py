@@ -2,8 +2,13 @@
 
 Input tau (held over each communication step); outputs the measured state, the contact force
 and the energy ledger. No output depends directly on tau: qdd is the acceleration at the end of
-the last step under the torque held during it (at t0, under the torque set when initialization
-ended).
+the last step under the torque actually applied there: the torque held during the step, or with
+``port_guard`` on, the guard's tau_eff at the step's end (at t0, under the torque set when
+initialization ended; the guard applies no damping at the start of a step).
+
+``port_guard`` = 1 replaces the step's right-hand side by ``integrator.port_guard_dynamics``
+(a one-sided damper that keeps the delivered power at or below tau_k . qd(t_k), Hannaford and
+Ryu 2002); the choice is made once per step, so the guard off costs nothing.
 """
 from __future__ import annotations
 
@@ -38,6 +43,8 @@ class ArmWall(Fmi2Slave):
         self.y = None
         self.contact = False
         self.tau_held = (0.0, 0.0)
+        self.port_guard = False
+        self.dynamics = integrator.derivatives  # the right-hand side of the last step
 
         variables = self.parameter_variables()
         variables += [Var(n, "input", "N.m", f"joint torque {i + 1}", start=0.0, slot=i)
@@ -73,6 +80,8 @@ class ArmWall(Fmi2Slave):
             return False
         q0, qd0 = (p["q0[1]"], p["q0[2]"]), (p["qd0[1]"], p["qd0[2]"])
         self.model = integrator.PlantModel(a, w)
+        self.port_guard = p["port_guard"] == 1
+        self.dynamics = integrator.derivatives
         self.y = (q0[0], q0[1], qd0[0], qd0[1], 0.0, 0.0)
         self.contact = integrator.switching_value(self.model, self.y) > 0.0
         self._update_outputs()
@@ -97,7 +106,7 @@ class ArmWall(Fmi2Slave):
             fe = (m.wall.normal[0] * fn, m.wall.normal[1] * fn)
         else:
             fe = (0.0, 0.0)
-        d = integrator.derivatives(m.coefficients, y, self.contact, self.tau_held[0], self.tau_held[1])
+        d = self.dynamics(m.coefficients, y, self.contact, self.tau_held[0], self.tau_held[1])
         self.out[:] = [y[0], y[1], y[2], y[3], fe[0], fe[1], x[0], x[1], xdot[0], xdot[1], d[2], d[3],
                        arm.kinetic_energy(m.arm, y[1], y[2], y[3]), y[5], y[4]]
 
@@ -106,9 +115,13 @@ class ArmWall(Fmi2Slave):
             return False
         u = self.u
         tau = self.tau_held = (u[0], u[1])
+        max_substep = self.built_from["max_substep"]
         try:
+            f = integrator.derivatives
+            if self.port_guard:
+                f = integrator.port_guard_dynamics(self.model, self.y, tau[0], tau[1], step_size, max_substep)
             y, contact = integrator.advance(self.model, self.y, self.contact, tau[0], tau[1], step_size,
-                                            self.built_from["max_substep"])
+                                            max_substep, f)
             total = y[0] + y[1] + y[2] + y[3] + y[4] + y[5]
             finite = total - total == 0.0  # false when any entry is NaN or infinite
         except (ArithmeticError, ValueError) as e:  # overflow of a runaway state
@@ -117,6 +130,6 @@ class ArmWall(Fmi2Slave):
             self.fail(f"ArmWall: the state became non-finite in the step from t = {current_time!r} s "
                                 f"(q = ({self.y[0]!r}, {self.y[1]!r}) rad, tau = {self.tau_held!r} N m: {y})")
             return False
-        self.y, self.contact = y, contact
+        self.y, self.contact, self.dynamics = y, contact, f
         self._update_outputs()
         return True

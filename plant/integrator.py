@@ -10,17 +10,25 @@ the other mode.
 
 The state is (q1, q2, qd1, qd2, actuator_work, wall_work): the two work integrals ride along in
 the same RK4 stages, so KE(t) - KE(0) - actuator_work + wall_work is integration error only.
+
+With ArmWall's ``port_guard`` on, the right-hand side of a step is ``port_guard_dynamics``
+instead of ``derivatives``: a one-sided damper that keeps the power the held torque delivers at
+or below the power the sample accounted (see there). ``advance`` takes the right-hand side as
+an argument, chosen once per communication step, so the guard costs nothing when it is off.
 """
 from __future__ import annotations
 
 from dataclasses import dataclass
 from functools import cached_property
 from math import ceil, cos, sin
+from typing import Callable
 
 from plant import arm, wall
 from plant.params import ArmParams, WallParams
 
 State = tuple[float, float, float, float, float, float]
+#: A right-hand side (coefficients, state, contact mode, tau1, tau2) -> d/dt state.
+Dynamics = Callable[[tuple, State, bool, float, float], State]
 
 _MAX_SWITCHES_PER_SUBSTEP = 8
 _ROOT_ITERATIONS = 80
@@ -40,6 +48,13 @@ class PlantModel:
         b = p.m2 * p.L1 * p.l2
         d = p.m2 * p.l2 ** 2 + p.I2
         return (a, b, d, p.L1, p.L2, w.ke, w.de, w.point[0], w.point[1], w.normal[0], w.normal[1])
+
+    @cached_property
+    def inertia_lower_bound(self) -> float:
+        """A lower bound of the smallest eigenvalue of M(q) over every pose (kg m^2):
+        min det M / max trace M, with det M = a d - d^2 - b^2 cos^2 q2 > 0."""
+        a, b, d = self.coefficients[:3]
+        return (a * d - d * d - b * b) / (a + 2.0 * b + d)
 
 
 def derivatives(k: tuple[float, ...], y: State, contact: bool, tau1: float, tau2: float) -> State:
@@ -76,9 +91,79 @@ def derivatives(k: tuple[float, ...], y: State, contact: bool, tau1: float, tau2
     return (w1, w2, (d * r1 - m12 * r2) / det, (m11 * r2 - m12 * r1) / det, tau1 * w1 + tau2 * w2, pw)
 
 
-def rk4_step(k: tuple[float, ...], y: State, dt: float, contact: bool, tau1: float, tau2: float) -> State:
-    """One classical RK4 step of length dt with the contact mode held."""
-    f = derivatives
+def substeps(h: float, max_substep: float) -> tuple[int, float]:
+    """How many RK4 substeps a communication step of length h makes, and their length."""
+    n = max(1, ceil(h / max_substep - 1e-9))
+    return n, h / n
+
+
+#: The guard's damping is capped at GUARD_STIFFNESS * inertia_lower_bound / dt (dt the RK4
+#: substep): the damper's rate beta / lambda_min(M) then stays at most 1 / dt, inside RK4's
+#: stability interval (2.78 / dt) with room for accuracy.
+GUARD_STIFFNESS = 1.0
+
+
+def port_guard_dynamics(model: PlantModel, y: State, tau1: float, tau2: float, h: float,
+                        max_substep: float) -> Dynamics:
+    """The right-hand side of ArmWall's ``port_guard`` for the communication step that starts
+    at state y with the torque (tau1, tau2) held over a length h.
+
+    The law: a sampled controller accounts its torque's power as p_k = tau_k . qd(t_k) over
+    the whole step, while the plant receives tau_k . qd(t) at every instant; what the difference
+    adds up to, G_k = integral of tau_k . qd dt - h p_k, is energy the sampling generates. The
+    guard applies, inside every RK4 stage,
+
+        tau_eff(t) = tau_k - beta(t) qd(t),
+        beta(t) = min(beta_max, max(0, tau_k . qd(t) - p_k) / |qd(t)|^2)   (0 when qd = 0),
+
+    so that the power delivered, tau_eff . qd = min(tau_k . qd, p_k), never exceeds the
+    accounted power: a one-sided adaptive damper, the passivity controller of Hannaford and Ryu
+    (IEEE Trans. Robotics and Automation 18(1), 2002, "Time-domain passivity control of haptic
+    interfaces") acting continuously at the plant's side of the sampling instead of once per
+    sample. It only removes energy (beta >= 0), never adds.
+
+    The guarantee: actuator_work integrates tau_eff . qd in the same RK4 stages, and RK4's
+    weights are positive and integrate a constant exactly, so over every step
+    actuator_work(t_k+1) - actuator_work(t_k) <= h p_k up to round-off, i.e. G_k <= 0, as long
+    as beta stays below its cap. The cap beta_max = GUARD_STIFFNESS * lambda_min(M) / dt keeps
+    the explicit substeps stable: the exact law needs unbounded damping when a braking torque
+    (p_k < 0) meets a motion that comes to rest inside the step (no finite force can then take
+    the accounted energy out), and there the guard removes what a damper of beta_max can; the
+    guarantee does not hold in such a step. The dynamics see tau_eff, so the plant's energy
+    balance KE(t) - KE(0) - actuator_work + wall_work stays at integration error.
+
+    The kink of min(.) (where tau_k . qd(t) crosses p_k, e.g. right at t_k) makes the
+    right-hand side only Lipschitz, so RK4 loses its fourth order locally around it; the
+    energy guarantee above does not depend on the order.
+    """
+    p = tau1 * y[2] + tau2 * y[3]
+    beta_max = GUARD_STIFFNESS * model.inertia_lower_bound / substeps(h, max_substep)[1]
+    capped = [0]
+
+    def guarded(k: tuple[float, ...], y: State, contact: bool, tau1: float, tau2: float) -> State:
+        w1, w2 = y[2], y[3]
+        excess = tau1 * w1 + tau2 * w2 - p
+        if excess > 0.0:
+            ww = w1 * w1 + w2 * w2
+            if ww > 0.0:
+                beta = excess / ww
+                if beta > beta_max:
+                    beta = beta_max
+                    capped[0] += 1
+                return derivatives(k, y, contact, tau1 - beta * w1, tau2 - beta * w2)
+        return derivatives(k, y, contact, tau1, tau2)
+
+    #: what the step accounts (W), the damping cap (N m s/rad) and how many evaluations hit it
+    #: (a step with none keeps the guarantee)
+    guarded.accounted_power = p  # type: ignore[attr-defined]
+    guarded.beta_max = beta_max  # type: ignore[attr-defined]
+    guarded.capped = capped  # type: ignore[attr-defined]
+    return guarded
+
+
+def rk4_step(k: tuple[float, ...], y: State, dt: float, contact: bool, tau1: float, tau2: float,
+             f: Dynamics = derivatives) -> State:
+    """One classical RK4 step of length dt with the contact mode held, of the right-hand side f."""
     k1 = f(k, y, contact, tau1, tau2)
     hd = 0.5 * dt
     y2 = (y[0] + hd * k1[0], y[1] + hd * k1[1], y[2] + hd * k1[2], y[3] + hd * k1[3], 0.0, 0.0)
@@ -126,7 +211,7 @@ def switching_value(model: PlantModel, y: State) -> float:
 
 def _locate_switch(
     k: tuple[float, ...], y: State, dt: float, contact: bool,
-    tau1: float, tau2: float, phi_a: float, phi_b: float,
+    tau1: float, tau2: float, phi_a: float, phi_b: float, f: Dynamics = derivatives,
 ) -> float:
     """Time in (0, dt] at which the switching function changes sign along the held-mode flow.
 
@@ -141,7 +226,7 @@ def _locate_switch(
         t = tb - phi_b * (tb - ta) / (phi_b - phi_a)
         if not ta < t < tb:
             t = 0.5 * (ta + tb)
-        phi = switching(k, rk4_step(k, y, t, contact, tau1, tau2))
+        phi = switching(k, rk4_step(k, y, t, contact, tau1, tau2, f))
         if (phi > 0.0) == (phi_b > 0.0):
             tb, phi_b = t, phi
             if side == -1:
@@ -156,20 +241,22 @@ def _locate_switch(
 
 
 def advance(
-    model: PlantModel, y: State, contact: bool, tau1: float, tau2: float, h: float, max_substep: float
+    model: PlantModel, y: State, contact: bool, tau1: float, tau2: float, h: float, max_substep: float,
+    f: Dynamics = derivatives,
 ) -> tuple[State, bool]:
     """Integrate over a communication step of length h with tau held; returns (state, contact).
 
     ``contact`` is the wall mode at the start; it is carried between calls, not re-derived from
     the state, because right after a located switch the switching function is zero to round-off.
+    ``f`` is the right-hand side: ``derivatives``, or the step's ``port_guard_dynamics`` (the
+    located switches then follow the guarded flow too).
     """
     k = model.coefficients
-    n = max(1, ceil(h / max_substep - 1e-9))
-    dt = h / n
+    n, dt = substeps(h, max_substep)
     for _ in range(n):
         rem = dt
         for _ in range(_MAX_SWITCHES_PER_SUBSTEP):
-            y1 = rk4_step(k, y, rem, contact, tau1, tau2)
+            y1 = rk4_step(k, y, rem, contact, tau1, tau2, f)
             phi1 = switching(k, y1)
             if (phi1 > 0.0) == contact:
                 y = y1
@@ -179,12 +266,12 @@ def advance(
                 # No bracket: the switch is at the start of the substep (grazing or round-off).
                 y, contact = y1, phi1 > 0.0
                 break
-            t = _locate_switch(k, y, rem, contact, tau1, tau2, phi0, phi1)
-            y = rk4_step(k, y, t, contact, tau1, tau2)
+            t = _locate_switch(k, y, rem, contact, tau1, tau2, phi0, phi1, f)
+            y = rk4_step(k, y, t, contact, tau1, tau2, f)
             contact = not contact
             rem -= t
             if rem <= 1e-15:
                 break
         else:
-            y = rk4_step(k, y, rem, contact, tau1, tau2)
+            y = rk4_step(k, y, rem, contact, tau1, tau2, f)
     return y, contact

@@ -114,6 +114,9 @@ PLANT_PARAMETERS: dict[str, Parameter] = table(ARM_TABLE + (
     bounded("qd0[1]", "rad/s", "initial joint velocity 1", 0.0, 1e3),
     bounded("qd0[2]", "rad/s", "initial joint velocity 2", 0.0, 1e3),
     Parameter("max_substep", "s", "longest RK4 substep inside a communication step", 2.5e-4, 1e-7, 1.0),
+    Parameter("port_guard", "1", "0 = off, 1 = a damper inside the substeps that keeps the held torque's power "
+              "at or below the sampled tau . qd (plant/integrator.py, port_guard_dynamics)", 0,
+              choices={0: "off", 1: "on"}),
 ))
 
 
