@@ -32,6 +32,10 @@ SCALAR_OUTPUTS = [
     ("actuator_work", "J", "energy delivered by the joint torques since t0 (integral of tau . qd)"),
 ]
 
+#: parameters added after the first release: declared after every other variable, so that the
+#: value references of those stay what they were (hosts and scripts that hold them keep working)
+DECLARED_LAST = ("port_guard",)
+
 
 class ArmWall(Fmi2Slave):
     description = "Planar 2-link arm (Table 1) in contact with a unilateral Kelvin-Voigt wall"
@@ -46,7 +50,8 @@ class ArmWall(Fmi2Slave):
         self.port_guard = False
         self.dynamics = integrator.derivatives  # the right-hand side of the last step
 
-        variables = self.parameter_variables()
+        parameters = self.parameter_variables()
+        variables = [v for v in parameters if v.name not in DECLARED_LAST]
         variables += [Var(n, "input", "N.m", f"joint torque {i + 1}", start=0.0, slot=i)
                       for i, n in enumerate(vector("tau"))]
         params = list(self.parameters)
@@ -60,6 +65,7 @@ class ArmWall(Fmi2Slave):
         for n, unit, desc in SCALAR_OUTPUTS:
             variables.append(Var(n, "output", unit, desc, slot=slot, initial_depends_on=params))
             slot += 1
+        variables += [v for v in parameters if v.name in DECLARED_LAST]
         self.declare(variables)  # u: tau(2); out: q qd fe x xdot qdd (2 each), ke ww wa
         self._start()
         self.attach_fast_path()

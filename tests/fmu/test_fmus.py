@@ -18,7 +18,7 @@ from isolation import BLOCKER
 from orchestrator.master.simulator import FmuError, Simulator
 
 PLANT_PARAMETERS = ["m1", "m2", "I1", "I2", "l1", "l2", "L1", "L2", "ke", "de", "wall_point[1]", "wall_point[2]",
-                    "wall_normal[1]", "wall_normal[2]", "q0[1]", "q0[2]", "qd0[1]", "qd0[2]", "max_substep"]
+                    "wall_normal[1]", "wall_normal[2]", "q0[1]", "q0[2]", "qd0[1]", "qd0[2]", "max_substep", "port_guard"]
 PLANT_OUTPUTS = ["q[1]", "q[2]", "qd[1]", "qd[2]", "fe[1]", "fe[2]", "x[1]", "x[2]", "xdot[1]", "xdot[2]",
                  "qdd[1]", "qdd[2]", "kinetic_energy", "wall_work", "actuator_work"]
 CONTROLLER_PARAMETERS = ["mode", "valve", "mass_scale", "m1", "m2", "I1", "I2", "l1", "l2", "L1", "L2",
@@ -145,6 +145,7 @@ def test_non_finite_input_is_fmi2error_naming_it(fmu_dir, name, inp, value):
     ("ArmWall", {"L2": 0.0}, "L2"),
     ("ArmWall", {"wall_normal[1]": 0.0, "wall_normal[2]": 0.0}, "wall_normal"),
     ("ArmWall", {"max_substep": 0.0}, "max_substep"),
+    ("ArmWall", {"port_guard": 2}, "port_guard"),
     ("ImpedanceController", {"c": 0.5}, "c must be at least 0.5569"),
     ("ImpedanceController", {"kd": -1.0}, "kd"),
     ("ImpedanceController", {"mode": 7}, "mode"),
