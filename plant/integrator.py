@@ -97,10 +97,14 @@ def substeps(h: float, max_substep: float) -> tuple[int, float]:
     return n, h / n
 
 
-#: The guard's damping is capped at GUARD_STIFFNESS * inertia_lower_bound / dt (dt the RK4
-#: substep): the damper's rate beta / lambda_min(M) then stays at most 1 / dt, inside RK4's
-#: stability interval (2.78 / dt) with room for accuracy.
-GUARD_STIFFNESS = 1.0
+#: The guard's damping is capped at lambda_min(M) / max(GUARD_TIME_CONSTANT, dt) (dt the RK4
+#: substep): the guard damps no faster than this time constant, a property of the element and
+#: not of the numerics, so a run converges as max_substep shrinks below it (a cap of
+#: lambda_min / dt would make the guard itself change with max_substep, and without a cap the
+#: exact law stalls an arm at rest); and beta dt / lambda_min(M) <= 1 keeps RK4 stable
+#: (its interval reaches 2.78). 0.25 ms is the default max_substep: the strongest damping the
+#: default substeps resolve.
+GUARD_TIME_CONSTANT = 2.5e-4
 
 
 def port_guard_dynamics(model: PlantModel, y: State, tau1: float, tau2: float, h: float,
@@ -125,8 +129,8 @@ def port_guard_dynamics(model: PlantModel, y: State, tau1: float, tau2: float, h
     The guarantee: actuator_work integrates tau_eff . qd in the same RK4 stages, and RK4's
     weights are positive and integrate a constant exactly, so over every step
     actuator_work(t_k+1) - actuator_work(t_k) <= h p_k up to round-off, i.e. G_k <= 0, as long
-    as beta stays below its cap. The cap beta_max = GUARD_STIFFNESS * lambda_min(M) / dt keeps
-    the explicit substeps stable: the exact law needs unbounded damping when a braking torque
+    as beta stays below its cap. The cap beta_max = lambda_min(M) / max(GUARD_TIME_CONSTANT, dt)
+    keeps the explicit substeps stable and the element independent of them: the exact law needs unbounded damping when a braking torque
     (p_k < 0) meets a motion that comes to rest inside the step (no finite force can then take
     the accounted energy out), and there the guard removes what a damper of beta_max can; the
     guarantee does not hold in such a step. The dynamics see tau_eff, so the plant's energy
@@ -137,7 +141,7 @@ def port_guard_dynamics(model: PlantModel, y: State, tau1: float, tau2: float, h
     energy guarantee above does not depend on the order.
     """
     p = tau1 * y[2] + tau2 * y[3]
-    beta_max = GUARD_STIFFNESS * model.inertia_lower_bound / substeps(h, max_substep)[1]
+    beta_max = model.inertia_lower_bound / max(GUARD_TIME_CONSTANT, substeps(h, max_substep)[1])
     capped = [0]
 
     def guarded(k: tuple[float, ...], y: State, contact: bool, tau1: float, tau2: float) -> State:
