@@ -1,0 +1,90 @@
+"""PassivityLayer: a time-domain passivity observer and controller on the sampled power port
+between the controller's torque and the plant (issue 11, item 2; NOTES 5).
+
+The plant receives tau . qd continuously over a step; what the samples account is tau_k . qd_k h.
+The plant reports the exact integral, actuator_work W. The observer compares the two; the
+controller is a damper tau = tau_in - beta qd that removes, over the next step, the energy the
+plant has received beyond what the controller's own samples account (sum tau_in . qd h).
+
+Pure functions, no FMI: the FMU (fmus/passivity_layer.py) keeps the state (W0, A, D, h_last)
+and calls ``outputs`` at each read and ``advance`` at each fmi2DoStep. Every dot product is
+``(a[0] * b[0] + a[1] * b[1]) * h`` in that order, so a hand computation can repeat it exactly.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Mapping, NamedTuple
+
+from plant.params import Parameter, defaults, positive, table
+
+#: 2 lambda_min(M(q)) of the default arm: 0.87 kg m2 at the default pose q2 = pi/2, 0.38 at
+#: q2 = 0.1 (near the stretched pose).
+LAYER_PARAMETERS: dict[str, Parameter] = table((
+    positive("inertia_bound", "kg.m2",
+             "bound on beta h (beta: the layer's damping, h: the last step): a damper acting on a held "
+             "velocity is stable for beta h below about twice the smallest eigenvalue of the arm's mass "
+             "matrix (0.44 kg.m2 at the default pose, 0.19 near the stretched pose)", 0.2, 1e3),
+))
+_D = defaults(LAYER_PARAMETERS)
+
+
+@dataclass(frozen=True)
+class LayerParams:
+    """The layer's settings, each value checked against LAYER_PARAMETERS."""
+
+    inertia_bound: float = _D["inertia_bound"]
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "inertia_bound", LAYER_PARAMETERS["inertia_bound"].check(self.inertia_bound))
+
+    @classmethod
+    def from_values(cls, values: Mapping[str, float]) -> "LayerParams":
+        return cls(inertia_bound=values["inertia_bound"])
+
+
+class LayerState(NamedTuple):
+    """What the layer remembers between communication points."""
+
+    W0: float = 0.0  #: actuator_work at t0 (J)
+    A: float = 0.0  #: sum_j tau_out_j . qd_j h_j: what the samples account for the plant's port (J)
+    D: float = 0.0  #: sum_j (tau_in_j - tau_out_j) . qd_j h_j: what the layer withheld (J)
+    h_last: float = 0.0  #: the last communication step (s); 0 before the first step
+
+
+class LayerOutputs(NamedTuple):
+    tau: tuple[float, float]
+    generated_energy: float
+    dissipated_energy: float
+    beta: float  #: the damping applied (N.m.s/rad), >= 0
+
+
+def damping(excess: float, qd: tuple[float, float], h_last: float, inertia_bound: float) -> float:
+    """beta >= 0: 0 when there is no excess or no step yet; else the damping that removes
+    ``excess`` over a step of h_last at the held qd, at most inertia_bound / h_last."""
+    if not excess > 0.0 or not h_last > 0.0:  # also 0 for a NaN excess
+        return 0.0
+    cap = inertia_bound / h_last
+    denom = h_last * (qd[0] * qd[0] + qd[1] * qd[1])
+    if denom == 0.0:  # |qd| = 0 (or h |qd|^2 below the smallest double): X / (h |qd|^2) is unbounded
+        return cap
+    return min(excess / denom, cap)
+
+
+def outputs(params: LayerParams, state: LayerState, tau_in: tuple[float, float], qd: tuple[float, float],
+            W: float) -> LayerOutputs:
+    """The layer's outputs at a communication point, from the current inputs and the state."""
+    generated = (W - state.W0) - state.A
+    beta = damping(generated - state.D, qd, state.h_last, params.inertia_bound)
+    if beta == 0.0:  # no excess: the controller's torque passes bit for bit
+        tau = (tau_in[0], tau_in[1])
+    else:
+        tau = (tau_in[0] - beta * qd[0], tau_in[1] - beta * qd[1])
+    return LayerOutputs(tau, generated, state.D, beta)
+
+
+def advance(state: LayerState, tau_in: tuple[float, float], tau: tuple[float, float], qd: tuple[float, float],
+            h: float) -> LayerState:
+    """The state after a step of h with these inputs held and ``tau`` the output served for them."""
+    A = state.A + (tau[0] * qd[0] + tau[1] * qd[1]) * h
+    D = state.D + ((tau_in[0] - tau[0]) * qd[0] + (tau_in[1] - tau[1]) * qd[1]) * h
+    return LayerState(state.W0, A, D, h)
