@@ -1,4 +1,4 @@
-"""Build ArmWall.fmu and ImpedanceController.fmu, self-contained, with the status shim."""
+"""Build ArmWall.fmu, ImpedanceController.fmu and PassivityLayer.fmu, self-contained, with the status shim."""
 from __future__ import annotations
 
 import ast
@@ -15,11 +15,14 @@ from fmus.shim import compile_status_shim, install_status_shim
 
 HERE = Path(__file__).resolve().parent
 ROOT = HERE.parent
-SLAVES = {"ArmWall": HERE / "armwall.py", "ImpedanceController": HERE / "impedance_controller.py"}
+SLAVES = {"ArmWall": HERE / "armwall.py", "ImpedanceController": HERE / "impedance_controller.py",
+          "PassivityLayer": HERE / "passivity_layer.py"}
 # what travels inside each FMU besides the slave script and pythonfmu itself
 PROJECT_FILES = {
     "ArmWall": [ROOT / "plant", HERE / "rpic_fmi.py"],
     "ImpedanceController": [ROOT / "plant", ROOT / "controller", HERE / "rpic_fmi.py"],
+    # controller/passivity_layer.py reads plant/params.py's Parameter
+    "PassivityLayer": [ROOT / "plant", ROOT / "controller", HERE / "rpic_fmi.py"],
 }
 
 
@@ -33,7 +36,8 @@ def source_files() -> list[Path]:
 
 
 def build_fmus(out_dir: Path) -> dict[str, Path]:
-    """Write ArmWall.fmu and ImpedanceController.fmu into out_dir; returns name -> path."""
+    """Write every FMU of SLAVES (ArmWall, ImpedanceController, PassivityLayer) into out_dir;
+    returns name -> path."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     built: dict[str, Path] = {}

@@ -15,7 +15,7 @@ from fmpy import simulate_fmu
 from fmpy.util import read_csv, write_csv
 
 HERE = Path(__file__).resolve().parent
-MODELS = ("ArmWall", "ImpedanceController")
+MODELS = ("ArmWall", "ImpedanceController", "PassivityLayer")
 STEP = 1e-3
 OUTPUT_INTERVAL = 1e-2
 
