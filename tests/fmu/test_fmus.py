@@ -25,6 +25,8 @@ CONTROLLER_PARAMETERS = ["mode", "valve", "mass_scale", "m1", "m2", "I1", "I2", 
                          "md", "dd", "kd", "S0", "gamma", "c", "V[1]", "V[2]"]
 CONTROLLER_INPUTS = ["q[1]", "q[2]", "qd[1]", "qd[2]", "fe[1]", "fe[2]"]
 CONTROLLER_OUTPUTS = ["tau[1]", "tau[2]", "x_d[1]", "x_d[2]", "S", "alpha", "z", "E"]
+LAYER_INPUTS = ["tau_in[1]", "tau_in[2]", "qd[1]", "qd[2]", "actuator_work"]
+LAYER_OUTPUTS = ["tau[1]", "tau[2]", "generated_energy", "dissipated_energy"]
 PAPER_DEFAULTS = {"m1": 5, "m2": 5, "I1": 0.3125, "I2": 0.3125, "l1": 0.25, "l2": 0.25, "L1": 0.5, "L2": 0.5,
                   "ke": 375, "de": 200, "md": 1, "dd": 10, "kd": 25, "S0": 0.02}
 
@@ -38,7 +40,7 @@ def variables(root):
     return {sv.get("name"): (i, sv) for i, sv in enumerate(root.find("ModelVariables"), start=1)}
 
 
-@pytest.mark.parametrize("name", ["ArmWall", "ImpedanceController"])
+@pytest.mark.parametrize("name", ["ArmWall", "ImpedanceController", "PassivityLayer"])
 def test_fmpy_validate_finds_no_problem(fmu_dir, name):
     fmu = fmu_dir / f"{name}.fmu"
     assert validate_fmu(str(fmu)) == []
@@ -101,6 +103,18 @@ def test_controller_contract_and_model_structure(fmu_dir):
     assert deps["S"] == "" and deps["x_d[1]"] == ""
 
 
+def test_passivity_layer_contract_and_model_structure(fmu_dir):
+    root = description(fmu_dir / "PassivityLayer.fmu")
+    vs = check_contract(root, ["inertia_bound"], LAYER_INPUTS, LAYER_OUTPUTS)
+    assert float(vs["inertia_bound"][1][0].get("start")) == 0.2
+    assert all(float(vs[n][1][0].get("start")) == 0.0 for n in LAYER_INPUTS)
+    by_index = {i: n for n, (i, _) in vs.items()}
+    deps = {by_index[int(u.get("index"))]: u.get("dependencies") for u in root.find("ModelStructure").find("Outputs")}
+    feed = " ".join(str(vs[n][0]) for n in LAYER_INPUTS)
+    assert deps["tau[1]"] == feed and deps["tau[2]"] == feed  # direct feedthrough from all five inputs
+    assert deps["generated_energy"] == str(vs["actuator_work"][0]) and deps["dissipated_energy"] == ""
+
+
 @pytest.mark.parametrize("model", reference.MODELS)
 def test_fresh_standalone_run_matches_the_shipped_reference(fmu_dir, model):
     fresh = reference.simulate(fmu_dir / f"{model}.fmu", model)
@@ -123,7 +137,8 @@ def open_sim(fmu_dir, name, params=None):
 
 @pytest.mark.parametrize("value", [float("nan"), float("inf"), -float("inf")])
 @pytest.mark.parametrize("name,inp", [("ArmWall", "tau[1]"), ("ArmWall", "tau[2]")] +
-                         [("ImpedanceController", n) for n in CONTROLLER_INPUTS])
+                         [("ImpedanceController", n) for n in CONTROLLER_INPUTS] +
+                         [("PassivityLayer", n) for n in LAYER_INPUTS])
 def test_non_finite_input_is_fmi2error_naming_it(fmu_dir, name, inp, value):
     sim = open_sim(fmu_dir, name)
     try:
@@ -149,6 +164,8 @@ def test_non_finite_input_is_fmi2error_naming_it(fmu_dir, name, inp, value):
     ("ImpedanceController", {"kd": -1.0}, "kd"),
     ("ImpedanceController", {"mode": 7}, "mode"),
     ("ImpedanceController", {"I2": 0.0}, "I2"),
+    ("PassivityLayer", {"inertia_bound": 0.0}, "inertia_bound"),
+    ("PassivityLayer", {"inertia_bound": -0.2}, "inertia_bound"),
 ])
 def test_bad_parameter_is_fmi2error_at_initialization(fmu_dir, name, params, word):
     sim = open_sim(fmu_dir, name, params)
