@@ -22,14 +22,14 @@ from orchestrator.runs.scenario import Scenario
 from orchestrator.master.simulator import Simulator, _hold_gil
 
 
-def slaves_named(instance_name: str, classes=("ArmWall", "ImpedanceController")) -> list:
+def slaves_named(instance_name: str, classes=("ArmWall", "ImpedanceController", "PassivityLayer")) -> list:
     """The Python slave objects pythonfmu created for an instance (they live in this process;
     each FMU's classes live in a module of its own build, so they are found by class name)."""
     return [o for o in gc.get_objects()
             if type(o).__name__ in classes and getattr(o, "instance_name", None) == instance_name]
 
 
-@pytest.mark.parametrize("name", ["ArmWall", "ImpedanceController"])
+@pytest.mark.parametrize("name", ["ArmWall", "ImpedanceController", "PassivityLayer"])
 def test_the_fmus_take_the_fast_path_unless_told_not_to(fmu_dir, name, monkeypatch):
     for env, expected in ((None, True), ("0", False)):
         if env is not None:

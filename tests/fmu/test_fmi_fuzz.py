@@ -714,7 +714,7 @@ def fuzz_host(tmp_path_factory) -> Path:
 def unzipped(fmu_dir, tmp_path_factory) -> dict[str, tuple[Path, str, Path]]:
     """name -> (unzipped folder, GUID, the variable list the host reads)."""
     out = {}
-    for name in ("ArmWall", "ImpedanceController"):
+    for name in ("ArmWall", "ImpedanceController", "PassivityLayer"):
         folder = tmp_path_factory.mktemp(name)
         zipfile.ZipFile(fmu_dir / f"{name}.fmu").extractall(folder)
         md = read_model_description(str(folder / "modelDescription.xml"))
@@ -740,7 +740,7 @@ def fuzz(host: Path, target: tuple[Path, str, Path], name: str, seed: int, calls
 
 
 both = pytest.mark.parametrize("fast", [True, False], ids=["fast", "no-fast-path"])
-models = pytest.mark.parametrize("name", ["ArmWall", "ImpedanceController"])
+models = pytest.mark.parametrize("name", ["ArmWall", "ImpedanceController", "PassivityLayer"])
 
 
 @both

@@ -25,7 +25,7 @@ from fmpy import read_model_description
 if not sys.platform.startswith("linux"):
     pytest.skip("the FMUs' binary is Linux only", allow_module_level=True)
 
-FMUS = ["ArmWall", "ImpedanceController"]
+FMUS = ["ArmWall", "ImpedanceController", "PassivityLayer"]
 
 HARNESS = r'''
 import ctypes, json, math, os, sys
@@ -289,7 +289,7 @@ def test_huge_parameters_are_errors_not_exceptions(unzipped, name, fast):
             assert status == 0 or log, (names, value, calls)
         failed += any(s == 3 for s, _ in calls)
     assert failed > 0  # not every huge value is acceptable
-    everything = next(c for n, v, c in r["runs"] if len(n) > 1 and v == 1e200)
+    everything = next(c for n, v, c in r["runs"] if v == 1e200)  # the first: every Real parameter at once
     assert any(s == 3 for s, _ in everything)
     # the parameter tables' ranges refuse a huge value by name, before any arithmetic overflows
     texts = [t for _, log in everything for _, t in log]

@@ -29,11 +29,14 @@ if not sys.platform.startswith("linux"):
 
 CLEAN = {"PATH": "/usr/bin:/bin"}  # what `env -i PATH=/usr/bin:/bin` leaves
 HOST_SOURCE = Path(__file__).resolve().parent / "dropin_fmi2_host.c"
-FMUS = ["ArmWall", "ImpedanceController"]
+FMUS = ["ArmWall", "ImpedanceController", "PassivityLayer"]
 # constant inputs (fmusim and fmpy then agree on what is held over each step)
 INPUTS = {
     "ArmWall": {"tau[1]": -4.0, "tau[2]": -6.0},  # pushes the arm into the wall
     "ImpedanceController": {"q[1]": 0.1, "q[2]": 1.4, "qd[1]": 0.2, "qd[2]": -0.1, "fe[1]": -2.0, "fe[2]": 0.0},
+    # tau_in . qd < 0 with actuator_work held: the samples account less than the plant got, so
+    # the damper acts (and is bounded) from the second step on
+    "PassivityLayer": {"tau_in[1]": 1.0, "tau_in[2]": -1.0, "qd[1]": -0.5, "qd[2]": 0.25, "actuator_work": 0.0},
 }
 
 pytestmark = pytest.mark.external  # drives fmusim and the FMU Compliance Checker
