@@ -41,7 +41,7 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
 
 
 def register(sub: "argparse._SubParsersAction") -> None:
-    b = sub.add_parser("build-fmus", help="write ArmWall.fmu and ImpedanceController.fmu")
+    b = sub.add_parser("build-fmus", help="write ArmWall.fmu, ImpedanceController.fmu and PassivityLayer.fmu")
     b.add_argument("--out", default="fmus-build", help="folder for the FMUs (default: %(default)s)")
     b.set_defaults(func=cmd_build_fmus)
 

@@ -31,6 +31,12 @@ RETRY_ON_RERUN = {STATUS_LOST, STATUS_ENVIRONMENT}
 TRAJECTORY = ("t", "x[1]", "x[2]", "fe[1]", "fe[2]")
 
 # -- the FMUs as bytes ----------------------------------------------------------------------------
+#: FMUs that sit between controller and plant when a run's coupling asks for them (NOTES 5):
+#: a bundle carries them when the folder has them (rpic build-fmus writes them), so a worker
+#: has every FMU a run may load.
+COUPLING_FMUS = ("PassivityLayer",)
+
+
 @dataclass(frozen=True)
 class FmuBundle:
     """The FMU files' bytes, so a task needs no shared file system."""
@@ -40,9 +46,11 @@ class FmuBundle:
 
     @classmethod
     def from_dir(cls, fmu_dir: Path) -> "FmuBundle":
+        """The loop's FMUs in fmu_dir and the coupling elements it holds (COUPLING_FMUS)."""
         files = []
         h = hashlib.sha256()
-        for path in fmu_paths(fmu_dir).values():
+        extra = [p for p in (Path(fmu_dir) / f"{name}.fmu" for name in COUPLING_FMUS) if p.is_file()]
+        for path in [*fmu_paths(fmu_dir).values(), *extra]:
             name = path.stem
             data = path.read_bytes()
             h.update(name.encode())

@@ -81,9 +81,9 @@ def test_ic_run_that_stops_halfway_keeps_its_csv(capsys, tmp_path):
     assert f"{float(rows[-1]['t']):.4g}"[:3] in err
 
 
-def test_build_fmus_writes_both(capsys, tmp_path):
+def test_build_fmus_writes_all_three(capsys, tmp_path):
     assert main(["build-fmus", "--out", str(tmp_path)]) == 0
-    assert {p.name for p in tmp_path.glob("*.fmu")} == {"ArmWall.fmu", "ImpedanceController.fmu"}
+    assert {p.name for p in tmp_path.glob("*.fmu")} == {"ArmWall.fmu", "ImpedanceController.fmu", "PassivityLayer.fmu"}
 
 
 def test_reproduce_writes_csvs_figures_and_table(capsys, tmp_path):

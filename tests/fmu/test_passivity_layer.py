@@ -209,6 +209,13 @@ def test_a_non_finite_inertia_bound_is_fmi2error_naming_it(fmu_dir):
         sim.close()
 
 
+def test_the_studys_bundle_carries_the_layer(fmu_dir):
+    from orchestrator.study.task import FmuBundle
+
+    names = [n for n, _ in FmuBundle.from_dir(fmu_dir).files]
+    assert names == ["ArmWall.fmu", "ImpedanceController.fmu", "PassivityLayer.fmu"]
+
+
 def test_the_three_fmus_close_the_loop_self_contained(fmu_dir, tmp_path):
     """Plant, controller and layer with the contract's connections and defaults, Gauss-Seidel at
     h = 1 ms, with plain fmpy in a process where the project is not importable: the layer keeps
