@@ -14,6 +14,7 @@ from typing import Iterable, Mapping, Sequence
 
 from controller.centre import MAX_SUBSTEP as CONTROLLER_SUBSTEP
 from controller.params import CONTROLLER_PARAMETERS
+from controller.passivity_layer import LAYER_PARAMETERS
 from orchestrator.errors import BadInput
 from orchestrator.master.algorithms import ALGORITHMS
 from orchestrator.master.limits import environment_limit
@@ -23,7 +24,8 @@ from plant.params import PLANT_PARAMETERS, Parameter, defaults
 
 #: Each FMU's parameter table (plant/params.py, controller/params.py, controller/passivity_layer.py),
 #: by simulator.
-PARAMETERS_OF: dict[str, Mapping[str, Parameter]] = {PLANT: PLANT_PARAMETERS, CONTROLLER: CONTROLLER_PARAMETERS}
+PARAMETERS_OF: dict[str, Mapping[str, Parameter]] = {PLANT: PLANT_PARAMETERS, CONTROLLER: CONTROLLER_PARAMETERS,
+                                                     LAYER: LAYER_PARAMETERS}
 #: Every parameter's default, by simulator.
 DEFAULTS_OF: dict[str, dict[str, float]] = {who: defaults(table) for who, table in PARAMETERS_OF.items()}
 
