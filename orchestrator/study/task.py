@@ -18,7 +18,7 @@ import numpy as np
 
 from orchestrator.errors import EnvironmentProblem
 from orchestrator.runs.runner import fmu_paths
-from orchestrator.runs.scenario import Scenario
+from orchestrator.runs.scenario import CONTROLLER, FMU_OF, PLANT, Scenario
 
 #: Bump when the record's content or meaning changes: old records then no longer match.
 RECORD_VERSION = 2
@@ -34,7 +34,7 @@ TRAJECTORY = ("t", "x[1]", "x[2]", "fe[1]", "fe[2]")
 #: FMUs that sit between controller and plant when a run's coupling asks for them (NOTES 5):
 #: a bundle carries them when the folder has them (rpic build-fmus writes them), so a worker
 #: has every FMU a run may load.
-COUPLING_FMUS = ("PassivityLayer",)
+COUPLING_FMUS = tuple(name for who, name in FMU_OF.items() if who not in (PLANT, CONTROLLER))
 
 
 @dataclass(frozen=True)
@@ -50,7 +50,7 @@ class FmuBundle:
         files = []
         h = hashlib.sha256()
         extra = [p for p in (Path(fmu_dir) / f"{name}.fmu" for name in COUPLING_FMUS) if p.is_file()]
-        for path in [*fmu_paths(fmu_dir).values(), *extra]:
+        for path in [*fmu_paths(fmu_dir, (PLANT, CONTROLLER)).values(), *extra]:
             name = path.stem
             data = path.read_bytes()
             h.update(name.encode())
