@@ -49,6 +49,9 @@ class LayerState(NamedTuple):
     A: float = 0.0  #: sum_j tau_out_j . qd_j h_j: what the samples account for the plant's port (J)
     D: float = 0.0  #: sum_j (tau_in_j - tau_out_j) . qd_j h_j: what the layer withheld (J)
     h_last: float = 0.0  #: the last communication step (s); 0 before the first step
+    #: A and D before the last step: what an actuator_work of the last step's start pairs with
+    A_prev: float = 0.0
+    D_prev: float = 0.0
 
 
 class LayerOutputs(NamedTuple):
@@ -71,20 +74,27 @@ def damping(excess: float, qd: tuple[float, float], h_last: float, inertia_bound
 
 
 def outputs(params: LayerParams, state: LayerState, tau_in: tuple[float, float], qd: tuple[float, float],
-            W: float) -> LayerOutputs:
-    """The layer's outputs at a communication point, from the current inputs and the state."""
-    generated = (W - state.W0) - state.A
-    beta = damping(generated - state.D, qd, state.h_last, params.inertia_bound)
+            W: float, stale: bool = False) -> LayerOutputs:
+    """The layer's outputs at a communication point, from the current inputs and the state.
+
+    ``stale``: the inputs are still those of the last step's start (a Jacobi master reads every
+    output before it sets any input), so actuator_work W is the plant's at that start and pairs
+    with the sums as they were then (A_prev, D_prev); otherwise W is the plant's now and pairs
+    with A and D. Either way the observer compares the work and the samples of the same steps."""
+    A, D = (state.A_prev, state.D_prev) if stale else (state.A, state.D)
+    generated = (W - state.W0) - A
+    beta = damping(generated - D, qd, state.h_last, params.inertia_bound)
     if beta == 0.0:  # no excess: the controller's torque passes bit for bit
         tau = (tau_in[0], tau_in[1])
     else:
         tau = (tau_in[0] - beta * qd[0], tau_in[1] - beta * qd[1])
-    return LayerOutputs(tau, generated, state.D, beta)
+    return LayerOutputs(tau, generated, D, beta)
 
 
 def advance(state: LayerState, tau_in: tuple[float, float], tau: tuple[float, float], qd: tuple[float, float],
             h: float) -> LayerState:
-    """The state after a step of h with these inputs held and ``tau`` the output served for them."""
+    """The state after a step of h in which the plant holds ``tau``, the output the layer served
+    (computed from the controller's ``tau_in``), and starts at velocity ``qd``."""
     A = state.A + (tau[0] * qd[0] + tau[1] * qd[1]) * h
     D = state.D + ((tau_in[0] - tau[0]) * qd[0] + (tau_in[1] - tau[1]) * qd[1]) * h
-    return LayerState(state.W0, A, D, h)
+    return LayerState(state.W0, A, D, h, state.A, state.D)

@@ -35,6 +35,9 @@ class PassivityLayer(Fmi2Slave):
         self.params = None
         self.state = None  # LayerState from the end of initialization on
         self.last_out = [0.0] * 4
+        self.served_from = (0.0, 0.0)  # the tau_in of the outputs last computed (what a master read)
+        self.computed = False  # outputs computed since the last step
+        self.u_at_step = None  # the inputs the last step started from
 
         variables = self.parameter_variables()
         for slot, (n, unit, desc) in enumerate(INPUTS):
@@ -93,12 +96,14 @@ class PassivityLayer(Fmi2Slave):
         if self.params is not None:
             u = self.u
             try:
-                o = layer.outputs(self.params, self._current_state(), (u[0], u[1]), (u[2], u[3]), u[4])
+                stale = self.u_at_step is not None and list(u) == self.u_at_step
+                o = layer.outputs(self.params, self._current_state(), (u[0], u[1]), (u[2], u[3]), u[4], stale)
                 new = [o.tau[0], o.tau[1], o.generated_energy, o.dissipated_energy]
                 total = sum(new)
                 if total - total != 0.0:  # some output is NaN or infinite
                     raise ValueError(f"non-finite output {new!r}")
                 out = self.last_out = new
+                self.served_from, self.computed = (u[0], u[1]), True
             except Exception as e:  # noqa: BLE001 - a getter must never raise
                 self.fail(f"PassivityLayer: tau_in = ({u[0]!r}, {u[1]!r}) N.m, qd = ({u[2]!r}, {u[3]!r}) rad/s, "
                           f"actuator_work = {u[4]!r} J: {e}")
@@ -112,10 +117,15 @@ class PassivityLayer(Fmi2Slave):
         if self.params is None:  # the parameter's error was logged when it was checked
             self.fail("PassivityLayer: no valid parameters")
             return False
-        out = self.outputs_now()
+        # the plant holds the torque a master read last: after a Gauss-Seidel read the outputs of
+        # these inputs; after a Jacobi read (outputs first, then inputs) those of the inputs
+        # before; never read since the last step, the outputs of these inputs
+        out = self.out if self.computed else self.outputs_now()
         if self._rpic_error is not None:  # the outputs for these inputs could not be computed
             return False
         u = self.u
-        self.state = layer.advance(self._current_state(), (u[0], u[1]), (out[0], out[1]), (u[2], u[3]), step_size)
+        self.state = layer.advance(self._current_state(), self.served_from, (out[0], out[1]), (u[2], u[3]),
+                                   step_size)
+        self.u_at_step, self.computed = list(u), False
         self.valid[0] = 0
         return True

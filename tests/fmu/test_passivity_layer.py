@@ -183,11 +183,10 @@ def test_stepping_without_new_inputs_advances_the_sums(layer_fmu):
         fmu.enterInitializationMode()
         fmu.exitInitializationMode()
         fmu.setReal([vr[n] for n in INPUTS], [1.0, -1.0, -0.5, 0.25, 0.0])  # tau_in . qd = -0.75 W
-        A = 0.0
-        for k in range(3):
+        for k in range(4):  # inputs never set again: each read pairs W with the sums of its step's start
             fmu.doStep(currentCommunicationPoint=k * 1e-3, communicationStepSize=1e-3)
         tau1, tau2, gen, D = fmu.getReal([vr[n] for n in OUTPUTS])
-        assert gen > 0 and D > 0 and dot((tau1, tau2), (-0.5, 0.25)) < -0.75
+        assert gen > 1.5e-3 and D > 0 and dot((tau1, tau2), (-0.5, 0.25)) < -0.75
         fmu.terminate()
     finally:
         fmu.freeInstance()
@@ -270,3 +269,53 @@ def test_the_three_fmus_close_the_loop_self_contained(fmu_dir, tmp_path):
     excess, observed, D, x1 = map(float, out.stdout.split()[-4:])
     assert observed == pytest.approx(excess, rel=1e-9, abs=1e-12)  # the observer sees what the plant got
     assert abs(excess) < 1e-5 and D > 1e-4 and 0.5 < x1 < 0.56
+
+
+def test_bookkeeping_under_the_jacobi_order_pairs_work_and_samples_of_the_same_steps(layer_fmu):
+    """A Jacobi master reads every output before it sets any input: the layer then sees the
+    actuator_work of the last step's start, and the plant holds the torque read before the new
+    inputs came. The observer pairs that work with the sums of that start, and a step accounts
+    the torque served with the velocity the step starts from (hand computation)."""
+    md, folder = layer_fmu
+    vr = {v.name: v.valueReference for v in md.modelVariables}
+    ins, outs = [vr[n] for n in INPUTS], [vr[n] for n in OUTPUTS]
+    rng = random.Random(77)
+    ib = 0.05
+    fmu = FMU2Slave(guid=md.guid, unzipDirectory=folder, modelIdentifier=md.coSimulation.modelIdentifier,
+                    instanceName="layer-jacobi")
+    fmu.instantiate()
+    try:
+        fmu.setReal([vr["inertia_bound"]], [ib])
+        fmu.setupExperiment(startTime=0.0)
+        fmu.enterInitializationMode()
+        u = [rng.uniform(-2, 2), rng.uniform(-2, 2), rng.uniform(-1, 1), rng.uniform(-1, 1), 0.3]
+        fmu.setReal(ins, u)
+        fmu.exitInitializationMode()
+        W0, A, D, A_prev, D_prev, h_last, t = u[4], 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+        fmu.getReal(outs)  # at t0 the inputs were set before the read: tau = tau_in
+        served, served_from = u[:2], u[:2]
+        regimes = set()
+        for k in range(300):
+            h = rng.uniform(1e-4, 1e-2)
+            if k:  # the read of a Jacobi point: inputs still those of the last step's start
+                gen = (u[4] - W0) - A_prev
+                X = gen - D_prev
+                qq = u[2] * u[2] + u[3] * u[3]
+                beta = 0.0 if X <= 0 or h_last == 0 else (ib / h_last if qq == 0 else min(X / (h_last * qq), ib / h_last))
+                tau = u[:2] if beta == 0 else [u[0] - beta * u[2], u[1] - beta * u[3]]
+                assert fmu.getReal(outs) == [*tau, gen, D_prev], k
+                served, served_from = tau, u[:2]
+                regimes.add(beta > 0)
+            # then the new inputs: the plant's work grew by what it got, plus a random generation
+            W = u[4] + dot(served, u[2:4]) * (h_last or 0.0) + rng.gauss(0.0, 1e-3)
+            u = [rng.uniform(-2, 2), rng.uniform(-2, 2), rng.uniform(-1, 1), rng.uniform(-1, 1), W]
+            fmu.setReal(ins, u)
+            fmu.doStep(currentCommunicationPoint=t, communicationStepSize=h)
+            A_prev, D_prev = A, D
+            A += (served[0] * u[2] + served[1] * u[3]) * h
+            D += ((served_from[0] - served[0]) * u[2] + (served_from[1] - served[1]) * u[3]) * h
+            h_last, t = h, t + h
+        assert regimes == {True, False}
+        fmu.terminate()
+    finally:
+        fmu.freeInstance()
