@@ -39,7 +39,11 @@ def torque(params: ControllerParams, kin: Kinematics, fe: Vec2, x_d: Vec2) -> Ve
 
 def evaluate(params: ControllerParams, q: Vec2, qd: Vec2, fe: Vec2, s: CentreState) -> Outputs:
     """Everything the controller outputs for measured (q, qd, f_e) and centre state s."""
-    kin = kinematics(params.model, q, qd)
+    return evaluate_motion(params, kinematics(params.model, q, qd), fe, s)
+
+
+def evaluate_motion(params: ControllerParams, kin: Kinematics, fe: Vec2, s: CentreState) -> Outputs:
+    """``evaluate`` for a measured motion whose kinematics are known already."""
     x_d = (s[0], s[1])
     P = damping_power(params.dd, kin.xdot)
     z = z_value(params.kd, params.V, kin.x, x_d)

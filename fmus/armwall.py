@@ -123,11 +123,11 @@ class ArmWall(Fmi2Slave):
         tau = self.tau_held = (u[0], u[1])
         max_substep = self.built_from["max_substep"]
         try:
-            f = integrator.derivatives
-            if self.port_guard:
-                f = integrator.port_guard_dynamics(self.model, self.y, tau[0], tau[1], step_size, max_substep)
+            guard = (integrator.port_guard_dynamics(self.model, self.y, tau[0], tau[1], step_size, max_substep)
+                     if self.port_guard else None)
             y, contact = integrator.advance(self.model, self.y, self.contact, tau[0], tau[1], step_size,
-                                            max_substep, f)
+                                            max_substep, guard)
+            f = guard or integrator.derivatives
             total = y[0] + y[1] + y[2] + y[3] + y[4] + y[5]
             finite = total - total == 0.0  # false when any entry is NaN or infinite
         except (ArithmeticError, ValueError) as e:  # overflow of a runaway state

@@ -42,6 +42,7 @@ class ImpedanceController(Fmi2Slave):
         self.last_out = [0.0] * 8
         self.held = None  # (x, xdot^T Dd xdot) of the inputs the outputs were computed from
         self.tank_origin = None  # the coupling tank's balance at t0, fixed by the first step
+        self.paid = None  # the state after the tank paid, for the inputs the outputs are of
 
         variables = self.parameter_variables()
         slot = 0
@@ -112,8 +113,9 @@ class ImpedanceController(Fmi2Slave):
         if self.params is not None:
             u = self.u
             try:
-                s = self._paid_state(self.state or self._current_state())
-                o = law.evaluate(self.params, (u[0], u[1]), (u[2], u[3]), (u[4], u[5]), s)
+                kin = kinematics(self.params.model, (u[0], u[1]), (u[2], u[3]))
+                s = self.paid = self._paid_state(self.state or self._current_state(), kin)
+                o = law.evaluate_motion(self.params, kin, (u[4], u[5]), s)
                 new = [o.tau[0], o.tau[1], s[0], s[1], s[2], o.alpha, o.z, o.E]
                 total = sum(new)
                 if total - total != 0.0:  # some output is NaN or infinite
@@ -128,18 +130,20 @@ class ImpedanceController(Fmi2Slave):
         self.valid[0] = 1
         return self.out
 
-    def _tank_origin(self, s: centre.CentreState) -> tank.TankOrigin:
+    def _kinematics(self):
         u = self.u
-        kin = kinematics(self.params.model, (u[0], u[1]), (u[2], u[3]))
-        return tank.origin(self.params, kin, (s[0], s[1]), s[2], u[6])
+        return kinematics(self.params.model, (u[0], u[1]), (u[2], u[3]))
 
-    def _paid_state(self, s: centre.CentreState) -> centre.CentreState:
-        """The state with the coupling tank's payment for the current inputs (s itself when the
-        tank is off): what the outputs show and what the next step starts from."""
+    def _tank_origin(self, s: centre.CentreState) -> tank.TankOrigin:
+        return tank.origin(self.params, self._kinematics(), (s[0], s[1]), s[2], self.u[6])
+
+    def _paid_state(self, s: centre.CentreState, kin) -> centre.CentreState:
+        """The state with the coupling tank's payment for the current inputs, whose kinematics
+        are ``kin`` (s itself when the tank is off): what the outputs show and what the next step
+        starts from."""
         if not self.params.coupling_tank:
             return s
         u = self.u
-        kin = kinematics(self.params.model, (u[0], u[1]), (u[2], u[3]))
         origin = self.tank_origin or tank.origin(self.params, kin, (s[0], s[1]), s[2], u[6])
         created = tank.created_energy(self.params, kin, (s[0], s[1]), s[2], u[6], origin)
         if created != created or abs(created) == float("inf"):
@@ -156,10 +160,11 @@ class ImpedanceController(Fmi2Slave):
         x, P = held or law.held_motion(self.params, (u[0], u[1]), (u[2], u[3]))
         s = self.state or self._current_state()
         if self.params.coupling_tank:
-            if self.tank_origin is None:
+            first = self.tank_origin is None
+            if first:
                 self.tank_origin = self._tank_origin(s)
-            try:
-                s = self._paid_state(s)
+            try:  # the outputs' own payment when they are of these inputs (Gauss-Seidel)
+                s = self.paid if held and not first else self._paid_state(s, self._kinematics())
             except (ArithmeticError, ValueError) as e:
                 self.fail(f"ImpedanceController: the coupling tank's balance at t = {current_time!r} s: {e}")
                 return False

@@ -11,24 +11,22 @@ the other mode.
 The state is (q1, q2, qd1, qd2, actuator_work, wall_work): the two work integrals ride along in
 the same RK4 stages, so KE(t) - KE(0) - actuator_work + wall_work is integration error only.
 
-With ArmWall's ``port_guard`` on, the right-hand side of a step is ``port_guard_dynamics``
-instead of ``derivatives``: a one-sided damper that keeps the power the held torque delivers at
-or below the power the sample accounted (see there). ``advance`` takes the right-hand side as
-an argument, chosen once per communication step, so the guard costs nothing when it is off.
+With ArmWall's ``port_guard`` on, each step has a ``Guard`` (``port_guard_dynamics``): a
+one-sided damper, inside ``derivatives``, that keeps the power the held torque delivers at or
+below the power the sample accounted (see there). ``advance`` takes it as an argument, made once
+per communication step; without one (the guard off) the code path is today's.
 """
 from __future__ import annotations
 
 from dataclasses import dataclass
 from functools import cached_property
 from math import ceil, cos, sin
-from typing import Callable
+from typing import Optional
 
 from plant import arm, wall
 from plant.params import ArmParams, WallParams
 
 State = tuple[float, float, float, float, float, float]
-#: A right-hand side (coefficients, state, contact mode, tau1, tau2) -> d/dt state.
-Dynamics = Callable[[tuple, State, bool, float, float], State]
 
 _MAX_SWITCHES_PER_SUBSTEP = 8
 _ROOT_ITERATIONS = 80
@@ -57,14 +55,27 @@ class PlantModel:
         return (a * d - d * d - b * b) / (a + 2.0 * b + d)
 
 
-def derivatives(k: tuple[float, ...], y: State, contact: bool, tau1: float, tau2: float) -> State:
-    """d/dt of the plant state, Eq. (1) with the wall force of the held contact mode.
+def derivatives(k: tuple[float, ...], y: State, contact: bool, tau1: float, tau2: float,
+                guard: "Optional[Guard]" = None) -> State:
+    """d/dt of the plant state, Eq. (1) with the wall force of the held contact mode; with a
+    ``guard`` (port_guard on) under its effective torque (see ``Guard``).
 
     Written out in scalars because it runs forty times per 1 ms communication step; it is the
     same physics as ``arm.forward_dynamics`` with ``wall.contact_force`` (a test holds them equal).
+    The guard is inside, not a wrapper around it, so that it costs no second call per stage.
     """
     a, b, d, L1, L2, ke, de, px, py, nx, ny = k
     q1, q2, w1, w2 = y[0], y[1], y[2], y[3]
+    if guard is not None:
+        excess = tau1 * w1 + tau2 * w2 - guard.accounted_power
+        if excess > 0.0:
+            ww = w1 * w1 + w2 * w2
+            if ww > 0.0:
+                beta = excess / ww
+                if beta > guard.beta_max:
+                    beta = guard.beta_max
+                    guard.capped[0] += 1
+                tau1, tau2 = tau1 - beta * w1, tau2 - beta * w2
     s1, c1 = sin(q1), cos(q1)
     s12, c12 = sin(q1 + q2), cos(q1 + q2)
     s2, c2 = sin(q2), cos(q2)
@@ -107,9 +118,25 @@ def substeps(h: float, max_substep: float) -> tuple[int, float]:
 GUARD_TIME_CONSTANT = 2.5e-4
 
 
+class Guard:
+    """ArmWall's ``port_guard`` over one communication step (see ``port_guard_dynamics``):
+    what the step accounts, the damping cap, and how many evaluations hit it (a step with none
+    keeps the guarantee). Called like ``derivatives``, it is the step's right-hand side."""
+
+    __slots__ = ("accounted_power", "beta_max", "capped")
+
+    def __init__(self, accounted_power: float, beta_max: float):
+        self.accounted_power = accounted_power  # p_k = tau_k . qd(t_k) (W)
+        self.beta_max = beta_max  # N m s/rad
+        self.capped = [0]
+
+    def __call__(self, k: tuple[float, ...], y: State, contact: bool, tau1: float, tau2: float) -> State:
+        return derivatives(k, y, contact, tau1, tau2, self)
+
+
 def port_guard_dynamics(model: PlantModel, y: State, tau1: float, tau2: float, h: float,
-                        max_substep: float) -> Dynamics:
-    """The right-hand side of ArmWall's ``port_guard`` for the communication step that starts
+                        max_substep: float) -> Guard:
+    """The guard (and right-hand side) of ArmWall's ``port_guard`` for the communication step that starts
     at state y with the torque (tau1, tau2) held over a length h.
 
     The law: a sampled controller accounts its torque's power as p_k = tau_k . qd(t_k) over
@@ -141,41 +168,21 @@ def port_guard_dynamics(model: PlantModel, y: State, tau1: float, tau2: float, h
     energy guarantee above does not depend on the order.
     """
     p = tau1 * y[2] + tau2 * y[3]
-    beta_max = model.inertia_lower_bound / max(GUARD_TIME_CONSTANT, substeps(h, max_substep)[1])
-    capped = [0]
-
-    def guarded(k: tuple[float, ...], y: State, contact: bool, tau1: float, tau2: float) -> State:
-        w1, w2 = y[2], y[3]
-        excess = tau1 * w1 + tau2 * w2 - p
-        if excess > 0.0:
-            ww = w1 * w1 + w2 * w2
-            if ww > 0.0:
-                beta = excess / ww
-                if beta > beta_max:
-                    beta = beta_max
-                    capped[0] += 1
-                return derivatives(k, y, contact, tau1 - beta * w1, tau2 - beta * w2)
-        return derivatives(k, y, contact, tau1, tau2)
-
-    #: what the step accounts (W), the damping cap (N m s/rad) and how many evaluations hit it
-    #: (a step with none keeps the guarantee)
-    guarded.accounted_power = p  # type: ignore[attr-defined]
-    guarded.beta_max = beta_max  # type: ignore[attr-defined]
-    guarded.capped = capped  # type: ignore[attr-defined]
-    return guarded
+    return Guard(p, model.inertia_lower_bound / max(GUARD_TIME_CONSTANT, substeps(h, max_substep)[1]))
 
 
 def rk4_step(k: tuple[float, ...], y: State, dt: float, contact: bool, tau1: float, tau2: float,
-             f: Dynamics = derivatives) -> State:
-    """One classical RK4 step of length dt with the contact mode held, of the right-hand side f."""
-    k1 = f(k, y, contact, tau1, tau2)
+             guard: Optional[Guard] = None) -> State:
+    """One classical RK4 step of length dt with the contact mode held (and the step's guard)."""
+    f = derivatives
+    k1 = f(k, y, contact, tau1, tau2, guard)
     hd = 0.5 * dt
     y2 = (y[0] + hd * k1[0], y[1] + hd * k1[1], y[2] + hd * k1[2], y[3] + hd * k1[3], 0.0, 0.0)
-    k2 = f(k, y2, contact, tau1, tau2)
+    k2 = f(k, y2, contact, tau1, tau2, guard)
     y3 = (y[0] + hd * k2[0], y[1] + hd * k2[1], y[2] + hd * k2[2], y[3] + hd * k2[3], 0.0, 0.0)
-    k3 = f(k, y3, contact, tau1, tau2)
+    k3 = f(k, y3, contact, tau1, tau2, guard)
     y4 = (y[0] + dt * k3[0], y[1] + dt * k3[1], y[2] + dt * k3[2], y[3] + dt * k3[3], 0.0, 0.0)
-    k4 = f(k, y4, contact, tau1, tau2)
+    k4 = f(k, y4, contact, tau1, tau2, guard)
     s = dt / 6.0
     return (
         y[0] + s * (k1[0] + 2.0 * (k2[0] + k3[0]) + k4[0]),
@@ -215,7 +222,7 @@ def switching_value(model: PlantModel, y: State) -> float:
 
 def _locate_switch(
     k: tuple[float, ...], y: State, dt: float, contact: bool,
-    tau1: float, tau2: float, phi_a: float, phi_b: float, f: Dynamics = derivatives,
+    tau1: float, tau2: float, phi_a: float, phi_b: float, guard: Optional[Guard] = None,
 ) -> float:
     """Time in (0, dt] at which the switching function changes sign along the held-mode flow.
 
@@ -230,7 +237,7 @@ def _locate_switch(
         t = tb - phi_b * (tb - ta) / (phi_b - phi_a)
         if not ta < t < tb:
             t = 0.5 * (ta + tb)
-        phi = switching(k, rk4_step(k, y, t, contact, tau1, tau2, f))
+        phi = switching(k, rk4_step(k, y, t, contact, tau1, tau2, guard))
         if (phi > 0.0) == (phi_b > 0.0):
             tb, phi_b = t, phi
             if side == -1:
@@ -246,21 +253,21 @@ def _locate_switch(
 
 def advance(
     model: PlantModel, y: State, contact: bool, tau1: float, tau2: float, h: float, max_substep: float,
-    f: Dynamics = derivatives,
+    guard: Optional[Guard] = None,
 ) -> tuple[State, bool]:
     """Integrate over a communication step of length h with tau held; returns (state, contact).
 
     ``contact`` is the wall mode at the start; it is carried between calls, not re-derived from
     the state, because right after a located switch the switching function is zero to round-off.
-    ``f`` is the right-hand side: ``derivatives``, or the step's ``port_guard_dynamics`` (the
-    located switches then follow the guarded flow too).
+    ``guard``: the step's ``port_guard_dynamics`` when ArmWall's port_guard is on (the located
+    switches then follow the guarded flow too).
     """
     k = model.coefficients
     n, dt = substeps(h, max_substep)
     for _ in range(n):
         rem = dt
         for _ in range(_MAX_SWITCHES_PER_SUBSTEP):
-            y1 = rk4_step(k, y, rem, contact, tau1, tau2, f)
+            y1 = rk4_step(k, y, rem, contact, tau1, tau2, guard)
             phi1 = switching(k, y1)
             if (phi1 > 0.0) == contact:
                 y = y1
@@ -270,12 +277,12 @@ def advance(
                 # No bracket: the switch is at the start of the substep (grazing or round-off).
                 y, contact = y1, phi1 > 0.0
                 break
-            t = _locate_switch(k, y, rem, contact, tau1, tau2, phi0, phi1, f)
-            y = rk4_step(k, y, t, contact, tau1, tau2, f)
+            t = _locate_switch(k, y, rem, contact, tau1, tau2, phi0, phi1, guard)
+            y = rk4_step(k, y, t, contact, tau1, tau2, guard)
             contact = not contact
             rem -= t
             if rem <= 1e-15:
                 break
         else:
-            y = rk4_step(k, y, rem, contact, tau1, tau2, f)
+            y = rk4_step(k, y, rem, contact, tau1, tau2, guard)
     return y, contact

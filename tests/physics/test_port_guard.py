@@ -140,5 +140,5 @@ def test_guard_off_is_todays_integrator():
     for _ in range(100):
         tau = rng.normal(0.0, 1.0, 2)
         y, c = integrator.advance(MODEL, y, c, tau[0], tau[1], 0.02, SUBSTEP)
-        y2, c2 = integrator.advance(MODEL, y2, c2, tau[0], tau[1], 0.02, SUBSTEP, integrator.derivatives)
+        y2, c2 = integrator.advance(MODEL, y2, c2, tau[0], tau[1], 0.02, SUBSTEP, None)
         assert y == y2 and c == c2
