@@ -85,6 +85,18 @@ def impedance_torque(
     return (mu[0] + cq[0] - jtf[0], mu[1] + cq[1] - jtf[1])
 
 
+def force_gain(m_hat: Mat2, kin: Kinematics, md: float) -> Mat2:
+    """d tau / d f_e of Eq. (14), row-major: M_hat J^-1 / md - J^T. Eq. (14) is affine in f_e,
+    so tau(f_e) = tau(f_ref) + K (f_e - f_ref) exactly: what a plant fed this gain applies
+    inside its substeps (ArmWall's fe_gain, fe_ref). Zero for RPIC, whose f_e terms cancel."""
+    c1 = arm.solve2(kin.J, 1.0, 0.0)  # the columns of J^-1
+    c2 = arm.solve2(kin.J, 0.0, 1.0)
+    a = arm.mat_vec(m_hat, c1[0], c1[1])
+    b = arm.mat_vec(m_hat, c2[0], c2[1])
+    J = kin.J
+    return (a[0] / md - J[0], b[0] / md - J[2], a[1] / md - J[1], b[1] / md - J[3])
+
+
 def rpic_torque(kin: Kinematics, x_d: Vec2, dd: float, kd: float) -> Vec2:
     """Eq. (20) corrected (NOTES 2.1): tau = -J^T (Dd xdot + Kd (x - x_d)).
 

@@ -46,7 +46,12 @@ CONTROLLER_PARAMETERS: dict[str, Parameter] = table((
     bounded("V[2]", "m/s", "nominal velocity of the impedance centre, y", 0.0, 1e3),
     Parameter("coupling_tank", "1", "0 = off, 1 = the storage S pays for the energy the sampled loop creates "
               "(needs the input actuator_work from the plant)", 0, choices={0: "off", 1: "on"}),
+    Parameter("fe_feedthrough", "1", "0 = off (fe_gain outputs 0), 1 = output d tau / d f_e (fe_gain) and the "
+              "f_e it is taken at (fe_ref), for a plant that applies the force feedback inside its steps",
+              0, choices={0: "off", 1: "on"}),
 ))
+#: Parameters added after the first release: the FMU declares them last (value references stay).
+LATER_PARAMETERS = ("coupling_tank", "fe_feedthrough")
 _SCALARS = ("mass_scale", "md", "dd", "kd", "S0", "gamma", "c")
 _D = defaults(CONTROLLER_PARAMETERS)
 
@@ -67,11 +72,13 @@ class ControllerParams:
     c: float = _D["c"]
     V: tuple[float, float] = (_D["V[1]"], _D["V[2]"])
     coupling_tank: bool = bool(_D["coupling_tank"])  # controller/tank.py
+    fe_feedthrough: bool = bool(_D["fe_feedthrough"])  # impedance.force_gain
 
     def __post_init__(self) -> None:
         t = CONTROLLER_PARAMETERS
         object.__setattr__(self, "mode", Mode(t["mode"].check(self.mode)))
-        object.__setattr__(self, "coupling_tank", bool(t["coupling_tank"].check(self.coupling_tank)))
+        for name in LATER_PARAMETERS:
+            object.__setattr__(self, name, bool(t[name].check(getattr(self, name))))
         object.__setattr__(self, "valve", Valve(t["valve"].check(self.valve)))
         for name in _SCALARS:
             object.__setattr__(self, name, t[name].check(getattr(self, name)))
@@ -81,8 +88,7 @@ class ControllerParams:
     def from_values(cls, values: Mapping[str, float]) -> "ControllerParams":
         """The settings of a parameter mapping with every name of CONTROLLER_PARAMETERS."""
         return cls(mode=values["mode"], valve=values["valve"], model=ArmParams.from_values(values),
-                   V=(values["V[1]"], values["V[2]"]), coupling_tank=values["coupling_tank"],
-                   **{n: values[n] for n in _SCALARS})
+                   V=(values["V[1]"], values["V[2]"]), **{n: values[n] for n in (*_SCALARS, *LATER_PARAMETERS)})
 
     @cached_property
     def estimate(self) -> ArmParams:

@@ -9,6 +9,11 @@ initialization ended; the guard applies no damping at the start of a step).
 ``port_guard`` = 1 replaces the step's right-hand side by ``integrator.port_guard_dynamics``
 (a one-sided damper that keeps the delivered power at or below tau_k . qd(t_k), Hannaford and
 Ryu 2002); the choice is made once per step, so the guard off costs nothing.
+
+The inputs ``fe_gain[1..4]`` and ``fe_ref[1..2]`` (start 0: no effect) take the controller's
+force feedback: inside the substeps the torque is tau + K (f_e(t) - f_ref) (integrator.Feed),
+with K = d tau / d f_e row by row; PIC's Eq. (14) is affine in f_e, so the plant then applies
+the controller's torque for the contact force of each instant, not of the step's start.
 """
 from __future__ import annotations
 
@@ -35,6 +40,11 @@ SCALAR_OUTPUTS = [
 #: parameters added after the first release: declared after every other variable, so that the
 #: value references of those stay what they were (hosts and scripts that hold them keep working)
 DECLARED_LAST = ("port_guard",)
+#: The force feedback's inputs (integrator.Feed), also declared after the first release's variables.
+FEED_INPUTS = [(f"fe_gain[{i}]", "N.m/N", f"d tau[{(i + 1) // 2}] / d fe[{2 - i % 2}] of the controller's law "
+                f"(connect ImpedanceController.fe_gain[{i}]; 0: no feedback)") for i in (1, 2, 3, 4)] + [
+               (f"fe_ref[{i}]", "N", f"the contact force component {i} the controller's tau was computed from "
+                f"(connect ImpedanceController.fe_ref[{i}])") for i in (1, 2)]
 
 
 class ArmWall(Fmi2Slave):
@@ -48,7 +58,8 @@ class ArmWall(Fmi2Slave):
         self.contact = False
         self.tau_held = (0.0, 0.0)
         self.port_guard = False
-        self.dynamics = integrator.derivatives  # the right-hand side of the last step
+        self.guard = None  # the last step's Guard (port_guard on)
+        self.feed = None  # the last step's Feed (gains connected and not all zero)
 
         parameters = self.parameter_variables()
         variables = [v for v in parameters if v.name not in DECLARED_LAST]
@@ -66,7 +77,8 @@ class ArmWall(Fmi2Slave):
             variables.append(Var(n, "output", unit, desc, slot=slot, initial_depends_on=params))
             slot += 1
         variables += [v for v in parameters if v.name in DECLARED_LAST]
-        self.declare(variables)  # u: tau(2); out: q qd fe x xdot qdd (2 each), ke ww wa
+        variables += [Var(n, "input", unit, desc, start=0.0, slot=2 + i) for i, (n, unit, desc) in enumerate(FEED_INPUTS)]
+        self.declare(variables)  # u: tau(2), fe_gain(4), fe_ref(2); out: q qd fe x xdot qdd (2 each), ke ww wa
         self._start()
         self.attach_fast_path()
 
@@ -87,7 +99,7 @@ class ArmWall(Fmi2Slave):
         q0, qd0 = (p["q0[1]"], p["q0[2]"]), (p["qd0[1]"], p["qd0[2]"])
         self.model = integrator.PlantModel(a, w)
         self.port_guard = p["port_guard"] == 1
-        self.dynamics = integrator.derivatives
+        self.guard = self.feed = None
         self.y = (q0[0], q0[1], qd0[0], qd0[1], 0.0, 0.0)
         self.contact = integrator.switching_value(self.model, self.y) > 0.0
         self._update_outputs()
@@ -100,7 +112,15 @@ class ArmWall(Fmi2Slave):
         # parameters are final now; the torque set during initialization is the first one held
         if self._start():
             self.tau_held = (self.u[0], self.u[1])
+            self.feed = self._feed()
             self._update_outputs()
+
+    def _feed(self):
+        """The force feedback of the inputs held now, or None when its gains are all zero."""
+        u = self.u
+        if u[2] == 0.0 and u[3] == 0.0 and u[4] == 0.0 and u[5] == 0.0:
+            return None
+        return integrator.Feed(u[2], u[3], u[4], u[5], u[6], u[7])
 
     def _update_outputs(self) -> None:
         m, y = self.model, self.y
@@ -112,7 +132,8 @@ class ArmWall(Fmi2Slave):
             fe = (m.wall.normal[0] * fn, m.wall.normal[1] * fn)
         else:
             fe = (0.0, 0.0)
-        d = self.dynamics(m.coefficients, y, self.contact, self.tau_held[0], self.tau_held[1])
+        d = integrator.derivatives(m.coefficients, y, self.contact, self.tau_held[0], self.tau_held[1], self.guard,
+                                   self.feed)
         self.out[:] = [y[0], y[1], y[2], y[3], fe[0], fe[1], x[0], x[1], xdot[0], xdot[1], d[2], d[3],
                        arm.kinetic_energy(m.arm, y[1], y[2], y[3]), y[5], y[4]]
 
@@ -122,12 +143,12 @@ class ArmWall(Fmi2Slave):
         u = self.u
         tau = self.tau_held = (u[0], u[1])
         max_substep = self.built_from["max_substep"]
+        feed = self._feed()
         try:
             guard = (integrator.port_guard_dynamics(self.model, self.y, tau[0], tau[1], step_size, max_substep)
                      if self.port_guard else None)
             y, contact = integrator.advance(self.model, self.y, self.contact, tau[0], tau[1], step_size,
-                                            max_substep, guard)
-            f = guard or integrator.derivatives
+                                            max_substep, guard, feed)
             total = y[0] + y[1] + y[2] + y[3] + y[4] + y[5]
             finite = total - total == 0.0  # false when any entry is NaN or infinite
         except (ArithmeticError, ValueError) as e:  # overflow of a runaway state
@@ -136,6 +157,6 @@ class ArmWall(Fmi2Slave):
             self.fail(f"ArmWall: the state became non-finite in the step from t = {current_time!r} s "
                                 f"(q = ({self.y[0]!r}, {self.y[1]!r}) rad, tau = {self.tau_held!r} N m: {y})")
             return False
-        self.y, self.contact, self.dynamics = y, contact, f
+        self.y, self.contact, self.guard, self.feed = y, contact, guard, feed
         self._update_outputs()
         return True

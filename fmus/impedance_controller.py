@@ -15,7 +15,7 @@ from rpic_fmi import Var, vector
 
 from controller import centre, law, tank
 from controller.impedance import SINGULAR_POSE_CATEGORY, SingularJacobianError, kinematics
-from controller.params import CONTROLLER_PARAMETERS, ControllerParams
+from controller.params import CONTROLLER_PARAMETERS, LATER_PARAMETERS, ControllerParams
 from plant import arm
 
 INPUTS = [
@@ -39,18 +39,18 @@ class ImpedanceController(Fmi2Slave):
         super().__init__(**kwargs)
         self.params = None
         self.state = None  # (x_d[1], x_d[2], S) from the first step on
-        self.last_out = [0.0] * 8
+        self.last_out = [0.0] * 14
         self.held = None  # (x, xdot^T Dd xdot) of the inputs the outputs were computed from
         self.tank_origin = None  # the coupling tank's balance at t0, fixed by the first step
         self.paid = None  # the state after the tank paid, for the inputs the outputs are of
 
-        variables = self.parameter_variables()
+        parameters = self.parameter_variables()
+        variables = [v for v in parameters if v.name not in LATER_PARAMETERS]
         slot = 0
         for prefix, unit, desc, start in INPUTS:
             for i, n in enumerate(vector(prefix)):
                 variables.append(Var(n, "input", unit, f"{desc}, component {i + 1}", start=start[i], slot=slot))
                 slot += 1
-        variables.append(Var(WORK_INPUT[0], "input", WORK_INPUT[1], WORK_INPUT[2], start=0.0, slot=slot))
         q, qd, fe, w = vector("q"), vector("qd"), vector("fe"), [WORK_INPUT[0]]
         params = list(self.parameters)
         outputs = [
@@ -63,10 +63,20 @@ class ImpedanceController(Fmi2Slave):
             ("z", "W", "z = V^T Kd (x - x_d), Eq. (9)", q),
             ("E", "J", "mechanic energy, Eq. (4)", q + qd),
         ]
+        # added after the first release, declared after its variables (their value references stay)
+        later = [(f"fe_gain[{i}]", "N.m/N", f"d tau[{(i + 1) // 2}] / d fe[{2 - i % 2}] of Eq. (14) with "
+                  f"fe_feedthrough = 1 (0 otherwise, and for RPIC)", q) for i in (1, 2, 3, 4)] + [
+                 (f"fe_ref[{i}]", "N", f"the contact force component {i} tau was computed from (the input "
+                  f"fe[{i}]), where fe_gain is taken", fe[i - 1:i]) for i in (1, 2)]
         for slot, (n, unit, desc, deps) in enumerate(outputs):
             init_deps = params + (q if n.startswith("x_d") else list(deps))
             variables.append(Var(n, "output", unit, desc, slot=slot, depends_on=deps, initial_depends_on=init_deps))
-        # u: q qd fe (2 each), actuator_work; out: tau x_d S alpha z E, computed on demand while valid[0] is 0
+        variables.append(Var(WORK_INPUT[0], "input", WORK_INPUT[1], WORK_INPUT[2], start=0.0, slot=6))
+        variables += [v for v in parameters if v.name in LATER_PARAMETERS]
+        for slot, (n, unit, desc, deps) in enumerate(later, start=len(outputs)):
+            variables.append(Var(n, "output", unit, desc, slot=slot, depends_on=deps, initial_depends_on=params + deps))
+        # u: q qd fe (2 each), actuator_work; out: tau x_d S alpha z E fe_gain(4) fe_ref(2), computed on
+        # demand while valid[0] is 0
         self.declare(variables)
         self._configure()
         self.attach_fast_path()
@@ -116,7 +126,8 @@ class ImpedanceController(Fmi2Slave):
                 kin = kinematics(self.params.model, (u[0], u[1]), (u[2], u[3]))
                 s = self.paid = self._paid_state(self.state or self._current_state(), kin)
                 o = law.evaluate_motion(self.params, kin, (u[4], u[5]), s)
-                new = [o.tau[0], o.tau[1], s[0], s[1], s[2], o.alpha, o.z, o.E]
+                g = o.fe_gain
+                new = [o.tau[0], o.tau[1], s[0], s[1], s[2], o.alpha, o.z, o.E, g[0], g[1], g[2], g[3], u[4], u[5]]
                 total = sum(new)
                 if total - total != 0.0:  # some output is NaN or infinite
                     raise ValueError(f"non-finite output {new!r}")

@@ -37,6 +37,7 @@ UNITS: dict[str, dict[str, int]] = {
     "1/W": {"kg": -1, "m": -2, "s": 3},
     "N/m": {"kg": 1, "s": -2},
     "N.s/m": {"kg": 1, "s": -1},
+    "N.m/N": {"m": 1},  # a torque per force: a lever arm
 }
 
 

@@ -21,7 +21,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from functools import cached_property
 from math import ceil, cos, sin
-from typing import Optional
+from typing import NamedTuple, Optional
 
 from plant import arm, wall
 from plant.params import ArmParams, WallParams
@@ -55,27 +55,31 @@ class PlantModel:
         return (a * d - d * d - b * b) / (a + 2.0 * b + d)
 
 
+class Feed(NamedTuple):
+    """The contact force fed through to the torque inside the plant's substeps (ArmWall's inputs
+    fe_gain and fe_ref, from the controller): tau_eff(t) = tau + K (f_e(t) - f_ref), with K the
+    controller's d tau / d f_e at the f_e = f_ref its tau was computed from."""
+
+    k11: float
+    k12: float
+    k21: float
+    k22: float
+    r1: float
+    r2: float
+
+
 def derivatives(k: tuple[float, ...], y: State, contact: bool, tau1: float, tau2: float,
-                guard: "Optional[Guard]" = None) -> State:
+                guard: "Optional[Guard]" = None, feed: Optional[Feed] = None) -> State:
     """d/dt of the plant state, Eq. (1) with the wall force of the held contact mode; with a
-    ``guard`` (port_guard on) under its effective torque (see ``Guard``).
+    ``feed`` (the controller's force feedback, see ``Feed``) and a ``guard`` (port_guard on, see
+    ``Guard``) under their effective torque, the feed first.
 
     Written out in scalars because it runs forty times per 1 ms communication step; it is the
     same physics as ``arm.forward_dynamics`` with ``wall.contact_force`` (a test holds them equal).
-    The guard is inside, not a wrapper around it, so that it costs no second call per stage.
+    Feed and guard are inside, not wrappers around it, so that they cost no second call per stage.
     """
     a, b, d, L1, L2, ke, de, px, py, nx, ny = k
     q1, q2, w1, w2 = y[0], y[1], y[2], y[3]
-    if guard is not None:
-        excess = tau1 * w1 + tau2 * w2 - guard.accounted_power
-        if excess > 0.0:
-            ww = w1 * w1 + w2 * w2
-            if ww > 0.0:
-                beta = excess / ww
-                if beta > guard.beta_max:
-                    beta = guard.beta_max
-                    guard.capped[0] += 1
-                tau1, tau2 = tau1 - beta * w1, tau2 - beta * w2
     s1, c1 = sin(q1), cos(q1)
     s12, c12 = sin(q1 + q2), cos(q1 + q2)
     s2, c2 = sin(q2), cos(q2)
@@ -88,11 +92,27 @@ def derivatives(k: tuple[float, ...], y: State, contact: bool, tau1: float, tau2
         vy = j21 * w1 + j22 * w2
         fn = ke * ((px - L1 * c1 - L2 * c12) * nx + (py - L1 * s1 - L2 * s12) * ny) - de * (vx * nx + vy * ny)
         fx, fy = nx * fn, ny * fn
-        g1 = tau1 + j11 * fx + j21 * fy
-        g2 = tau2 + j12 * fx + j22 * fy
         pw = -(vx * fx + vy * fy)
     else:
-        g1, g2, pw = tau1, tau2, 0.0
+        fx = fy = pw = 0.0
+    if feed is not None:
+        dfx, dfy = fx - feed.r1, fy - feed.r2
+        tau1, tau2 = tau1 + (feed.k11 * dfx + feed.k12 * dfy), tau2 + (feed.k21 * dfx + feed.k22 * dfy)
+    if guard is not None:
+        excess = tau1 * w1 + tau2 * w2 - guard.accounted_power
+        if excess > 0.0:
+            ww = w1 * w1 + w2 * w2
+            if ww > 0.0:
+                beta = excess / ww
+                if beta > guard.beta_max:
+                    beta = guard.beta_max
+                    guard.capped[0] += 1
+                tau1, tau2 = tau1 - beta * w1, tau2 - beta * w2
+    if contact:
+        g1 = tau1 + j11 * fx + j21 * fy
+        g2 = tau2 + j12 * fx + j22 * fy
+    else:
+        g1, g2 = tau1, tau2
     h = -b * s2
     r1 = g1 - h * (w2 * w1 + (w1 + w2) * w2)
     r2 = g2 + h * w1 * w1
@@ -172,17 +192,17 @@ def port_guard_dynamics(model: PlantModel, y: State, tau1: float, tau2: float, h
 
 
 def rk4_step(k: tuple[float, ...], y: State, dt: float, contact: bool, tau1: float, tau2: float,
-             guard: Optional[Guard] = None) -> State:
-    """One classical RK4 step of length dt with the contact mode held (and the step's guard)."""
+             guard: Optional[Guard] = None, feed: Optional[Feed] = None) -> State:
+    """One classical RK4 step of length dt with the contact mode held (and the step's guard and feed)."""
     f = derivatives
-    k1 = f(k, y, contact, tau1, tau2, guard)
+    k1 = f(k, y, contact, tau1, tau2, guard, feed)
     hd = 0.5 * dt
     y2 = (y[0] + hd * k1[0], y[1] + hd * k1[1], y[2] + hd * k1[2], y[3] + hd * k1[3], 0.0, 0.0)
-    k2 = f(k, y2, contact, tau1, tau2, guard)
+    k2 = f(k, y2, contact, tau1, tau2, guard, feed)
     y3 = (y[0] + hd * k2[0], y[1] + hd * k2[1], y[2] + hd * k2[2], y[3] + hd * k2[3], 0.0, 0.0)
-    k3 = f(k, y3, contact, tau1, tau2, guard)
+    k3 = f(k, y3, contact, tau1, tau2, guard, feed)
     y4 = (y[0] + dt * k3[0], y[1] + dt * k3[1], y[2] + dt * k3[2], y[3] + dt * k3[3], 0.0, 0.0)
-    k4 = f(k, y4, contact, tau1, tau2, guard)
+    k4 = f(k, y4, contact, tau1, tau2, guard, feed)
     s = dt / 6.0
     return (
         y[0] + s * (k1[0] + 2.0 * (k2[0] + k3[0]) + k4[0]),
@@ -223,6 +243,7 @@ def switching_value(model: PlantModel, y: State) -> float:
 def _locate_switch(
     k: tuple[float, ...], y: State, dt: float, contact: bool,
     tau1: float, tau2: float, phi_a: float, phi_b: float, guard: Optional[Guard] = None,
+    feed: Optional[Feed] = None,
 ) -> float:
     """Time in (0, dt] at which the switching function changes sign along the held-mode flow.
 
@@ -237,7 +258,7 @@ def _locate_switch(
         t = tb - phi_b * (tb - ta) / (phi_b - phi_a)
         if not ta < t < tb:
             t = 0.5 * (ta + tb)
-        phi = switching(k, rk4_step(k, y, t, contact, tau1, tau2, guard))
+        phi = switching(k, rk4_step(k, y, t, contact, tau1, tau2, guard, feed))
         if (phi > 0.0) == (phi_b > 0.0):
             tb, phi_b = t, phi
             if side == -1:
@@ -253,21 +274,22 @@ def _locate_switch(
 
 def advance(
     model: PlantModel, y: State, contact: bool, tau1: float, tau2: float, h: float, max_substep: float,
-    guard: Optional[Guard] = None,
+    guard: Optional[Guard] = None, feed: Optional[Feed] = None,
 ) -> tuple[State, bool]:
     """Integrate over a communication step of length h with tau held; returns (state, contact).
 
     ``contact`` is the wall mode at the start; it is carried between calls, not re-derived from
     the state, because right after a located switch the switching function is zero to round-off.
     ``guard``: the step's ``port_guard_dynamics`` when ArmWall's port_guard is on (the located
-    switches then follow the guarded flow too).
+    switches then follow the guarded flow too); ``feed``: the controller's force feedback, when
+    its gains are connected (``Feed``).
     """
     k = model.coefficients
     n, dt = substeps(h, max_substep)
     for _ in range(n):
         rem = dt
         for _ in range(_MAX_SWITCHES_PER_SUBSTEP):
-            y1 = rk4_step(k, y, rem, contact, tau1, tau2, guard)
+            y1 = rk4_step(k, y, rem, contact, tau1, tau2, guard, feed)
             phi1 = switching(k, y1)
             if (phi1 > 0.0) == contact:
                 y = y1
@@ -277,12 +299,12 @@ def advance(
                 # No bracket: the switch is at the start of the substep (grazing or round-off).
                 y, contact = y1, phi1 > 0.0
                 break
-            t = _locate_switch(k, y, rem, contact, tau1, tau2, phi0, phi1, guard)
-            y = rk4_step(k, y, t, contact, tau1, tau2, guard)
+            t = _locate_switch(k, y, rem, contact, tau1, tau2, phi0, phi1, guard, feed)
+            y = rk4_step(k, y, t, contact, tau1, tau2, guard, feed)
             contact = not contact
             rem -= t
             if rem <= 1e-15:
                 break
         else:
-            y = rk4_step(k, y, rem, contact, tau1, tau2, guard)
+            y = rk4_step(k, y, rem, contact, tau1, tau2, guard, feed)
     return y, contact

@@ -10,7 +10,12 @@ export writes exactly these):
   sampled port (from the plant's actuator_work) and a damper that removes what it observed.
 - ``tank``: the controller's ``coupling_tank = 1`` with the plant's actuator_work connected to
   it: the valve's storage S pays for the energy the loop created (controller/tank.py).
-- ``guard+tank``: both.
+- ``force``: the controller's force feedback fed through to the plant (``fe_feedthrough = 1``;
+  fe_gain and fe_ref connected): inside its substeps the plant applies the controller's torque
+  for the contact force of each instant, tau + K (f_e(t) - f_ref), which Eq. (14) is exactly,
+  being affine in f_e. The budget points to it: the held force feedback across the impact is
+  what makes PIC's R (the H part).
+- ``force+guard``: both.
 """
 from __future__ import annotations
 
@@ -30,6 +35,9 @@ MEASUREMENT: list[Connection] = [(PLANT, f"{v}[{i}]", CONTROLLER, f"{v}[{i}]") f
 LOOP: list[Connection] = MEASUREMENT + [(CONTROLLER, f"tau[{i}]", PLANT, f"tau[{i}]") for i in (1, 2)]
 #: The loop with the plant's actuator_work to the controller (its coupling tank).
 TANK_LOOP: list[Connection] = LOOP + [(PLANT, "actuator_work", CONTROLLER, "actuator_work")]
+#: The loop with the controller's force feedback to the plant.
+FORCE_LOOP: list[Connection] = LOOP + [(CONTROLLER, f"fe_gain[{i}]", PLANT, f"fe_gain[{i}]") for i in (1, 2, 3, 4)] + [
+    (CONTROLLER, f"fe_ref[{i}]", PLANT, f"fe_ref[{i}]") for i in (1, 2)]
 #: The loop with PassivityLayer.fmu on the torque's way to the plant (NOTES 5).
 LAYERED_LOOP: list[Connection] = MEASUREMENT + [
     (CONTROLLER, f"tau[{i}]", LAYER, f"tau_in[{i}]") for i in (1, 2)] + [
@@ -58,11 +66,13 @@ COUPLINGS: dict[str, Coupling] = {c.name: c for c in (
              (PLANT, CONTROLLER, LAYER), tuple(LAYERED_LOOP), {}),
     Coupling("tank", "the controller's storage pays for the energy the loop created (coupling_tank)",
              (PLANT, CONTROLLER), tuple(TANK_LOOP), {CONTROLLER: {"coupling_tank": 1}}),
-    Coupling("guard+tank", "guard and tank together", (PLANT, CONTROLLER), tuple(TANK_LOOP),
-             {PLANT: {"port_guard": 1}, CONTROLLER: {"coupling_tank": 1}}),
+    Coupling("force", "the controller's force feedback applied inside the plant's substeps (fe_feedthrough)",
+             (PLANT, CONTROLLER), tuple(FORCE_LOOP), {CONTROLLER: {"fe_feedthrough": 1}}),
+    Coupling("force+guard", "force and guard together", (PLANT, CONTROLLER), tuple(FORCE_LOOP),
+             {PLANT: {"port_guard": 1}, CONTROLLER: {"fe_feedthrough": 1}}),
 )}
 #: Parameters that belong to a coupling: set them with --coupling, not --set.
-COUPLING_PARAMETERS = {(PLANT, "port_guard"), (CONTROLLER, "coupling_tank")}
+COUPLING_PARAMETERS = {(PLANT, "port_guard"), (CONTROLLER, "coupling_tank"), (CONTROLLER, "fe_feedthrough")}
 
 
 def column_name(who: str, output: str) -> str:
