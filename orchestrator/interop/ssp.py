@@ -104,13 +104,15 @@ class SspSystem:
                            f"(the communication step); give one with --step")
         if stop is None:
             raise SspError(f"{self.path}: ssd:DefaultExperiment has no stopTime; give one with --stop")
-        controller = dict(self.components[CONTROLLER].parameters)
+        # the coupling's own parameters are the coupling's, not overrides (Scenario refuses those)
+        own = lambda who: {k: v for k, v in self.components[who].parameters.items()  # noqa: E731
+                           if (who, k) not in COUPLING_PARAMETERS}
+        controller = own(CONTROLLER)
         if overrides.get("case"):  # an explicit case sets the mode and mass_scale the package had
             for name in CASES[overrides["case"]]:
                 controller.pop(name, None)
         case = overrides.get("case") or self.case or _infer_case(controller)
-        # the coupling's own parameters are the coupling's, not overrides (Scenario refuses those)
-        plant = {k: v for k, v in self.components[PLANT].parameters.items() if (PLANT, k) not in COUPLING_PARAMETERS}
+        plant = own(PLANT)
         layer = dict(self.components[LAYER].parameters) if LAYER in self.components else {}
         return Scenario(case=case, plant=plant, controller=dict(controller), layer=layer,
                         step=float(step), stop=float(stop), start=self.start,

@@ -1,0 +1,47 @@
+"""``--coupling`` on the command line: runs, packages, and one-line refusals."""
+import csv
+
+import pytest
+
+from orchestrator.cli.main import main
+from orchestrator.errors import EXIT_BAD_INPUT
+from orchestrator.interop.ssp import read_ssp
+
+
+@pytest.fixture(autouse=True)
+def fmus_here(fmu_dir, monkeypatch):
+    monkeypatch.setenv("RPIC_FMU_DIR", str(fmu_dir))
+
+
+@pytest.mark.parametrize("argv,words", [
+    (["--coupling", "foh"], ["--coupling", "'foh'"]),
+    (["--coupling", "layer", "--set", "layer.inertia_bound=-1"], ["inertia_bound", "-1"]),
+    (["--set", "plant.port_guard=1"], ["port_guard", "--coupling guard"]),
+    (["--set", "controller.fe_feedthrough=1"], ["fe_feedthrough", "--coupling force"]),
+    (["--set", "layer.inertia_bound=0.1"], ["layer.inertia_bound", "--coupling layer"]),
+])
+def test_bad_coupling_input_is_one_line_and_exit_2(capsys, tmp_path, argv, words):
+    try:
+        code = main(["run", "--out", str(tmp_path), "--stop", "0.01", *argv])
+    except SystemExit as e:
+        code = e.code
+    err = capsys.readouterr().err.strip()
+    assert code == EXIT_BAD_INPUT and len(err.splitlines()) == 1, err
+    for w in words:
+        assert w in err, err
+    assert not list(tmp_path.glob("*.csv"))
+
+
+@pytest.mark.parametrize("coupling,column", [("layer", "layer.generated_energy"), ("force", "fe_gain[1]")])
+def test_a_coupled_run_and_its_package(capsys, tmp_path, coupling, column):
+    assert main(["run", "--coupling", coupling, "--stop", "0.2", "--out", str(tmp_path / "run")]) == 0
+    out = capsys.readouterr().out
+    assert f"({coupling})" in out  # the table's label says the coupling
+    header = next(csv.reader((tmp_path / "run" / "pic_exact.csv").open()))
+    assert column in header
+    assert main(["export-ssp", "--coupling", coupling, "--stop", "0.2", "--out", str(tmp_path / "loop.ssp")]) == 0
+    assert read_ssp(tmp_path / "loop.ssp").scenario().coupling == coupling
+    assert main(["run", "--ssp", str(tmp_path / "loop.ssp"), "--out", str(tmp_path / "ssp")]) == 0
+    a = list(csv.reader((tmp_path / "run" / "pic_exact.csv").open()))
+    b = list(csv.reader((tmp_path / "ssp" / "pic_exact.csv").open()))
+    assert a == b
