@@ -83,9 +83,12 @@ class DaskExecutor:
     At most one task per worker thread is in the scheduler's hands at a time. The scheduler
     counts a dead worker against every task assigned to it, queued ones included, so with more
     in flight one run that kills its worker twice would take innocent queued runs down with it.
-    The FMU bytes go inside each task (1.5 MB) rather than scattered once: scattered data
-    lives on workers, and when the workers holding it die, every task that needs it is
-    cancelled.
+    The FMU bytes (1.5 MB) reach each worker once, as a worker plugin (worker_fmus.FmuPlugin),
+    and a task carries only their digest: inside each task they went from the client through the
+    scheduler to the worker for every run. Not scattered data: that lives on workers, and when
+    the workers holding it die, every task that needs it is cancelled; a plugin lives on the
+    scheduler and is installed on every worker that joins, a worker restarted after a death
+    included.
     """
 
     def __init__(self, client, task: Task = execute_run):
@@ -101,17 +104,21 @@ class DaskExecutor:
     def map(self, jobs: Sequence[tuple[str, Scenario]], bundle: FmuBundle, on_done: OnDone) -> None:
         from distributed import KilledWorker, as_completed
 
+        from orchestrator.study.worker_fmus import FmuPlugin, run_installed
+
         if not jobs:
             return
-        # longest runs first, so that the last to finish are short ones
-        pending = sorted(jobs, key=lambda j: -(j[1].stop - j[1].start) / j[1].step)
+        pending = longest_first(jobs)
         pending.reverse()  # pop() from the end
         slots = max(1, sum(self.client.nthreads().values()))
         futures: dict = {}
+        plugin = FmuPlugin(bundle)
+        self.client.register_plugin(plugin, name=plugin.name)
 
         def submit() -> None:
             key, scenario = pending.pop()
-            fut = self.client.submit(self.task, scenario, bundle, key=f"rpic-run-{key}", pure=False)
+            fut = self.client.submit(run_installed, self.task, scenario, plugin.digest, key=f"rpic-run-{key}",
+                                     pure=False)
             futures[fut] = (key, time.perf_counter())
             done.add(fut)
 
@@ -135,6 +142,14 @@ class DaskExecutor:
         finally:
             for fut in futures:
                 fut.release()
+            with contextlib.suppress(Exception):  # a client already gone has no plugins to remove
+                self.client.unregister_worker_plugin(plugin.name)
+
+
+def longest_first(jobs: Sequence[tuple[str, Scenario]]) -> list[tuple[str, Scenario]]:
+    """The jobs, most communication steps first, so that the last runs to finish are short ones
+    (what a run costs is not known before it ran; its number of steps is the estimate)."""
+    return sorted(jobs, key=lambda j: -(j[1].stop - j[1].start) / j[1].step)
 
 
 def _security_for(scheduler: str):

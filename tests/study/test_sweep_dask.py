@@ -140,3 +140,50 @@ def test_a_phased_and_verified_study_gives_the_same_numbers_on_dask(client, fmu_
     assert all(_same(ra[k], rb[k]) for ra, rb in zip(a, b) for k in ra)
     p, q = serial.groups[0].passive, dask.groups[0].passive  # (NaN fields: compare what they say)
     assert (p.describe(), p.verification(), p.passes) == (q.describe(), q.verification(), q.passes)
+
+
+def _task_that_kills_its_first_worker(scenario: Scenario, bundle, marks: str):
+    """Dies on its first try of the 8 ms run only (no exception, no cleanup); notes every try's pid."""
+    if scenario.step == DEADLY_STEP:
+        first = not any(Path(marks).iterdir())
+        (Path(marks) / f"try-{os.getpid()}").write_text("x")
+        if first:
+            os._exit(17)
+    return execute_run(scenario, bundle)
+
+
+def test_a_worker_restarted_after_a_death_gets_the_fmus_and_the_retry_runs_there(fmu_dir, tmp_path):
+    # one worker: the retry can only run on the worker its nanny started in place of the dead one,
+    # which never saw the FMUs' bytes in a task: the plugin installs them when it joins
+    marks = tmp_path / "marks"
+    marks.mkdir()
+    study = Study(steps=(4e-3, DEADLY_STEP), cases=("pic_exact",), algorithms=("jacobi",), base=Scenario(stop=0.2),
+                  phases=1, verify=0)
+    with dask_client(workers=1) as one:
+        task = partial(_task_that_kills_its_first_worker, marks=str(marks))
+        out = run_study(study, fmu_dir, tmp_path / "out", DaskExecutor(one, task=task), progress=False,
+                        write_outputs=False)
+    assert len({p.name for p in marks.iterdir()}) == 2  # two tries, in two worker processes
+    assert all(r["status"] == "ok" for r in out.rows), [(r["step"], r["status"], r["error"]) for r in out.rows]
+    serial = run_study(study, fmu_dir, tmp_path / "serial", InProcessExecutor(), progress=False, write_outputs=False)
+    assert [r["max_R"] for r in out.rows] == [r["max_R"] for r in serial.rows]
+
+
+def test_the_fmus_are_on_the_workers_only_while_a_map_runs(client, fmu_dir):
+    from orchestrator.study import worker_fmus
+    from orchestrator.study.task import FmuBundle
+
+    bundle = FmuBundle.from_dir(fmu_dir)
+    installed = lambda: sorted(set(map(tuple, client.run(lambda: sorted(worker_fmus.INSTALLED)).values())))
+    seen = []
+    DaskExecutor(client).map([("k", Scenario(step=1e-3, stop=5e-3))], bundle, lambda k, o: seen.append(
+        (o.record["status"], installed())))
+    assert seen == [("ok", [(bundle.digest,)])]
+    assert installed() == [()]
+
+
+def test_a_worker_without_the_fmus_is_an_environment_failure_not_a_result():
+    from orchestrator.study.worker_fmus import run_installed
+
+    outcome = run_installed(execute_run, Scenario(), "no-such-bundle")
+    assert outcome.record["status"] == "environment" and "not installed" in outcome.record["error"]
