@@ -80,9 +80,13 @@ class InProcessExecutor:
 class DaskExecutor:
     """One Dask task per run on a distributed Client; outcomes are handed over as they finish.
 
-    At most one task per worker thread is in the scheduler's hands at a time. The scheduler
-    counts a dead worker against every task assigned to it, queued ones included, so with more
-    in flight one run that kills its worker twice would take innocent queued runs down with it.
+    At most one task per worker thread is assigned to a worker at a time. The scheduler counts
+    a dead worker against every task assigned to it, queued ones included, so with more on a
+    worker one run that kills its worker twice would take innocent queued runs down with it.
+    When the scheduler queues tasks itself (worker-saturation at most 1.0, as on the local
+    cluster) and there are more runs than twice the threads, all are submitted at once and the
+    rest wait in the scheduler's queue, which hands a worker its next run as it reports the last
+    one; otherwise this client submits one run per thread and the next as one finishes.
     The FMU bytes (1.5 MB) reach each worker once, as a worker plugin (worker_fmus.FmuPlugin),
     and a task carries only their digest: inside each task they went from the client through the
     scheduler to the worker for every run. Not scattered data: that lives on workers, and when
@@ -96,6 +100,15 @@ class DaskExecutor:
         self.task = task
         #: (key, submitted, received) in time.perf_counter() seconds, for overhead measurements
         self.timeline: list[tuple[str, float, float]] = []
+
+    def _scheduler_queues(self) -> bool:
+        """Whether the scheduler keeps queued runs to itself and gives each worker thread at most
+        one (``distributed.scheduler.worker-saturation`` at most 1.0, as on the local cluster made
+        here): only then may more runs than threads be submitted at once."""
+        try:
+            return float(self.client.run_on_scheduler(_worker_saturation)) <= 1.0
+        except Exception:  # noqa: BLE001 - a scheduler that will not say: one run per thread from here
+            return False
 
     def warm_up(self, bundle: FmuBundle) -> dict:
         """Every worker ready to run (task.warm_up): seconds it took, by worker address."""
@@ -124,6 +137,19 @@ class DaskExecutor:
 
         done = as_completed()
         try:
+            if len(pending) > 2 * slots and self._scheduler_queues():
+                # all at once, in one graph: the scheduler keeps them in its queue and hands a
+                # worker its next run the moment it reports the last, without waiting for this
+                # client to fetch the result and submit
+                order = pending[::-1]
+                pending.clear()
+                submitted = time.perf_counter()
+                futs = self.client.map(run_installed, [self.task] * len(order), [s for _, s in order],
+                                       [plugin.digest] * len(order), key=[f"rpic-run-{k}" for k, _ in order],
+                                       pure=False)
+                for (key, _), fut in zip(order, futs):
+                    futures[fut] = (key, submitted)
+                    done.add(fut)
             while pending and len(futures) < slots:
                 submit()
             for fut in done:
@@ -144,6 +170,10 @@ class DaskExecutor:
                 fut.release()
             with contextlib.suppress(Exception):  # a client already gone has no plugins to remove
                 self.client.unregister_worker_plugin(plugin.name)
+
+
+def _worker_saturation(dask_scheduler) -> float:
+    return dask_scheduler.WORKER_SATURATION
 
 
 def longest_first(jobs: Sequence[tuple[str, Scenario]]) -> list[tuple[str, Scenario]]:
@@ -229,6 +259,8 @@ def _local_cluster(**kw):
 #: the run (every 20 ms for the tick alone by default).
 LOCAL_CLUSTER_CONFIG = {
     "distributed.scheduler.allowed-failures": 1,
+    # one run per worker thread, the others in the scheduler's queue (DaskExecutor.map)
+    "distributed.scheduler.worker-saturation": 1.0,
     "distributed.worker.profile.enabled": False,
     "distributed.admin.tick.interval": "1s",
     "distributed.admin.tick.limit": "30s",

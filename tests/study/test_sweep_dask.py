@@ -187,3 +187,25 @@ def test_a_worker_without_the_fmus_is_an_environment_failure_not_a_result():
 
     outcome = run_installed(execute_run, Scenario(), "no-such-bundle")
     assert outcome.record["status"] == "environment" and "not installed" in outcome.record["error"]
+
+
+def test_many_runs_wait_in_the_schedulers_queue_and_a_worker_holds_one_at_a_time(client, fmu_dir):
+    # more runs than twice the threads: submitted at once, queued by the scheduler, never more
+    # than one on a worker (a dead worker counts against every run it holds)
+    from orchestrator.study.task import FmuBundle
+
+    def seen_by_scheduler(dask_scheduler):
+        return max(len(ws.processing) for ws in dask_scheduler.workers.values()), len(dask_scheduler.queued)
+
+    bundle = FmuBundle.from_dir(fmu_dir)
+    jobs = [(f"k{i}", Scenario(step=1e-3, stop=0.05 + 0.01 * i)) for i in range(10)]
+    seen, statuses = [], []
+
+    def on_done(key, outcome):
+        statuses.append(outcome.record["status"])
+        seen.append(client.run_on_scheduler(seen_by_scheduler))
+
+    DaskExecutor(client).map(jobs, bundle, on_done)
+    assert statuses == ["ok"] * 10
+    assert max(p for p, _ in seen) <= 1
+    assert seen[0][1] > 0  # the others were waiting in the scheduler's queue, not on the workers
