@@ -11,12 +11,16 @@ steps 2e-4 s and 2.5e-4 s), each at least 2 s of work. Both sides run the very t
   per round; the median of the rounds and every round's figure (the spread) are printed
 - every side starts warm (task.warm_up: FMUs written, modules imported, the FMUs' code loaded),
   as the processes of a long sweep are
-- engine overhead of a run = the client's submit-to-result time minus the task's own duration
-  on the worker: scheduling, moving the task (with the FMU bytes) and its result
+- workers' idle time per run = (workers x wall time - the runs' task times) / runs, for Dask
+  and for the plain processes: what the engine costs between runs (scheduling, moving the task
+  and its result; the FMU bytes reach each worker once, apart) and the wait at the end for the
+  other worker's last run (the same imbalance on both sides: the same order of runs)
 - FMU load of a run = task duration - step loop (run_scenario) - analysis: writing the FMU
   bytes (once per machine), unzipping and reading the model descriptions
-- the same runs on a ProcessPoolExecutor of as many processes: what the machine itself allows
-  (on a shared or oversubscribed machine two processes do not get two cores' worth)
+- the same runs on a ProcessPoolExecutor of as many processes, handed out in the order the
+  Dask executor submits them (longest first): what the machine itself allows with the same
+  imbalance of runs over processes (on a shared or oversubscribed machine two processes do not
+  get two cores' worth)
 """
 from __future__ import annotations
 
@@ -31,7 +35,7 @@ from pathlib import Path
 
 from fmus.build import ensure_fmus
 from orchestrator.runs.scenario import Scenario
-from orchestrator.study.executors import DaskExecutor, InProcessExecutor, dask_client
+from orchestrator.study.executors import DaskExecutor, InProcessExecutor, dask_client, longest_first
 from orchestrator.study.task import FmuBundle, execute_run, run_key, warm_up
 
 
@@ -55,6 +59,8 @@ def main(argv: list[str] | None = None) -> int:
     jobs = [(run_key(s, bundle.digest), s) for s in scenarios(args.runs, args.stop)]
 
     rounds = []  # (t_serial, t_pool, t_dask, t_start) per repeat, each side alone on the machine
+    idle_pool: list[float] = []
+    idle_dask: list[float] = []
     for _ in range(args.repeats):
         serial: dict = {}
         t = time.perf_counter()
@@ -65,7 +71,8 @@ def main(argv: list[str] | None = None) -> int:
         with ProcessPoolExecutor(args.workers) as pool:
             list(pool.map(warm_up, [bundle] * args.workers))  # start the processes
             t = time.perf_counter()
-            list(pool.map(execute_run, [s for _, s in jobs], [bundle] * len(jobs)))
+            pooled = [o.record for o in pool.map(execute_run, [s for _, s in longest_first(jobs)],
+                                                 [bundle] * len(jobs))]
             t_pool = time.perf_counter() - t
 
         t = time.perf_counter()
@@ -78,6 +85,12 @@ def main(argv: list[str] | None = None) -> int:
             ex.map(jobs, bundle, lambda k, o: dask.__setitem__(k, o.record))
             t_dask = time.perf_counter() - t
         rounds.append((t_serial, t_pool, t_dask, t_start))
+        # the workers' time not spent in a run, per run: waiting for the next run, and at the end
+        # for the other worker's last run (the same imbalance on both sides)
+        idle_pool.append((args.workers * t_pool - sum(r["task_time"] for r in pooled)) / len(jobs))
+        idle_dask.append((args.workers * t_dask - sum(r["task_time"] for r in dask.values())) / len(jobs))
+        print(f"round {len(rounds)}: serial {t_serial:.2f} s, plain processes {t_pool:.2f} s, Dask {t_dask:.2f} s: "
+              f"speed-up {t_serial / t_dask:.2f} x (plain processes {t_serial / t_pool:.2f} x)", flush=True)
     t_serial, t_pool, t_dask, t_start = (statistics.median(r[i] for r in rounds) for i in range(4))
     speedups = sorted(r[0] / r[2] for r in rounds)
     ceilings = sorted(r[0] / r[1] for r in rounds)
@@ -92,7 +105,6 @@ def main(argv: list[str] | None = None) -> int:
     same = all(serial[k]["max_R"] == dask[k]["max_R"] and serial[k]["steps"] == dask[k]["steps"] for k in serial)
     task = [r["task_time"] for r in serial.values()]
     loop = [r["wall_time"] for r in serial.values()]
-    overhead = [(rec - sub) - dask[k]["task_time"] for k, sub, rec in ex.timeline]
     fmu_load = [r["task_time"] - r["wall_time"] - r["analysis_time"] for r in dask.values()]
     med = statistics.median
     print(f"study: {len(jobs)} runs of {args.stop:g} s (steps 2e-4 / 2.5e-4 s), median task {med(task):.2f} s "
@@ -109,8 +121,9 @@ def main(argv: list[str] | None = None) -> int:
     print(f"a task on a worker takes     {med(r['task_time'] for r in dask.values()) / med(task):7.2f} x  its serial "
           f"time (1.00 on an idle machine); load average {load_before:.2f} before, {os.getloadavg()[0]:.2f} after, "
           f"{os.cpu_count()} cores")
-    print(f"engine overhead per run:     {med(overhead):7.3f} s   median (max {max(overhead):.3f} s): scheduling, "
-          "task and result transfer")
+    print(f"workers' idle time per run:  {med(idle_dask):7.3f} s   Dask, {med(idle_pool):.3f} s plain processes "
+          f"(medians of the rounds; Dask's rounds {', '.join(f'{v:.3f}' for v in idle_dask)}): between runs "
+          f"(scheduling, task and result transfer) and at the end (imbalance, alike on both sides)")
     print(f"FMU load per run:            {med(fmu_load):7.3f} s   median: write, unzip, read model descriptions")
     return 0
 
