@@ -45,7 +45,9 @@ def show_warning_in_one_line(message, category, filename, lineno, file=None, lin
     """A ``warnings.showwarning`` that prints "rpic: warning: ..." as one line on stderr (not
     Python's two: the source location and its line), as the command line reports everything."""
     text = " ".join(str(message).split())
-    print(f"rpic: warning: {text}", file=file if file is not None else sys.stderr)
+    # one write, newline included: stderr writes through, so print's two writes (text, then
+    # "\n") from two worker processes can interleave into one line
+    (file if file is not None else sys.stderr).write(f"rpic: warning: {text}\n")
 
 
 def warnings_in_one_line() -> None:
