@@ -89,13 +89,9 @@ class ImpedanceController(Fmi2Slave):
         return self.out if self.valid[0] else self.refresh()
 
     def _configure(self) -> bool:
-        try:
-            self.params = ControllerParams.from_values(self.par)
-        except ValueError as e:
-            self.fail(f"ImpedanceController: {e}")
-            return False
+        self.params = self.checked_parameters(ControllerParams.from_values)
         self.valid[0] = 0
-        return True
+        return self.params is not None
 
     def enter_initialization_mode(self):
         self._configure()

@@ -66,14 +66,9 @@ class PassivityLayer(Fmi2Slave):
         return self.out if self.valid[0] else self.refresh()
 
     def _configure(self) -> bool:
-        try:
-            self.params = LayerParams.from_values(self.par)
-        except ValueError as e:
-            self.params = None
-            self.fail(f"PassivityLayer: {e}")
-            return False
+        self.params = self.checked_parameters(LayerParams.from_values)
         self.valid[0] = 0
-        return True
+        return self.params is not None
 
     def enter_initialization_mode(self):
         self._configure()

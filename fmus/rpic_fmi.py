@@ -264,6 +264,15 @@ class ContractSlave(Fmi2Slave):
             self.fail(f"{name} = {value!r} is not finite")
 
     # -- errors ----------------------------------------------------------------------------------
+    def checked_parameters(self, build):
+        """``build(par)``: the validated settings of the parameters set now; None, with the error
+        logged naming the bad one, when a value is out of its range."""
+        try:
+            return build(self.par)
+        except ValueError as e:
+            self.fail(f"{type(self).__name__}: {e}")
+            return None
+
     def fail(self, message: str, category: Optional[str] = None) -> None:
         """Log an error; the FMU's status shim turns the call that logged it into fmi2Error.
 

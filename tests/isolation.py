@@ -25,3 +25,25 @@ class OnlyFromFmu(importlib.abc.MetaPathFinder):
         return spec
 sys.meta_path.insert(0, OnlyFromFmu())
 """
+
+
+def fmpy_loader(fmu_dir, probe: str) -> str:
+    """Script text after BLOCKER: fails when ``probe`` (a package of the project) is importable,
+    and defines load(name) -> (FMU2Slave in initialization mode, value references by name) for
+    the FMUs in ``fmu_dir``."""
+    return f"""
+from fmpy import read_model_description, extract
+from fmpy.fmi2 import FMU2Slave
+try:
+    import {probe}
+    raise SystemExit("the project leaked into the process")
+except ImportError:
+    pass
+def load(name):
+    path = r"{fmu_dir}/" + name + ".fmu"
+    md = read_model_description(path)
+    f = FMU2Slave(guid=md.guid, unzipDirectory=extract(path),
+                  modelIdentifier=md.coSimulation.modelIdentifier, instanceName=name)
+    f.instantiate(); f.setupExperiment(startTime=0.0); f.enterInitializationMode()
+    return f, {{v.name: v.valueReference for v in md.modelVariables}}
+"""

@@ -14,7 +14,7 @@ from fmpy.util import read_csv
 from fmpy.validation import validate_fmu
 
 from fmus import reference
-from isolation import BLOCKER
+from isolation import BLOCKER, fmpy_loader
 from orchestrator.master.simulator import FmuError, Simulator
 
 PLANT_PARAMETERS = ["m1", "m2", "I1", "I2", "l1", "l2", "L1", "L2", "ke", "de", "wall_point[1]", "wall_point[2]",
@@ -202,21 +202,7 @@ def test_controller_getters_never_raise_at_a_singular_pose(fmu_dir):
 def test_fmus_are_self_contained(fmu_dir, tmp_path):
     """Run the closed loop with plain fmpy in a process where the project is not importable."""
     script = tmp_path / "standalone.py"
-    script.write_text(BLOCKER + textwrap.dedent(f"""
-        from fmpy import read_model_description, extract
-        from fmpy.fmi2 import FMU2Slave
-        try:
-            import plant
-            raise SystemExit("the project leaked into the process")
-        except ImportError:
-            pass
-        def load(name):
-            path = r"{fmu_dir}/" + name + ".fmu"
-            md = read_model_description(path)
-            f = FMU2Slave(guid=md.guid, unzipDirectory=extract(path),
-                          modelIdentifier=md.coSimulation.modelIdentifier, instanceName=name)
-            f.instantiate(); f.setupExperiment(startTime=0.0); f.enterInitializationMode()
-            return f, {{v.name: v.valueReference for v in md.modelVariables}}
+    script.write_text(BLOCKER + fmpy_loader(fmu_dir, "plant") + textwrap.dedent(f"""
         p, pv = load("ArmWall"); c, cv = load("ImpedanceController")
         meas = ["q[1]", "q[2]", "qd[1]", "qd[2]", "fe[1]", "fe[2]"]
         c.setReal([cv[n] for n in meas], p.getReal([pv[n] for n in meas]))

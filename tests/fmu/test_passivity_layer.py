@@ -22,7 +22,7 @@ from fmpy.fmi2 import FMU2Slave
 
 from controller import passivity_layer as layer
 from controller.passivity_layer import LAYER_PARAMETERS, LayerParams, LayerState
-from isolation import BLOCKER
+from isolation import BLOCKER, fmpy_loader
 from orchestrator.master.simulator import FmuError, Simulator
 
 INPUTS = ["tau_in[1]", "tau_in[2]", "qd[1]", "qd[2]", "actuator_work"]
@@ -221,21 +221,7 @@ def test_the_three_fmus_close_the_loop_self_contained(fmu_dir, tmp_path):
     what the plant got within what the controller's samples account (W - W0 - sum tau_in . qd h),
     which the loop without it exceeds by 0.6 mJ over 4 s."""
     script = tmp_path / "loop.py"
-    script.write_text(BLOCKER + textwrap.dedent(f"""
-        from fmpy import read_model_description, extract
-        from fmpy.fmi2 import FMU2Slave
-        try:
-            import controller
-            raise SystemExit("the project leaked into the process")
-        except ImportError:
-            pass
-        def load(name):
-            path = r"{fmu_dir}/" + name + ".fmu"
-            md = read_model_description(path)
-            f = FMU2Slave(guid=md.guid, unzipDirectory=extract(path),
-                          modelIdentifier=md.coSimulation.modelIdentifier, instanceName=name)
-            f.instantiate(); f.setupExperiment(startTime=0.0); f.enterInitializationMode()
-            return f, {{v.name: v.valueReference for v in md.modelVariables}}
+    script.write_text(BLOCKER + fmpy_loader(fmu_dir, "controller") + textwrap.dedent(f"""
         p, pv = load("ArmWall"); c, cv = load("ImpedanceController"); l, lv = load("PassivityLayer")
         meas = ["q[1]", "q[2]", "qd[1]", "qd[2]", "fe[1]", "fe[2]", "actuator_work"]
         lin = [lv[n] for n in ("tau_in[1]", "tau_in[2]", "qd[1]", "qd[2]", "actuator_work")]
