@@ -89,12 +89,11 @@ def force_gain(m_hat: Mat2, kin: Kinematics, md: float) -> Mat2:
     """d tau / d f_e of Eq. (14), row-major: M_hat J^-1 / md - J^T. Eq. (14) is affine in f_e,
     so tau(f_e) = tau(f_ref) + K (f_e - f_ref) exactly: what a plant fed this gain applies
     inside its substeps (ArmWall's fe_gain, fe_ref). Zero for RPIC, whose f_e terms cancel."""
-    c1 = arm.solve2(kin.J, 1.0, 0.0)  # the columns of J^-1
-    c2 = arm.solve2(kin.J, 0.0, 1.0)
-    a = arm.mat_vec(m_hat, c1[0], c1[1])
-    b = arm.mat_vec(m_hat, c2[0], c2[1])
-    J = kin.J
-    return (a[0] / md - J[0], b[0] / md - J[2], a[1] / md - J[1], b[1] / md - J[3])
+    j11, j12, j21, j22 = kin.J
+    m11, m12, m21, m22 = m_hat
+    s = 1.0 / (md * (j11 * j22 - j12 * j21))  # J^-1 = adj(J) / det J, regular (checked by the torque)
+    return ((m11 * j22 - m12 * j21) * s - j11, (m12 * j11 - m11 * j12) * s - j21,
+            (m21 * j22 - m22 * j21) * s - j12, (m22 * j11 - m21 * j12) * s - j22)
 
 
 def rpic_torque(kin: Kinematics, x_d: Vec2, dd: float, kd: float) -> Vec2:

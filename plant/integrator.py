@@ -96,8 +96,10 @@ def derivatives(k: tuple[float, ...], y: State, contact: bool, tau1: float, tau2
     else:
         fx = fy = pw = 0.0
     if feed is not None:
-        dfx, dfy = fx - feed.r1, fy - feed.r2
-        tau1, tau2 = tau1 + (feed.k11 * dfx + feed.k12 * dfy), tau2 + (feed.k21 * dfx + feed.k22 * dfy)
+        k11, k12, k21, k22, r1, r2 = feed
+        dfx, dfy = fx - r1, fy - r2
+        if dfx != 0.0 or dfy != 0.0:  # e.g. free motion after a sample taken in free motion
+            tau1, tau2 = tau1 + (k11 * dfx + k12 * dfy), tau2 + (k21 * dfx + k22 * dfy)
     if guard is not None:
         excess = tau1 * w1 + tau2 * w2 - guard.accounted_power
         if excess > 0.0:
