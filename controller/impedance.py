@@ -96,6 +96,21 @@ def force_gain(m_hat: Mat2, kin: Kinematics, md: float) -> Mat2:
             (m21 * j22 - m22 * j21) * s - j12, (m22 * j11 - m21 * j12) * s - j22)
 
 
+def motion_gains(m_hat: Mat2, kin: Kinematics, md: float, dd: float, kd: float, rpic: bool) -> tuple:
+    """(d tau / d q, d tau / d qd), row-major, of the law's impedance at first order: its
+    stiffness and damping seen at the joints, -(kd, dd) M_hat / md for Eq. (14) (J^-1 Kd J =
+    kd I), -(kd, dd) J^T J for RPIC; the terms from the pose dependence of M_hat, J and the
+    Coriolis and Jdot terms are left out. What a plant fed them applies inside its substeps
+    (ArmWall's q_gain, qd_gain) to follow the law between samples, and under Jacobi to correct a
+    measurement a step old."""
+    if rpic:
+        j11, j12, j21, j22 = kin.J
+        g = (j11 * j11 + j21 * j21, j11 * j12 + j21 * j22, j12 * j11 + j22 * j21, j12 * j12 + j22 * j22)
+    else:
+        g = tuple(v / md for v in m_hat)
+    return tuple(-kd * v for v in g) + tuple(-dd * v for v in g)
+
+
 def rpic_torque(kin: Kinematics, x_d: Vec2, dd: float, kd: float) -> Vec2:
     """Eq. (20) corrected (NOTES 2.1): tau = -J^T (Dd xdot + Kd (x - x_d)).
 

@@ -5,8 +5,8 @@ from typing import NamedTuple
 
 from controller.centre import CentreState
 from controller.energy import task_energy
-from controller.impedance import Kinematics, force_gain, impedance_torque, kinematics, rpic_torque, \
-    scaled_model_estimate
+from controller.impedance import Kinematics, force_gain, impedance_torque, kinematics, motion_gains, \
+    rpic_torque, scaled_model_estimate
 from controller.params import ControllerParams, Mode
 from controller.valve import alpha, damping_power, z_value
 from plant.arm import Vec2
@@ -20,6 +20,7 @@ class Outputs(NamedTuple):
     x: Vec2  # end-effector position from the measured q
     P: float  # xdot^T Dd xdot, held over the next step by the centre's ODE
     fe_gain: tuple[float, float, float, float]  # d tau / d f_e (row-major) with fe_feedthrough, else 0
+    motion_gain: tuple  # (d tau / d q, d tau / d qd), 8 values, with motion_feedthrough, else 0
 
 
 def held_motion(params: ControllerParams, q: Vec2, qd: Vec2) -> tuple[Vec2, float]:
@@ -29,19 +30,24 @@ def held_motion(params: ControllerParams, q: Vec2, qd: Vec2) -> tuple[Vec2, floa
 
 
 NO_GAIN = (0.0, 0.0, 0.0, 0.0)
+NO_MOTION_GAIN = NO_GAIN + NO_GAIN
 
 
-def torque(params: ControllerParams, kin: Kinematics, fe: Vec2, x_d: Vec2) -> tuple[Vec2, tuple]:
+def torque(params: ControllerParams, kin: Kinematics, fe: Vec2, x_d: Vec2) -> tuple[Vec2, tuple, tuple]:
     """Joint torque: Eq. (14) with the scaled estimate (IC, PIC), Eq. (20) corrected (RPIC);
-    and its gain d tau / d f_e when fe_feedthrough is on (NO_GAIN otherwise and for RPIC).
+    its gain d tau / d f_e when fe_feedthrough is on (NO_GAIN otherwise and for RPIC); and its
+    motion gains when motion_feedthrough is on (NO_MOTION_GAIN otherwise).
 
     Raises SingularJacobianError for IC and PIC near the stretched or folded pose.
     """
-    if params.mode == Mode.RPIC:
-        return rpic_torque(kin, x_d, params.dd, params.kd), NO_GAIN
-    m_hat, c_hat = scaled_model_estimate(params.estimate, kin.q, kin.qd)
-    tau = impedance_torque(params.model, m_hat, c_hat, kin, fe, x_d, params.md, params.dd, params.kd)
-    return tau, (force_gain(m_hat, kin, params.md) if params.fe_feedthrough else NO_GAIN)
+    p = params
+    if p.mode == Mode.RPIC:
+        motion = motion_gains((), kin, p.md, p.dd, p.kd, True) if p.motion_feedthrough else NO_MOTION_GAIN
+        return rpic_torque(kin, x_d, p.dd, p.kd), NO_GAIN, motion
+    m_hat, c_hat = scaled_model_estimate(p.estimate, kin.q, kin.qd)
+    tau = impedance_torque(p.model, m_hat, c_hat, kin, fe, x_d, p.md, p.dd, p.kd)
+    return (tau, force_gain(m_hat, kin, p.md) if p.fe_feedthrough else NO_GAIN,
+            motion_gains(m_hat, kin, p.md, p.dd, p.kd, False) if p.motion_feedthrough else NO_MOTION_GAIN)
 
 
 def evaluate(params: ControllerParams, q: Vec2, qd: Vec2, fe: Vec2, s: CentreState) -> Outputs:
@@ -54,8 +60,8 @@ def evaluate_motion(params: ControllerParams, kin: Kinematics, fe: Vec2, s: Cent
     x_d = (s[0], s[1])
     P = damping_power(params.dd, kin.xdot)
     z = z_value(params.kd, params.V, kin.x, x_d)
-    tau, gain = torque(params, kin, fe, x_d)
+    tau, gain, motion = torque(params, kin, fe, x_d)
     return Outputs(
         tau, alpha(params, s[2], P, z), z,
-        task_energy(params.md, params.kd, kin.xdot, kin.x, x_d), kin.x, P, gain,
+        task_energy(params.md, params.kd, kin.xdot, kin.x, x_d), kin.x, P, gain, motion,
     )

@@ -49,9 +49,12 @@ CONTROLLER_PARAMETERS: dict[str, Parameter] = table((
     Parameter("fe_feedthrough", "1", "0 = off (fe_gain outputs 0), 1 = output d tau / d f_e (fe_gain) and the "
               "f_e it is taken at (fe_ref), for a plant that applies the force feedback inside its steps",
               0, choices={0: "off", 1: "on"}),
+    Parameter("motion_feedthrough", "1", "0 = off (q_gain, qd_gain output 0), 1 = output the law's stiffness and "
+              "damping at the joints (q_gain, qd_gain) and the q, qd they are taken at (q_ref, qd_ref), for a plant "
+              "that applies them inside its steps", 0, choices={0: "off", 1: "on"}),
 ))
 #: Parameters added after the first release: the FMU declares them last (value references stay).
-LATER_PARAMETERS = ("coupling_tank", "fe_feedthrough")
+LATER_PARAMETERS = ("coupling_tank", "fe_feedthrough", "motion_feedthrough")
 _SCALARS = ("mass_scale", "md", "dd", "kd", "S0", "gamma", "c")
 _D = defaults(CONTROLLER_PARAMETERS)
 
@@ -73,6 +76,7 @@ class ControllerParams:
     V: tuple[float, float] = (_D["V[1]"], _D["V[2]"])
     coupling_tank: bool = bool(_D["coupling_tank"])  # controller/tank.py
     fe_feedthrough: bool = bool(_D["fe_feedthrough"])  # impedance.force_gain
+    motion_feedthrough: bool = bool(_D["motion_feedthrough"])  # impedance.motion_gains
 
     def __post_init__(self) -> None:
         t = CONTROLLER_PARAMETERS

@@ -45,6 +45,13 @@ FEED_INPUTS = [(f"fe_gain[{i}]", "N.m/N", f"d tau[{(i + 1) // 2}] / d fe[{2 - i 
                 f"(connect ImpedanceController.fe_gain[{i}]; 0: no feedback)") for i in (1, 2, 3, 4)] + [
                (f"fe_ref[{i}]", "N", f"the contact force component {i} the controller's tau was computed from "
                 f"(connect ImpedanceController.fe_ref[{i}])") for i in (1, 2)]
+#: The motion feed's inputs (integrator.Motion), declared after those.
+MOTION_INPUTS = [(f"{v}_gain[{i}]", unit, f"d tau[{(i + 1) // 2}] / d {v}[{2 - i % 2}] of the controller's law "
+                  f"(connect ImpedanceController.{v}_gain[{i}]; 0: no feedback)")
+                 for v, unit in (("q", "N.m/rad"), ("qd", "N.m.s/rad")) for i in (1, 2, 3, 4)] + [
+                (f"{v}_ref[{i}]", unit, f"the {what} component {i} the controller's tau was computed from "
+                 f"(connect ImpedanceController.{v}_ref[{i}])")
+                for v, unit, what in (("q", "rad", "joint angle"), ("qd", "rad/s", "joint velocity")) for i in (1, 2)]
 
 
 class ArmWall(Fmi2Slave):
@@ -60,6 +67,7 @@ class ArmWall(Fmi2Slave):
         self.port_guard = False
         self.guard = None  # the last step's Guard (port_guard on)
         self.feed = None  # the last step's Feed (gains connected and not all zero)
+        self.motion = None  # the last step's Motion (likewise)
 
         parameters = self.parameter_variables()
         variables = [v for v in parameters if v.name not in DECLARED_LAST]
@@ -77,8 +85,11 @@ class ArmWall(Fmi2Slave):
             variables.append(Var(n, "output", unit, desc, slot=slot, initial_depends_on=params))
             slot += 1
         variables += [v for v in parameters if v.name in DECLARED_LAST]
-        variables += [Var(n, "input", unit, desc, start=0.0, slot=2 + i) for i, (n, unit, desc) in enumerate(FEED_INPUTS)]
-        self.declare(variables)  # u: tau(2), fe_gain(4), fe_ref(2); out: q qd fe x xdot qdd (2 each), ke ww wa
+        variables += [Var(n, "input", unit, desc, start=0.0, slot=2 + i)
+                      for i, (n, unit, desc) in enumerate(FEED_INPUTS + MOTION_INPUTS)]
+        # u: tau(2), fe_gain(4), fe_ref(2), q_gain(4), qd_gain(4), q_ref(2), qd_ref(2);
+        # out: q qd fe x xdot qdd (2 each), ke ww wa
+        self.declare(variables)
         self._start()
         self.attach_fast_path()
 
@@ -99,7 +110,7 @@ class ArmWall(Fmi2Slave):
         q0, qd0 = (p["q0[1]"], p["q0[2]"]), (p["qd0[1]"], p["qd0[2]"])
         self.model = integrator.PlantModel(a, w)
         self.port_guard = p["port_guard"] == 1
-        self.guard = self.feed = None
+        self.guard = self.feed = self.motion = None
         self.y = (q0[0], q0[1], qd0[0], qd0[1], 0.0, 0.0)
         self.contact = integrator.switching_value(self.model, self.y) > 0.0
         self._update_outputs()
@@ -112,7 +123,7 @@ class ArmWall(Fmi2Slave):
         # parameters are final now; the torque set during initialization is the first one held
         if self._start():
             self.tau_held = (self.u[0], self.u[1])
-            self.feed = self._feed()
+            self.feed, self.motion = self._feed(), self._motion()
             self._update_outputs()
 
     def _feed(self):
@@ -121,6 +132,13 @@ class ArmWall(Fmi2Slave):
         if u[2] == 0.0 and u[3] == 0.0 and u[4] == 0.0 and u[5] == 0.0:
             return None
         return integrator.Feed(u[2], u[3], u[4], u[5], u[6], u[7])
+
+    def _motion(self):
+        """The motion feed of the inputs held now, or None when its gains are all zero."""
+        u = self.u
+        if not any(u[8:16]):
+            return None
+        return integrator.Motion(*u[8:20])
 
     def _update_outputs(self) -> None:
         m, y = self.model, self.y
@@ -133,7 +151,7 @@ class ArmWall(Fmi2Slave):
         else:
             fe = (0.0, 0.0)
         d = integrator.derivatives(m.coefficients, y, self.contact, self.tau_held[0], self.tau_held[1], self.guard,
-                                   self.feed)
+                                   self.feed, self.motion)
         self.out[:] = [y[0], y[1], y[2], y[3], fe[0], fe[1], x[0], x[1], xdot[0], xdot[1], d[2], d[3],
                        arm.kinetic_energy(m.arm, y[1], y[2], y[3]), y[5], y[4]]
 
@@ -143,12 +161,12 @@ class ArmWall(Fmi2Slave):
         u = self.u
         tau = self.tau_held = (u[0], u[1])
         max_substep = self.built_from["max_substep"]
-        feed = self._feed()
+        feed, motion = self._feed(), self._motion()
         try:
             guard = (integrator.port_guard_dynamics(self.model, self.y, tau[0], tau[1], step_size, max_substep)
                      if self.port_guard else None)
             y, contact = integrator.advance(self.model, self.y, self.contact, tau[0], tau[1], step_size,
-                                            max_substep, guard, feed)
+                                            max_substep, guard, feed, motion)
             total = y[0] + y[1] + y[2] + y[3] + y[4] + y[5]
             finite = total - total == 0.0  # false when any entry is NaN or infinite
         except (ArithmeticError, ValueError) as e:  # overflow of a runaway state
@@ -157,6 +175,6 @@ class ArmWall(Fmi2Slave):
             self.fail(f"ArmWall: the state became non-finite in the step from t = {current_time!r} s "
                                 f"(q = ({self.y[0]!r}, {self.y[1]!r}) rad, tau = {self.tau_held!r} N m: {y})")
             return False
-        self.y, self.contact, self.guard, self.feed = y, contact, guard, feed
+        self.y, self.contact, self.guard, self.feed, self.motion = y, contact, guard, feed, motion
         self._update_outputs()
         return True

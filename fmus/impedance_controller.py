@@ -39,7 +39,7 @@ class ImpedanceController(Fmi2Slave):
         super().__init__(**kwargs)
         self.params = None
         self.state = None  # (x_d[1], x_d[2], S) from the first step on
-        self.last_out = [0.0] * 14
+        self.last_out = [0.0] * 26
         self.held = None  # (x, xdot^T Dd xdot) of the inputs the outputs were computed from
         self.tank_origin = None  # the coupling tank's balance at t0, fixed by the first step
         self.paid = None  # the state after the tank paid, for the inputs the outputs are of
@@ -67,7 +67,13 @@ class ImpedanceController(Fmi2Slave):
         later = [(f"fe_gain[{i}]", "N.m/N", f"d tau[{(i + 1) // 2}] / d fe[{2 - i % 2}] of Eq. (14) with "
                   f"fe_feedthrough = 1 (0 otherwise, and for RPIC)", q) for i in (1, 2, 3, 4)] + [
                  (f"fe_ref[{i}]", "N", f"the contact force component {i} tau was computed from (the input "
-                  f"fe[{i}]), where fe_gain is taken", fe[i - 1:i]) for i in (1, 2)]
+                  f"fe[{i}]), where fe_gain is taken", fe[i - 1:i]) for i in (1, 2)] + [
+                 (f"{v}_gain[{i}]", unit, f"d tau[{(i + 1) // 2}] / d {v}[{2 - i % 2}]: the law's {what} at the "
+                  f"joints with motion_feedthrough = 1 (0 otherwise)", q)
+                 for v, unit, what in (("q", "N.m/rad", "stiffness"), ("qd", "N.m.s/rad", "damping"))
+                 for i in (1, 2, 3, 4)] + [
+                 (f"{v}_ref[{i}]", unit, f"the {v}[{i}] tau was computed from (the input), where q_gain and qd_gain "
+                  f"are taken", src[i - 1:i]) for v, unit, src in (("q", "rad", q), ("qd", "rad/s", qd)) for i in (1, 2)]
         for slot, (n, unit, desc, deps) in enumerate(outputs):
             init_deps = params + (q if n.startswith("x_d") else list(deps))
             variables.append(Var(n, "output", unit, desc, slot=slot, depends_on=deps, initial_depends_on=init_deps))
@@ -75,8 +81,8 @@ class ImpedanceController(Fmi2Slave):
         variables += [v for v in parameters if v.name in LATER_PARAMETERS]
         for slot, (n, unit, desc, deps) in enumerate(later, start=len(outputs)):
             variables.append(Var(n, "output", unit, desc, slot=slot, depends_on=deps, initial_depends_on=params + deps))
-        # u: q qd fe (2 each), actuator_work; out: tau x_d S alpha z E fe_gain(4) fe_ref(2), computed on
-        # demand while valid[0] is 0
+        # u: q qd fe (2 each), actuator_work; out: tau x_d S alpha z E fe_gain(4) fe_ref(2) q_gain(4)
+        # qd_gain(4) q_ref(2) qd_ref(2), computed on demand while valid[0] is 0
         self.declare(variables)
         self._configure()
         self.attach_fast_path()
@@ -122,8 +128,8 @@ class ImpedanceController(Fmi2Slave):
                 kin = kinematics(self.params.model, (u[0], u[1]), (u[2], u[3]))
                 s = self.paid = self._paid_state(self.state or self._current_state(), kin)
                 o = law.evaluate_motion(self.params, kin, (u[4], u[5]), s)
-                g = o.fe_gain
-                new = [o.tau[0], o.tau[1], s[0], s[1], s[2], o.alpha, o.z, o.E, g[0], g[1], g[2], g[3], u[4], u[5]]
+                new = [o.tau[0], o.tau[1], s[0], s[1], s[2], o.alpha, o.z, o.E, *o.fe_gain, u[4], u[5],
+                       *o.motion_gain, u[0], u[1], u[2], u[3]]
                 total = sum(new)
                 if total - total != 0.0:  # some output is NaN or infinite
                     raise ValueError(f"non-finite output {new!r}")

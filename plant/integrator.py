@@ -68,11 +68,34 @@ class Feed(NamedTuple):
     r2: float
 
 
+class Motion(NamedTuple):
+    """The controller's first-order response to the motion, fed through to the torque inside the
+    plant's substeps (ArmWall's inputs q_gain, qd_gain, q_ref, qd_ref): tau_eff(t) = tau +
+    Kq (q(t) - q_ref) + Kqd (qd(t) - qd_ref), Kq and Kqd row-major, at the (q_ref, qd_ref) the
+    controller's tau was computed from. Under Jacobi that reference is a step old, so the feed
+    also corrects the controller's stale measurement."""
+
+    a11: float
+    a12: float
+    a21: float
+    a22: float
+    b11: float
+    b12: float
+    b21: float
+    b22: float
+    q1: float
+    q2: float
+    w1: float
+    w2: float
+
+
 def derivatives(k: tuple[float, ...], y: State, contact: bool, tau1: float, tau2: float,
-                guard: "Optional[Guard]" = None, feed: Optional[Feed] = None) -> State:
+                guard: "Optional[Guard]" = None, feed: Optional[Feed] = None,
+                motion: Optional[Motion] = None) -> State:
     """d/dt of the plant state, Eq. (1) with the wall force of the held contact mode; with a
-    ``feed`` (the controller's force feedback, see ``Feed``) and a ``guard`` (port_guard on, see
-    ``Guard``) under their effective torque, the feed first.
+    ``feed`` (the controller's force feedback, see ``Feed``), a ``motion`` feed (its response to
+    q and qd, see ``Motion``) and a ``guard`` (port_guard on, see ``Guard``) under their
+    effective torque, the feeds first.
 
     Written out in scalars because it runs forty times per 1 ms communication step; it is the
     same physics as ``arm.forward_dynamics`` with ``wall.contact_force`` (a test holds them equal).
@@ -100,6 +123,11 @@ def derivatives(k: tuple[float, ...], y: State, contact: bool, tau1: float, tau2
         dfx, dfy = fx - r1, fy - r2
         if dfx != 0.0 or dfy != 0.0:  # e.g. free motion after a sample taken in free motion
             tau1, tau2 = tau1 + (k11 * dfx + k12 * dfy), tau2 + (k21 * dfx + k22 * dfy)
+    if motion is not None:
+        a11, a12, a21, a22, b11, b12, b21, b22, qr1, qr2, wr1, wr2 = motion
+        d1, d2, e1, e2 = q1 - qr1, q2 - qr2, w1 - wr1, w2 - wr2
+        tau1 = tau1 + ((a11 * d1 + a12 * d2) + (b11 * e1 + b12 * e2))
+        tau2 = tau2 + ((a21 * d1 + a22 * d2) + (b21 * e1 + b22 * e2))
     if guard is not None:
         excess = tau1 * w1 + tau2 * w2 - guard.accounted_power
         if excess > 0.0:
@@ -194,17 +222,17 @@ def port_guard_dynamics(model: PlantModel, y: State, tau1: float, tau2: float, h
 
 
 def rk4_step(k: tuple[float, ...], y: State, dt: float, contact: bool, tau1: float, tau2: float,
-             guard: Optional[Guard] = None, feed: Optional[Feed] = None) -> State:
-    """One classical RK4 step of length dt with the contact mode held (and the step's guard and feed)."""
+             guard: Optional[Guard] = None, feed: Optional[Feed] = None, motion: Optional[Motion] = None) -> State:
+    """One classical RK4 step of length dt with the contact mode held (and the step's guard and feeds)."""
     f = derivatives
-    k1 = f(k, y, contact, tau1, tau2, guard, feed)
+    k1 = f(k, y, contact, tau1, tau2, guard, feed, motion)
     hd = 0.5 * dt
     y2 = (y[0] + hd * k1[0], y[1] + hd * k1[1], y[2] + hd * k1[2], y[3] + hd * k1[3], 0.0, 0.0)
-    k2 = f(k, y2, contact, tau1, tau2, guard, feed)
+    k2 = f(k, y2, contact, tau1, tau2, guard, feed, motion)
     y3 = (y[0] + hd * k2[0], y[1] + hd * k2[1], y[2] + hd * k2[2], y[3] + hd * k2[3], 0.0, 0.0)
-    k3 = f(k, y3, contact, tau1, tau2, guard, feed)
+    k3 = f(k, y3, contact, tau1, tau2, guard, feed, motion)
     y4 = (y[0] + dt * k3[0], y[1] + dt * k3[1], y[2] + dt * k3[2], y[3] + dt * k3[3], 0.0, 0.0)
-    k4 = f(k, y4, contact, tau1, tau2, guard, feed)
+    k4 = f(k, y4, contact, tau1, tau2, guard, feed, motion)
     s = dt / 6.0
     return (
         y[0] + s * (k1[0] + 2.0 * (k2[0] + k3[0]) + k4[0]),
@@ -245,7 +273,7 @@ def switching_value(model: PlantModel, y: State) -> float:
 def _locate_switch(
     k: tuple[float, ...], y: State, dt: float, contact: bool,
     tau1: float, tau2: float, phi_a: float, phi_b: float, guard: Optional[Guard] = None,
-    feed: Optional[Feed] = None,
+    feed: Optional[Feed] = None, motion: Optional[Motion] = None,
 ) -> float:
     """Time in (0, dt] at which the switching function changes sign along the held-mode flow.
 
@@ -260,7 +288,7 @@ def _locate_switch(
         t = tb - phi_b * (tb - ta) / (phi_b - phi_a)
         if not ta < t < tb:
             t = 0.5 * (ta + tb)
-        phi = switching(k, rk4_step(k, y, t, contact, tau1, tau2, guard, feed))
+        phi = switching(k, rk4_step(k, y, t, contact, tau1, tau2, guard, feed, motion))
         if (phi > 0.0) == (phi_b > 0.0):
             tb, phi_b = t, phi
             if side == -1:
@@ -276,22 +304,22 @@ def _locate_switch(
 
 def advance(
     model: PlantModel, y: State, contact: bool, tau1: float, tau2: float, h: float, max_substep: float,
-    guard: Optional[Guard] = None, feed: Optional[Feed] = None,
+    guard: Optional[Guard] = None, feed: Optional[Feed] = None, motion: Optional[Motion] = None,
 ) -> tuple[State, bool]:
     """Integrate over a communication step of length h with tau held; returns (state, contact).
 
     ``contact`` is the wall mode at the start; it is carried between calls, not re-derived from
     the state, because right after a located switch the switching function is zero to round-off.
     ``guard``: the step's ``port_guard_dynamics`` when ArmWall's port_guard is on (the located
-    switches then follow the guarded flow too); ``feed``: the controller's force feedback, when
-    its gains are connected (``Feed``).
+    switches then follow the guarded flow too); ``feed`` and ``motion``: the controller's force
+    feedback and its response to the motion, when their gains are connected (``Feed``, ``Motion``).
     """
     k = model.coefficients
     n, dt = substeps(h, max_substep)
     for _ in range(n):
         rem = dt
         for _ in range(_MAX_SWITCHES_PER_SUBSTEP):
-            y1 = rk4_step(k, y, rem, contact, tau1, tau2, guard, feed)
+            y1 = rk4_step(k, y, rem, contact, tau1, tau2, guard, feed, motion)
             phi1 = switching(k, y1)
             if (phi1 > 0.0) == contact:
                 y = y1
@@ -301,12 +329,12 @@ def advance(
                 # No bracket: the switch is at the start of the substep (grazing or round-off).
                 y, contact = y1, phi1 > 0.0
                 break
-            t = _locate_switch(k, y, rem, contact, tau1, tau2, phi0, phi1, guard, feed)
-            y = rk4_step(k, y, t, contact, tau1, tau2, guard, feed)
+            t = _locate_switch(k, y, rem, contact, tau1, tau2, phi0, phi1, guard, feed, motion)
+            y = rk4_step(k, y, t, contact, tau1, tau2, guard, feed, motion)
             contact = not contact
             rem -= t
             if rem <= 1e-15:
                 break
         else:
-            y = rk4_step(k, y, rem, contact, tau1, tau2, guard, feed)
+            y = rk4_step(k, y, rem, contact, tau1, tau2, guard, feed, motion)
     return y, contact

@@ -16,6 +16,10 @@ export writes exactly these):
   being affine in f_e. The budget points to it: the held force feedback across the impact is
   what makes PIC's R (the H part).
 - ``force+guard``: both.
+- ``impedance``: force, and the law's first-order response to the motion (its stiffness and
+  damping at the joints, ``motion_feedthrough = 1``; q_gain, qd_gain, q_ref, qd_ref connected):
+  inside its substeps the plant follows the law between samples to first order, and under
+  Jacobi corrects the controller's measurement, a step old.
 """
 from __future__ import annotations
 
@@ -38,6 +42,10 @@ TANK_LOOP: list[Connection] = LOOP + [(PLANT, "actuator_work", CONTROLLER, "actu
 #: The loop with the controller's force feedback to the plant.
 FORCE_LOOP: list[Connection] = LOOP + [(CONTROLLER, f"fe_gain[{i}]", PLANT, f"fe_gain[{i}]") for i in (1, 2, 3, 4)] + [
     (CONTROLLER, f"fe_ref[{i}]", PLANT, f"fe_ref[{i}]") for i in (1, 2)]
+#: The loop with the controller's force feedback and its response to the motion to the plant.
+IMPEDANCE_LOOP: list[Connection] = FORCE_LOOP + [
+    (CONTROLLER, f"{v}_gain[{i}]", PLANT, f"{v}_gain[{i}]") for v in ("q", "qd") for i in (1, 2, 3, 4)] + [
+    (CONTROLLER, f"{v}_ref[{i}]", PLANT, f"{v}_ref[{i}]") for v in ("q", "qd") for i in (1, 2)]
 #: The loop with PassivityLayer.fmu on the torque's way to the plant (NOTES 5).
 LAYERED_LOOP: list[Connection] = MEASUREMENT + [
     (CONTROLLER, f"tau[{i}]", LAYER, f"tau_in[{i}]") for i in (1, 2)] + [
@@ -70,9 +78,13 @@ COUPLINGS: dict[str, Coupling] = {c.name: c for c in (
              (PLANT, CONTROLLER), tuple(FORCE_LOOP), {CONTROLLER: {"fe_feedthrough": 1}}),
     Coupling("force+guard", "force and guard together", (PLANT, CONTROLLER), tuple(FORCE_LOOP),
              {PLANT: {"port_guard": 1}, CONTROLLER: {"fe_feedthrough": 1}}),
+    Coupling("impedance", "force, and the law's stiffness and damping at the joints, applied inside the plant's "
+             "substeps (fe_feedthrough, motion_feedthrough)", (PLANT, CONTROLLER), tuple(IMPEDANCE_LOOP),
+             {CONTROLLER: {"fe_feedthrough": 1, "motion_feedthrough": 1}}),
 )}
 #: Parameters that belong to a coupling: set them with --coupling, not --set.
-COUPLING_PARAMETERS = {(PLANT, "port_guard"), (CONTROLLER, "coupling_tank"), (CONTROLLER, "fe_feedthrough")}
+COUPLING_PARAMETERS = {(PLANT, "port_guard"), (CONTROLLER, "coupling_tank"), (CONTROLLER, "fe_feedthrough"),
+                       (CONTROLLER, "motion_feedthrough")}
 
 
 def column_name(who: str, output: str) -> str:

@@ -121,9 +121,9 @@ def c_host_memcheck(c_host, fmu_dir, tmp_path, name, fast):
     env = {"PATH": "/usr/bin:/bin"}  # nothing set up: the binary finds its Python itself
     if not fast:
         env["RPIC_FMU_FAST_PATH"] = "0"
-    # every input, in declaration order: ArmWall's tau, then its force feedback (gains 0: none);
+    # every input, in declaration order: ArmWall's tau, then its force and motion feeds (gains 0: none);
     # the controller's q, qd, fe, then actuator_work
-    start = {"ArmWall": "-4 -6 0 0 0 0 0 0", "ImpedanceController": "0 1.5707963267948966 0 0 0 0 0",
+    start = {"ArmWall": "-4 -6" + " 0" * 18, "ImpedanceController": "0 1.5707963267948966 0 0 0 0 0",
              "PassivityLayer": "1 -1 -0.5 0.25 0"}[name]
     assert len(start.split()) == len(ins), (name, ins)
     out = memcheck([str(c_host), str(unzipped), name, md.guid, "0.001", str(len(ins)), str(len(outs)),

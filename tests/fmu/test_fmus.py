@@ -19,14 +19,19 @@ from orchestrator.master.simulator import FmuError, Simulator
 
 PLANT_PARAMETERS = ["m1", "m2", "I1", "I2", "l1", "l2", "L1", "L2", "ke", "de", "wall_point[1]", "wall_point[2]",
                     "wall_normal[1]", "wall_normal[2]", "q0[1]", "q0[2]", "qd0[1]", "qd0[2]", "max_substep", "port_guard"]
-PLANT_INPUTS = ["tau[1]", "tau[2]", "fe_gain[1]", "fe_gain[2]", "fe_gain[3]", "fe_gain[4]", "fe_ref[1]", "fe_ref[2]"]
+PLANT_INPUTS = ["tau[1]", "tau[2]", "fe_gain[1]", "fe_gain[2]", "fe_gain[3]", "fe_gain[4]", "fe_ref[1]", "fe_ref[2]",
+                *[f"{v}_gain[{i}]" for v in ("q", "qd") for i in (1, 2, 3, 4)],
+                *[f"{v}_ref[{i}]" for v in ("q", "qd") for i in (1, 2)]]
 PLANT_OUTPUTS = ["q[1]", "q[2]", "qd[1]", "qd[2]", "fe[1]", "fe[2]", "x[1]", "x[2]", "xdot[1]", "xdot[2]",
                  "qdd[1]", "qdd[2]", "kinetic_energy", "wall_work", "actuator_work"]
 CONTROLLER_PARAMETERS = ["mode", "valve", "mass_scale", "m1", "m2", "I1", "I2", "l1", "l2", "L1", "L2",
-                         "md", "dd", "kd", "S0", "gamma", "c", "V[1]", "V[2]", "coupling_tank", "fe_feedthrough"]
+                         "md", "dd", "kd", "S0", "gamma", "c", "V[1]", "V[2]", "coupling_tank", "fe_feedthrough",
+                         "motion_feedthrough"]
 CONTROLLER_INPUTS = ["q[1]", "q[2]", "qd[1]", "qd[2]", "fe[1]", "fe[2]", "actuator_work"]
 CONTROLLER_OUTPUTS = ["tau[1]", "tau[2]", "x_d[1]", "x_d[2]", "S", "alpha", "z", "E", "fe_gain[1]", "fe_gain[2]",
-                      "fe_gain[3]", "fe_gain[4]", "fe_ref[1]", "fe_ref[2]"]
+                      "fe_gain[3]", "fe_gain[4]", "fe_ref[1]", "fe_ref[2]",
+                      *[f"{v}_gain[{i}]" for v in ("q", "qd") for i in (1, 2, 3, 4)],
+                      *[f"{v}_ref[{i}]" for v in ("q", "qd") for i in (1, 2)]]
 LAYER_INPUTS = ["tau_in[1]", "tau_in[2]", "qd[1]", "qd[2]", "actuator_work"]
 LAYER_OUTPUTS = ["tau[1]", "tau[2]", "generated_energy", "dissipated_energy"]
 PAPER_DEFAULTS = {"m1": 5, "m2": 5, "I1": 0.3125, "I2": 0.3125, "l1": 0.25, "l2": 0.25, "L1": 0.5, "L2": 0.5,

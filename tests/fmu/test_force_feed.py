@@ -143,3 +143,78 @@ def test_force_coupling_keeps_pic_passive_at_every_grid_phase(run, algorithm, st
         assert s.passive, (j, s.max_R, s.min_S)
     plain = [analysis.summarize(run(Scenario(step=step, phase=j / 8, algorithm=algorithm))) for j in range(8)]
     assert not any(s.passive for s in plain)
+
+
+# -- the impedance coupling: the force feed and the law's first-order response to the motion ---
+@pytest.mark.parametrize("mode", [1, 2])
+def test_motion_gains_are_the_laws_derivatives_at_rest_at_the_centre(mode):
+    """At qd = 0 with x = x_d and no contact force, the terms the gains leave out (Coriolis, Jdot,
+    the pose dependence of M_hat and J) vanish: the gains are d tau / d q and d tau / d qd."""
+    cp = ControllerParams(mode=mode, motion_feedthrough=True)
+    q, qd = (0.2, 1.3), (0.0, 0.0)
+    x = kinematics(cp.model, q, qd).x
+    s = (x[0], x[1], 0.01)
+    o = law.evaluate(cp, q, qd, (0.0, 0.0), s)
+    fd = np.zeros((2, 4))
+    for j in range(4):
+        u = np.array([*q, *qd])
+        du = np.zeros(4)
+        du[j] = 1e-6
+        tp = law.evaluate(cp, tuple((u + du)[:2]), tuple((u + du)[2:]), (0.0, 0.0), s).tau
+        tm = law.evaluate(cp, tuple((u - du)[:2]), tuple((u - du)[2:]), (0.0, 0.0), s).tau
+        fd[:, j] = (np.array(tp) - np.array(tm)) / 2e-6
+    g = np.array(o.motion_gain)
+    np.testing.assert_allclose(g[:4].reshape(2, 2), fd[:, :2], rtol=1e-6, atol=1e-6)
+    np.testing.assert_allclose(g[4:].reshape(2, 2), fd[:, 2:], rtol=1e-6, atol=1e-6)
+    assert law.evaluate(ControllerParams(mode=mode), q, qd, (0.0, 0.0), s).motion_gain == (0.0,) * 8
+
+
+MOTION = [f"{v}_gain[{i}]" for v in ("q", "qd") for i in (1, 2, 3, 4)] + [f"{v}_ref[{i}]" for v in ("q", "qd")
+                                                                            for i in (1, 2)]
+
+
+def test_plant_applies_the_motion_feed_inside_its_substeps_on_random_sequences(armwall):
+    """Random torques, force and motion gains and references at random steps: the FMU is the pure
+    integrator with that Feed and Motion, bit for bit, qdd included."""
+    md, folder = armwall
+    vr = {v.name: v.valueReference for v in md.modelVariables}
+    rng = np.random.default_rng(5)
+    fmu = FMU2Slave(guid=md.guid, unzipDirectory=folder, modelIdentifier=md.coSimulation.modelIdentifier,
+                    instanceName="motion")
+    fmu.instantiate()
+    model = integrator.PlantModel(ArmParams(), WallParams())
+    y, t = (0.0, math.pi / 2, 0.0, 0.0, 0.0, 0.0), 0.0
+    contact = integrator.switching_value(model, y) > 0.0
+    try:
+        fmu.setupExperiment(startTime=0.0)
+        fmu.enterInitializationMode()
+        fmu.exitInitializationMode()
+        for k in range(150):
+            tau = (float(rng.normal(2.0, 1.0)), float(rng.normal(-1.0, 1.0)))
+            feed = integrator.Feed(*map(float, rng.normal(0, 0.3, 4)), *map(float, rng.normal(0, 5, 2)))
+            motion = integrator.Motion(*map(float, rng.normal(0, 0.5, 8)), y[0] + float(rng.normal(0, 0.01)),
+                                       y[1] + float(rng.normal(0, 0.01)), y[2] + float(rng.normal(0, 0.1)),
+                                       y[3] + float(rng.normal(0, 0.1)))
+            h = float(rng.uniform(1e-3, 3e-2))
+            fmu.setReal([vr["tau[1]"], vr["tau[2]"]] + [vr[n] for n in FEED + MOTION], [*tau, *feed, *motion])
+            fmu.doStep(currentCommunicationPoint=t, communicationStepSize=h)
+            t += h
+            y, contact = integrator.advance(model, y, contact, tau[0], tau[1], h, 2.5e-4, None, feed, motion)
+            d = integrator.derivatives(model.coefficients, y, contact, tau[0], tau[1], None, feed, motion)
+            got = dict(zip(OUT, fmu.getReal([vr[n] for n in OUT])))
+            assert [got[n] for n in ("q[1]", "q[2]", "qd[1]", "qd[2]")] == list(y[:4]), k
+            assert (got["actuator_work"], got["wall_work"], got["qdd[1]"], got["qdd[2]"]) == (y[4], y[5], d[2], d[3])
+            if abs(y[2]) + abs(y[3]) > 50:
+                break
+        fmu.terminate()
+    finally:
+        fmu.freeInstance()
+
+
+@pytest.mark.parametrize("algorithm", ["gauss-seidel", "jacobi"])
+@pytest.mark.parametrize("case", ["pic_exact", "rpic"])
+def test_impedance_coupling_keeps_the_loop_passive_at_20_ms_at_every_grid_phase(run, algorithm, case):
+    for j in range(8):
+        s = analysis.summarize(run(Scenario(case=case, step=2e-2, phase=j / 8, algorithm=algorithm,
+                                            coupling="impedance")))
+        assert s.passive, (j, s.max_R, s.min_S)
