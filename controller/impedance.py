@@ -105,10 +105,12 @@ def motion_gains(m_hat: Mat2, kin: Kinematics, md: float, dd: float, kd: float, 
     measurement a step old."""
     if rpic:
         j11, j12, j21, j22 = kin.J
-        g = (j11 * j11 + j21 * j21, j11 * j12 + j21 * j22, j12 * j11 + j22 * j21, j12 * j12 + j22 * j22)
+        g11, g12, g22 = j11 * j11 + j21 * j21, j11 * j12 + j21 * j22, j12 * j12 + j22 * j22
+        g21, a, b = g12, -kd, -dd
     else:
-        g = tuple(v / md for v in m_hat)
-    return tuple(-kd * v for v in g) + tuple(-dd * v for v in g)
+        g11, g12, g21, g22 = m_hat
+        a, b = -kd / md, -dd / md
+    return (a * g11, a * g12, a * g21, a * g22, b * g11, b * g12, b * g21, b * g22)
 
 
 def rpic_torque(kin: Kinematics, x_d: Vec2, dd: float, kd: float) -> Vec2:

@@ -135,10 +135,10 @@ class ArmWall(Fmi2Slave):
 
     def _motion(self):
         """The motion feed of the inputs held now, or None when its gains are all zero."""
-        u = self.u
-        if not any(u[8:16]):
+        m = self.u[8:20]
+        if not any(m[:8]):
             return None
-        return integrator.Motion(*u[8:20])
+        return integrator.Motion._make(m)
 
     def _update_outputs(self) -> None:
         m, y = self.model, self.y

@@ -126,8 +126,8 @@ def derivatives(k: tuple[float, ...], y: State, contact: bool, tau1: float, tau2
     if motion is not None:
         a11, a12, a21, a22, b11, b12, b21, b22, qr1, qr2, wr1, wr2 = motion
         d1, d2, e1, e2 = q1 - qr1, q2 - qr2, w1 - wr1, w2 - wr2
-        tau1 = tau1 + ((a11 * d1 + a12 * d2) + (b11 * e1 + b12 * e2))
-        tau2 = tau2 + ((a21 * d1 + a22 * d2) + (b21 * e1 + b22 * e2))
+        tau1 += a11 * d1 + a12 * d2 + b11 * e1 + b12 * e2
+        tau2 += a21 * d1 + a22 * d2 + b21 * e1 + b22 * e2
     if guard is not None:
         excess = tau1 * w1 + tau2 * w2 - guard.accounted_power
         if excess > 0.0:
