@@ -81,19 +81,26 @@ OUT = ["q[1]", "q[2]", "qd[1]", "qd[2]", "qdd[1]", "qdd[2]", "actuator_work", "w
 FEED = [f"fe_gain[{i}]" for i in (1, 2, 3, 4)] + ["fe_ref[1]", "fe_ref[2]"]
 
 
-def test_plant_applies_the_fed_torque_inside_its_substeps_on_random_sequences(armwall):
-    """Random torques, gains and reference forces at random steps, the arm driven into the wall:
-    the FMU's state, work integrals and qdd are the pure integrator's with that Feed, bit for bit;
-    and the acceleration at each step's end is the one under tau + K (f_e(t) - f_ref)."""
+MOTION = [f"{v}_gain[{i}]" for v in ("q", "qd") for i in (1, 2, 3, 4)] + [f"{v}_ref[{i}]" for v in ("q", "qd")
+                                                                            for i in (1, 2)]
+
+
+@pytest.mark.parametrize("with_motion", [False, True], ids=["force", "force+motion"])
+def test_plant_applies_the_fed_torque_inside_its_substeps_on_random_sequences(armwall, with_motion):
+    """Random torques, gains and references at random steps, the arm driven into the wall: the
+    FMU's state, work integrals and qdd are the pure integrator's with that Feed (and Motion),
+    bit for bit; and the acceleration at each step's end is the one under tau + K (f_e(t) - f_ref)
+    (+ Kq (q - q_ref) + Kqd (qd - qd_ref))."""
     md, folder = armwall
     vr = {v.name: v.valueReference for v in md.modelVariables}
-    rng = np.random.default_rng(11)
+    rng = np.random.default_rng(11 + with_motion)
     fmu = FMU2Slave(guid=md.guid, unzipDirectory=folder, modelIdentifier=md.coSimulation.modelIdentifier,
                     instanceName="feed")
     fmu.instantiate()
     model = integrator.PlantModel(ArmParams(), WallParams())
     y, t, touched = (0.0, math.pi / 2, 0.0, 0.0, 0.0, 0.0), 0.0, 0
     contact = integrator.switching_value(model, y) > 0.0
+    names = [vr["tau[1]"], vr["tau[2]"]] + [vr[n] for n in FEED + (MOTION if with_motion else [])]
     try:
         fmu.setupExperiment(startTime=0.0)
         fmu.enterInitializationMode()
@@ -101,18 +108,24 @@ def test_plant_applies_the_fed_torque_inside_its_substeps_on_random_sequences(ar
         for k in range(200):
             tau = (float(rng.normal(2.0, 1.0)), float(rng.normal(-1.0, 1.0)))  # pushes towards the wall
             feed = integrator.Feed(*map(float, rng.normal(0, 0.3, 4)), *map(float, rng.normal(0, 5, 2)))
+            motion = (integrator.Motion(*map(float, rng.normal(0, 0.5, 8)), *(v + float(rng.normal(0, 0.05))
+                                                                            for v in y[:4]))
+                      if with_motion else None)
             h = float(rng.uniform(1e-3, 3e-2))
-            fmu.setReal([vr["tau[1]"], vr["tau[2]"]] + [vr[n] for n in FEED], [*tau, *feed])
+            fmu.setReal(names, [*tau, *feed, *(motion or ())])
             fmu.doStep(currentCommunicationPoint=t, communicationStepSize=h)
             t += h
-            y, contact = integrator.advance(model, y, contact, tau[0], tau[1], h, 2.5e-4, None, feed)
-            d = integrator.derivatives(model.coefficients, y, contact, tau[0], tau[1], None, feed)
+            y, contact = integrator.advance(model, y, contact, tau[0], tau[1], h, 2.5e-4, None, feed, motion)
+            d = integrator.derivatives(model.coefficients, y, contact, tau[0], tau[1], None, feed, motion)
             got = dict(zip(OUT, fmu.getReal([vr[n] for n in OUT])))
             assert [got[n] for n in ("q[1]", "q[2]", "qd[1]", "qd[2]")] == list(y[:4]), k
             assert (got["actuator_work"], got["wall_work"], got["qdd[1]"], got["qdd[2]"]) == (y[4], y[5], d[2], d[3])
-            plain = integrator.derivatives(model.coefficients, y, contact,
-                                           tau[0] + feed.k11 * (got["fe[1]"] - feed.r1) + feed.k12 * (got["fe[2]"] - feed.r2),
-                                           tau[1] + feed.k21 * (got["fe[1]"] - feed.r1) + feed.k22 * (got["fe[2]"] - feed.r2))
+            df = np.array([got["fe[1]"] - feed.r1, got["fe[2]"] - feed.r2])
+            eff = np.array(tau) + np.array(feed[:4]).reshape(2, 2) @ df
+            if motion:
+                eff += np.array(motion[:4]).reshape(2, 2) @ (np.array(y[:2]) - motion[8:10])
+                eff += np.array(motion[4:8]).reshape(2, 2) @ (np.array(y[2:4]) - motion[10:12])
+            plain = integrator.derivatives(model.coefficients, y, contact, float(eff[0]), float(eff[1]))
             assert plain[2:4] == pytest.approx(d[2:4], rel=1e-9, abs=1e-9)
             touched += contact
             if abs(y[2]) + abs(y[3]) > 50:  # keep the arm in a sane range
@@ -167,48 +180,6 @@ def test_motion_gains_are_the_laws_derivatives_at_rest_at_the_centre(mode):
     np.testing.assert_allclose(g[:4].reshape(2, 2), fd[:, :2], rtol=1e-6, atol=1e-6)
     np.testing.assert_allclose(g[4:].reshape(2, 2), fd[:, 2:], rtol=1e-6, atol=1e-6)
     assert law.evaluate(ControllerParams(mode=mode), q, qd, (0.0, 0.0), s).motion_gain == (0.0,) * 8
-
-
-MOTION = [f"{v}_gain[{i}]" for v in ("q", "qd") for i in (1, 2, 3, 4)] + [f"{v}_ref[{i}]" for v in ("q", "qd")
-                                                                            for i in (1, 2)]
-
-
-def test_plant_applies_the_motion_feed_inside_its_substeps_on_random_sequences(armwall):
-    """Random torques, force and motion gains and references at random steps: the FMU is the pure
-    integrator with that Feed and Motion, bit for bit, qdd included."""
-    md, folder = armwall
-    vr = {v.name: v.valueReference for v in md.modelVariables}
-    rng = np.random.default_rng(5)
-    fmu = FMU2Slave(guid=md.guid, unzipDirectory=folder, modelIdentifier=md.coSimulation.modelIdentifier,
-                    instanceName="motion")
-    fmu.instantiate()
-    model = integrator.PlantModel(ArmParams(), WallParams())
-    y, t = (0.0, math.pi / 2, 0.0, 0.0, 0.0, 0.0), 0.0
-    contact = integrator.switching_value(model, y) > 0.0
-    try:
-        fmu.setupExperiment(startTime=0.0)
-        fmu.enterInitializationMode()
-        fmu.exitInitializationMode()
-        for k in range(150):
-            tau = (float(rng.normal(2.0, 1.0)), float(rng.normal(-1.0, 1.0)))
-            feed = integrator.Feed(*map(float, rng.normal(0, 0.3, 4)), *map(float, rng.normal(0, 5, 2)))
-            motion = integrator.Motion(*map(float, rng.normal(0, 0.5, 8)), y[0] + float(rng.normal(0, 0.01)),
-                                       y[1] + float(rng.normal(0, 0.01)), y[2] + float(rng.normal(0, 0.1)),
-                                       y[3] + float(rng.normal(0, 0.1)))
-            h = float(rng.uniform(1e-3, 3e-2))
-            fmu.setReal([vr["tau[1]"], vr["tau[2]"]] + [vr[n] for n in FEED + MOTION], [*tau, *feed, *motion])
-            fmu.doStep(currentCommunicationPoint=t, communicationStepSize=h)
-            t += h
-            y, contact = integrator.advance(model, y, contact, tau[0], tau[1], h, 2.5e-4, None, feed, motion)
-            d = integrator.derivatives(model.coefficients, y, contact, tau[0], tau[1], None, feed, motion)
-            got = dict(zip(OUT, fmu.getReal([vr[n] for n in OUT])))
-            assert [got[n] for n in ("q[1]", "q[2]", "qd[1]", "qd[2]")] == list(y[:4]), k
-            assert (got["actuator_work"], got["wall_work"], got["qdd[1]"], got["qdd[2]"]) == (y[4], y[5], d[2], d[3])
-            if abs(y[2]) + abs(y[3]) > 50:
-                break
-        fmu.terminate()
-    finally:
-        fmu.freeInstance()
 
 
 @pytest.mark.parametrize("algorithm", ["gauss-seidel", "jacobi"])
