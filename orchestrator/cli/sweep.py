@@ -7,7 +7,7 @@ from dataclasses import replace
 from pathlib import Path
 
 from orchestrator.cli.shared import FMU_DIR_HELP, SET_HELP, fmu_dir, positive, whole, writing
-from orchestrator.runs.coupling import COUPLINGS
+from orchestrator.runs.coupling import COUPLINGS, LAYER
 from orchestrator.runs.scenario import Scenario, parse_assignments
 from orchestrator.study.grid import DEFAULT_PHASES, DEFAULT_REFINE_ROUNDS, DEFAULT_VERIFY_STEPS, Study, \
     check_parameters, load_study, parse_axis, parse_list, parse_steps
@@ -19,7 +19,11 @@ def study_from(args: argparse.Namespace) -> Study:
     base: Scenario = kw.pop("base", Scenario())
     if args.stop is not None:
         base = replace(base, stop=args.stop)
-    base = base.with_overrides(parse_assignments(args.set or []))
+    assignments = parse_assignments(args.set or [])
+    layer = assignments.pop(LAYER, {})
+    base = base.with_overrides(assignments)
+    if layer:  # PassivityLayer's parameters: the layer's groups get them (and without --couplings, every group is one)
+        base = replace(base, coupling="layer", layer=layer)
     if args.steps is not None:
         kw["steps"] = parse_steps(args.steps)
     if args.cases is not None:

@@ -172,7 +172,7 @@ class Study:
         for name, values in self.grid:
             who, _, pname = name.partition(".")
             if who not in FMU_OF or not pname:
-                raise StudyError(f"grid axis {name!r} must be plant.NAME or controller.NAME")
+                raise StudyError(f"grid axis {name!r} must be plant.NAME, controller.NAME or layer.NAME")
             if name in seen:
                 raise StudyError(f"grid axis {name!r} is given twice")
             seen.add(name)
@@ -215,7 +215,8 @@ class Study:
 
     def scenario(self, case: str, algorithm: str, step: float, axes: Sequence[tuple[str, float]],
                  phase: float = 0.0) -> Scenario:
-        over: dict[str, dict[str, float]] = {PLANT: dict(self.base.plant), CONTROLLER: dict(self.base.controller)}
+        over: dict[str, dict[str, float]] = {PLANT: dict(self.base.plant), CONTROLLER: dict(self.base.controller),
+                                             LAYER: dict(self.base.layer)}
         coupling = self.base.coupling
         for name, value in axes:
             if name == COUPLING_AXIS:
@@ -223,7 +224,9 @@ class Study:
                 continue
             who, _, pname = name.partition(".")
             over[who][pname] = value
-        layer = dict(self.base.layer) if LAYER in COUPLINGS[coupling].simulators else {}
+        # the layer's parameters go to the groups that have a layer (an axis over them is one of
+        # the layer's, and the other couplings of the study run without it)
+        layer = over[LAYER] if LAYER in COUPLINGS[coupling].simulators else {}
         return Scenario(case=case, plant=over[PLANT], controller=over[CONTROLLER], step=step,
                         stop=self.base.stop, start=self.base.start, algorithm=algorithm, phase=phase,
                         coupling=coupling, layer=layer)
@@ -256,7 +259,8 @@ class Study:
 
     def parameter_names(self) -> dict[str, set[str]]:
         """Every FMU parameter name the study sets, by simulator (for checking against the FMUs)."""
-        names = {PLANT: set(self.base.plant), CONTROLLER: set(self.base.controller) | set(CASES[self.cases[0]])}
+        names = {PLANT: set(self.base.plant), CONTROLLER: set(self.base.controller) | set(CASES[self.cases[0]]),
+                 LAYER: set(self.base.layer)}
         for name, _ in self.grid:
             who, _, pname = name.partition(".")
             names[who].add(pname)

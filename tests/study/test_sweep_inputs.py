@@ -128,3 +128,25 @@ def test_an_in_process_sweep_from_the_command_line(tmp_path, fmu_dir, capsys):
             "steps"} <= set(header)
     assert main(_sweep(tmp_path, fmu_dir, *TINY, *one, "--steps", "1e-2,2e-2", "--grid", "controller.gamma=20,50")) == 0
     assert "6 runs (0 computed now" in capsys.readouterr().out
+
+
+def test_a_coupling_axis_and_the_layers_parameters():
+    """--couplings is an axis; the layer's parameters (an axis, or --set layer.NAME) reach the
+    groups that have a layer, and every group's reference is the zoh run."""
+    from orchestrator.cli.main import build_parser
+    from orchestrator.cli.sweep import study_from
+
+    p = build_parser()
+    st = study_from(p.parse_args(["sweep", "--couplings", "zoh,layer", "--set", "layer.inertia_bound=0.1",
+                                  "--grid", "controller.gamma=20,50", "--cases", "rpic", "--algorithms", "jacobi",
+                                  "--steps", "1e-3,2e-3", "--phases", "2"]))
+    runs = st.runs()
+    assert {r.scenario.coupling for r in runs if r.role == "reference"} == {"zoh"}
+    layered = [r for r in runs if r.role == "grid" and r.scenario.coupling == "layer"]
+    plain = [r for r in runs if r.role == "grid" and r.scenario.coupling == "zoh"]
+    assert len(layered) == len(plain) == 2 * 2 * 2  # gamma x steps x phases
+    assert all(dict(r.scenario.layer) == {"inertia_bound": 0.1} for r in layered)
+    assert all(not r.scenario.layer for r in plain)
+    st = study_from(p.parse_args(["sweep", "--couplings", "layer", "--grid", "layer.inertia_bound=0.1,0.3",
+                                  "--cases", "rpic", "--algorithms", "jacobi", "--steps", "1e-3"]))
+    assert sorted({r.scenario.layer["inertia_bound"] for r in st.runs() if r.role == "grid"}) == [0.1, 0.3]
