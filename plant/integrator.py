@@ -171,7 +171,7 @@ GUARD_TIME_CONSTANT = 2.5e-4
 class Guard:
     """ArmWall's ``port_guard`` over one communication step (see ``port_guard_dynamics``):
     what the step accounts, the damping cap, and how many evaluations hit it (a step with none
-    keeps the guarantee). Called like ``derivatives``, it is the step's right-hand side."""
+    keeps the guarantee). ``derivatives`` applies it."""
 
     __slots__ = ("accounted_power", "beta_max", "capped")
 
@@ -180,14 +180,11 @@ class Guard:
         self.beta_max = beta_max  # N m s/rad
         self.capped = [0]
 
-    def __call__(self, k: tuple[float, ...], y: State, contact: bool, tau1: float, tau2: float) -> State:
-        return derivatives(k, y, contact, tau1, tau2, self)
-
 
 def port_guard_dynamics(model: PlantModel, y: State, tau1: float, tau2: float, h: float,
                         max_substep: float) -> Guard:
-    """The guard (and right-hand side) of ArmWall's ``port_guard`` for the communication step that starts
-    at state y with the torque (tau1, tau2) held over a length h.
+    """The guard of ArmWall's ``port_guard`` for the communication step that starts at state y
+    with the torque (tau1, tau2) held over a length h.
 
     The law: a sampled controller accounts its torque's power as p_k = tau_k . qd(t_k) over
     the whole step, while the plant receives tau_k . qd(t) at every instant; what the difference

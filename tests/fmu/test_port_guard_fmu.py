@@ -86,7 +86,7 @@ def test_fmu_steps_never_generate_energy_where_the_guard_can_act(armwall, h):
         f = integrator.port_guard_dynamics(model, y, tau[0], tau[1], step, 2.5e-4)
         assert f.accounted_power == p
         y, contact = integrator.advance(model, y, contact, tau[0], tau[1], step, 2.5e-4, f)
-        d = f(model.coefficients, y, contact, tau[0], tau[1])
+        d = integrator.derivatives(model.coefficients, y, contact, tau[0], tau[1], f)
         assert list(after[[i["q[1]"], i["q[2]"], i["qd[1]"], i["qd[2]"]]]) == list(y[:4])
         assert (after[i["actuator_work"]], after[i["wall_work"]]) == (y[4], y[5])
         assert (after[i["qdd[1]"]], after[i["qdd[2]"]]) == (d[2], d[3])

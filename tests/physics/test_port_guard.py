@@ -44,11 +44,11 @@ def test_power_law_at_single_states():
         f = integrator.port_guard_dynamics(MODEL, y0, tau[0], tau[1], 0.02, SUBSTEP)
         assert f.accounted_power == tau[0] * y0[2] + tau[1] * y0[3]
         # at the step's start the guard applies no damping: exactly today's right-hand side
-        assert f(k, y0, False, tau[0], tau[1]) == integrator.derivatives(k, y0, False, tau[0], tau[1])
+        assert integrator.derivatives(k, y0, False, tau[0], tau[1], f) == integrator.derivatives(k, y0, False, tau[0], tau[1])
         y = (*y0[:2], *rng.uniform(-2, 2, 2), 0.0, 0.0)
         for contact in (False, True):
             before = f.capped[0]
-            d = f(k, y, contact, tau[0], tau[1])
+            d = integrator.derivatives(k, y, contact, tau[0], tau[1], f)
             plain = tau[0] * y[2] + tau[1] * y[3]
             assert d[4] <= plain + 1e-12 * abs(plain)
             if f.capped[0] == before:
@@ -59,7 +59,7 @@ def test_power_law_at_single_states():
             assert d == pytest.approx(eff, rel=1e-9, abs=1e-9)
     at_rest = (0.1, 1.0, 0.0, 0.0, 0.0, 0.0)  # beta = 0 when qd = 0
     f = integrator.port_guard_dynamics(MODEL, (0.1, 1.0, 1.0, 1.0, 0.0, 0.0), -1.0, -1.0, 0.02, SUBSTEP)
-    assert f(k, at_rest, False, -1.0, -1.0) == integrator.derivatives(k, at_rest, False, -1.0, -1.0)
+    assert integrator.derivatives(k, at_rest, False, -1.0, -1.0, f) == integrator.derivatives(k, at_rest, False, -1.0, -1.0)
 
 
 @pytest.mark.parametrize("h", [0.02, 0.05, "random"])
