@@ -7,8 +7,6 @@ the workers holding it die, every task that needs it is cancelled.
 """
 from __future__ import annotations
 
-import hashlib
-
 from distributed.diagnostics.plugin import WorkerPlugin
 
 from orchestrator.runs.scenario import Scenario
@@ -18,22 +16,12 @@ from orchestrator.study.task import STATUS_ENVIRONMENT, FmuBundle, RunOutcome, T
 INSTALLED: dict[str, FmuBundle] = {}
 
 
-def bundle_digest(bundle: FmuBundle) -> str:
-    if bundle.digest:
-        return bundle.digest
-    h = hashlib.sha256()
-    for name, data in bundle.files:
-        h.update(name.encode())
-        h.update(data)
-    return h.hexdigest()[:20]
-
-
 class FmuPlugin(WorkerPlugin):
     """Puts ``bundle`` into every worker process, once."""
 
     def __init__(self, bundle: FmuBundle):
         self.bundle = bundle
-        self.digest = bundle_digest(bundle)
+        self.digest = bundle.digest  # FmuBundle.from_dir's hash of the files
         self.name = f"rpic-fmus-{self.digest}"
 
     def setup(self, worker=None) -> None:
