@@ -24,7 +24,7 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
-from controller.energy import robust_energy, task_energy
+from controller.energy import loop_energy
 from controller.impedance import Kinematics
 from controller.params import ControllerParams, Mode
 from plant import arm
@@ -45,10 +45,8 @@ def estimated_kinetic_energy(params: ControllerParams, kin: Kinematics) -> float
 
 
 def balance_energy(params: ControllerParams, kin: Kinematics, x_d: tuple[float, float], kinetic: float) -> float:
-    """The E that R is built on: Eq. (4) for IC and PIC, Eq. (17) (with KE_hat) for RPIC."""
-    if params.mode == Mode.RPIC:
-        return robust_energy(kinetic, params.kd, kin.x, x_d)
-    return task_energy(params.md, params.kd, kin.xdot, kin.x, x_d)
+    """The E that R is built on, with KE_hat for Eq. (17)'s kinetic energy."""
+    return loop_energy(params, kinetic, kin.x, kin.xdot, x_d)
 
 
 def origin(params: ControllerParams, kin: Kinematics, x_d: tuple[float, float], S: float, work: float) -> TankOrigin:

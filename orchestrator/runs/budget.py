@@ -32,8 +32,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from controller.energy import robust_energy, task_energy
-from controller.params import ControllerParams, Mode
+from controller.energy import loop_energy
+from controller.params import ControllerParams
 from orchestrator.runs.analysis import applied_torque, series
 from orchestrator.runs.runner import RunResult
 
@@ -71,10 +71,8 @@ class Budget:
 
 def _energy(cp: ControllerParams, kinetic: np.ndarray, x: np.ndarray, xdot: np.ndarray,
             x_d: np.ndarray) -> np.ndarray:
-    """The energy R is built on: Eq. (4) for IC and PIC, Eq. (17) for RPIC."""
-    if cp.mode == Mode.RPIC:
-        return robust_energy(kinetic, cp.kd, tuple(x.T), tuple(x_d.T))
-    return task_energy(cp.md, cp.kd, tuple(xdot.T), tuple(x.T), tuple(x_d.T))
+    """The energy R is built on (controller.energy.loop_energy) at the given (n, 2) points."""
+    return loop_energy(cp, kinetic, tuple(x.T), tuple(xdot.T), tuple(x_d.T))
 
 
 def budget(result: RunResult) -> Budget:
