@@ -123,22 +123,17 @@ class ArmWall(Fmi2Slave):
         # parameters are final now; the torque set during initialization is the first one held
         if self._start():
             self.tau_held = (self.u[0], self.u[1])
-            self.feed, self.motion = self._feed(), self._motion()
+            self.feed, self.motion = self._feeds()
             self._update_outputs()
 
-    def _feed(self):
-        """The force feedback of the inputs held now, or None when its gains are all zero."""
+    def _feeds(self):
+        """The force and motion feeds (integrator.Feed, Motion) of the inputs held now, each None
+        when its gains are all zero: inputs 2-7 are fe_gain and fe_ref, 8-19 q_gain, qd_gain,
+        q_ref and qd_ref."""
         u = self.u
-        if u[2] == 0.0 and u[3] == 0.0 and u[4] == 0.0 and u[5] == 0.0:
-            return None
-        return integrator.Feed(u[2], u[3], u[4], u[5], u[6], u[7])
-
-    def _motion(self):
-        """The motion feed of the inputs held now, or None when its gains are all zero."""
-        m = self.u[8:20]
-        if not any(m[:8]):
-            return None
-        return integrator.Motion._make(m)
+        feed, motion = u[2:8], u[8:20]
+        return (integrator.Feed._make(feed) if any(feed[:4]) else None,
+                integrator.Motion._make(motion) if any(motion[:8]) else None)
 
     def _update_outputs(self) -> None:
         m, y = self.model, self.y
@@ -161,7 +156,7 @@ class ArmWall(Fmi2Slave):
         u = self.u
         tau = self.tau_held = (u[0], u[1])
         max_substep = self.built_from["max_substep"]
-        feed, motion = self._feed(), self._motion()
+        feed, motion = self._feeds()
         try:
             guard = (integrator.port_guard_dynamics(self.model, self.y, tau[0], tau[1], step_size, max_substep)
                      if self.port_guard else None)

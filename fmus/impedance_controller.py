@@ -125,7 +125,7 @@ class ImpedanceController(Fmi2Slave):
         if self.params is not None:
             u = self.u
             try:
-                kin = kinematics(self.params.model, (u[0], u[1]), (u[2], u[3]))
+                kin = self._kinematics()
                 s = self.paid = self._paid_state(self.state or self._current_state(), kin)
                 o = law.evaluate_motion(self.params, kin, (u[4], u[5]), s)
                 new = [o.tau[0], o.tau[1], s[0], s[1], s[2], o.alpha, o.z, o.E, *o.fe_gain, u[4], u[5],
@@ -147,8 +147,9 @@ class ImpedanceController(Fmi2Slave):
         u = self.u
         return kinematics(self.params.model, (u[0], u[1]), (u[2], u[3]))
 
-    def _tank_origin(self, s: centre.CentreState) -> tank.TankOrigin:
-        return tank.origin(self.params, self._kinematics(), (s[0], s[1]), s[2], self.u[6])
+    def _tank_origin(self, s: centre.CentreState, kin) -> tank.TankOrigin:
+        """The tank's balance at t0 from the inputs held now (their kinematics ``kin``)."""
+        return tank.origin(self.params, kin, (s[0], s[1]), s[2], self.u[6])
 
     def _paid_state(self, s: centre.CentreState, kin) -> centre.CentreState:
         """The state with the coupling tank's payment for the current inputs, whose kinematics
@@ -157,7 +158,7 @@ class ImpedanceController(Fmi2Slave):
         if not self.params.coupling_tank:
             return s
         u = self.u
-        origin = self.tank_origin or tank.origin(self.params, kin, (s[0], s[1]), s[2], u[6])
+        origin = self.tank_origin or self._tank_origin(s, kin)
         created = tank.created_energy(self.params, kin, (s[0], s[1]), s[2], u[6], origin)
         if created != created or abs(created) == float("inf"):
             raise ValueError(f"actuator_work = {u[6]!r} J makes the balance non-finite")
@@ -174,10 +175,12 @@ class ImpedanceController(Fmi2Slave):
         s = self.state or self._current_state()
         if self.params.coupling_tank:
             first = self.tank_origin is None
+            # the outputs' own payment when they are of these inputs (Gauss-Seidel)
+            kin = None if held and not first else self._kinematics()
             if first:
-                self.tank_origin = self._tank_origin(s)
-            try:  # the outputs' own payment when they are of these inputs (Gauss-Seidel)
-                s = self.paid if held and not first else self._paid_state(s, self._kinematics())
+                self.tank_origin = self._tank_origin(s, kin)
+            try:
+                s = self.paid if kin is None else self._paid_state(s, kin)
             except (ArithmeticError, ValueError) as e:
                 self.fail(f"ImpedanceController: the coupling tank's balance at t = {current_time!r} s: {e}")
                 return False
