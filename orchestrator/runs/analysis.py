@@ -16,6 +16,7 @@ from controller import impedance as imp
 from controller.impedance import SINGULAR_POSE_CATEGORY
 from controller.energy import robust_energy, task_energy
 from controller.params import ControllerParams, Mode
+from orchestrator.runs.coupling import LAYER, column_name
 from orchestrator.runs.runner import RunResult
 from plant import arm
 from plant.params import ArmParams
@@ -108,7 +109,8 @@ def plant_energy_tolerance(bound: float) -> float:
 def applied_torque(result: RunResult) -> np.ndarray:
     """(n, 2) torque held at the plant's input from each point on: the controller's, or with the
     layer coupling the PassivityLayer's output."""
-    return result.vector("layer.tau") if "layer.tau[1]" in result.columns else result.vector("tau")
+    layer = column_name(LAYER, "tau")
+    return result.vector(layer) if f"{layer}[1]" in result.columns else result.vector("tau")
 
 
 def series(result: RunResult, origin: "tuple[float, float] | None" = None) -> Series:

@@ -37,11 +37,12 @@ def run_budget(out_dir: Path, fmu_dir: Path, base: Scenario = Scenario(), cases:
                steps: Sequence[float] = DEFAULT_STEPS, trace_step: float = 5e-3,
                workers: int | None = None) -> list[dict]:
     """Run every combination, write budget.csv, budget.png and trace.png under ``out_dir``; the rows."""
-    out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
     steps = sorted(set(steps) | {trace_step})
+    # every name and value checked by Scenario before anything is written or run
     scenarios = [replace(base, case=c, algorithm=a, coupling=k, step=h)
                  for c, a, k, h in itertools.product(cases, algorithms, couplings, steps)]
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
     workers = workers or min(len(scenarios), os.cpu_count() or 1)
     rows, traces = [], {}
     with ProcessPoolExecutor(max_workers=workers, initializer=warnings_in_one_line) as pool:
