@@ -8,7 +8,7 @@ import pytest
 from controller import tank
 from controller.impedance import kinematics
 from controller.params import ControllerParams
-from orchestrator.master.simulator import FmuError, Simulator
+from orchestrator.master.simulator import Simulator
 from orchestrator.runs import analysis
 from orchestrator.runs.scenario import Scenario
 from plant import arm
@@ -95,18 +95,7 @@ def test_tank_off_ignores_actuator_work_bit_for_bit(fmu_dir):
         b.close()
 
 
-@pytest.mark.parametrize("value", [2, -1])
-def test_bad_coupling_tank_is_fmi2error_naming_it(fmu_dir, value):
-    sim = Simulator(fmu_dir / "ImpedanceController.fmu", "controller")
-    sim.instantiate(0.0)
-    try:
-        sim.set_parameters({"coupling_tank": value})
-        with pytest.raises(FmuError) as e:
-            sim.enter_initialization_mode()
-            sim.exit_initialization_mode()
-        assert e.value.status == 3 and "coupling_tank" in str(e.value)
-    finally:
-        sim.close()
+# coupling_tank = 2 or -1 at initialization: tests/fmu/test_fmus.py, with every bad parameter
 
 
 def test_pure_payment():

@@ -12,7 +12,7 @@ from fmpy import extract, read_model_description
 from fmpy.fmi2 import FMU2Slave
 
 from fmus.shim import table_header
-from orchestrator.master.simulator import FmuError, Simulator
+from orchestrator.master.simulator import Simulator
 from orchestrator.runs.scenario import Scenario, ScenarioError
 from plant import integrator
 from plant.params import PLANT_PARAMETERS, ArmParams, WallParams
@@ -130,18 +130,7 @@ def test_port_guard_is_in_the_contract_and_the_shims_table(fmu_dir):
     assert f"{{{v.valueReference}u, T_INTEGER, C_PARAMETER, V_FIXED" in row
 
 
-@pytest.mark.parametrize("value", [2, -1])
-def test_bad_port_guard_is_fmi2error_naming_it(fmu_dir, value):
-    sim = Simulator(fmu_dir / "ArmWall.fmu", "ArmWall")
-    sim.instantiate(0.0)
-    try:
-        sim.set_parameters({"port_guard": value})
-        with pytest.raises(FmuError) as e:
-            sim.enter_initialization_mode()
-            sim.exit_initialization_mode()
-        assert e.value.status == 3 and "port_guard" in str(e.value)
-    finally:
-        sim.close()
+# port_guard = 2 or -1 at initialization: tests/fmu/test_fmus.py, with every bad parameter
 
 
 def test_non_integer_port_guard_is_refused_naming_it(fmu_dir):
