@@ -44,18 +44,22 @@ CONTROLLER_PARAMETERS: dict[str, Parameter] = table((
               minimum_reason="for Eq. (12) to satisfy condition (11)"),
     bounded("V[1]", "m/s", "nominal velocity of the impedance centre, x", 1.0, 1e3),
     bounded("V[2]", "m/s", "nominal velocity of the impedance centre, y", 0.0, 1e3),
-    Parameter("coupling_tank", "1", "0 = off, 1 = the storage S pays for the energy the sampled loop creates "
-              "(needs the input actuator_work from the plant)", 0, choices={0: "off", 1: "on"}),
+    Parameter("coupling_tank", "1", "0 = off, 1 = the controller's storage (the impedance's spring, then S) pays "
+              "for the energy the sampled loop creates (needs the input actuator_work from the plant)", 0, choices={0: "off", 1: "on"}),
     Parameter("fe_feedthrough", "1", "0 = off (fe_gain outputs 0), 1 = output d tau / d f_e (fe_gain) and the "
               "f_e it is taken at (fe_ref), for a plant that applies the force feedback inside its steps",
               0, choices={0: "off", 1: "on"}),
     Parameter("motion_feedthrough", "1", "0 = off (q_gain, qd_gain output 0), 1 = output the law's stiffness and "
               "damping at the joints (q_gain, qd_gain) and the q, qd they are taken at (q_ref, qd_ref), for a plant "
               "that applies them inside its steps", 0, choices={0: "off", 1: "on"}),
+    Parameter("tank_allowance", "1", "with coupling_tank = 1: the share of E0 + S0 the loop may create before the "
+              "tank pays (the passivity criterion allows 0.05)", 0.04, 0.0, 1.0),
 ))
-#: Parameters added after the first release: the FMU declares them last (value references stay).
-LATER_PARAMETERS = ("coupling_tank", "fe_feedthrough", "motion_feedthrough")
-_SCALARS = ("mass_scale", "md", "dd", "kd", "S0", "gamma", "c")
+#: Switches added after the first release: the FMU declares them last (value references stay).
+LATER_SWITCHES = ("coupling_tank", "fe_feedthrough", "motion_feedthrough")
+#: Every parameter added after the first release, in the order the FMU declares them last.
+LATER_PARAMETERS = (*LATER_SWITCHES, "tank_allowance")
+_SCALARS = ("mass_scale", "md", "dd", "kd", "S0", "gamma", "c", "tank_allowance")
 _D = defaults(CONTROLLER_PARAMETERS)
 
 
@@ -77,11 +81,12 @@ class ControllerParams:
     coupling_tank: bool = bool(_D["coupling_tank"])  # controller/tank.py
     fe_feedthrough: bool = bool(_D["fe_feedthrough"])  # impedance.force_gain
     motion_feedthrough: bool = bool(_D["motion_feedthrough"])  # impedance.motion_gains
+    tank_allowance: float = _D["tank_allowance"]  # controller/tank.py
 
     def __post_init__(self) -> None:
         t = CONTROLLER_PARAMETERS
         object.__setattr__(self, "mode", Mode(t["mode"].check(self.mode)))
-        for name in LATER_PARAMETERS:
+        for name in LATER_SWITCHES:
             object.__setattr__(self, name, bool(t[name].check(getattr(self, name))))
         object.__setattr__(self, "valve", Valve(t["valve"].check(self.valve)))
         for name in _SCALARS:
@@ -92,7 +97,7 @@ class ControllerParams:
     def from_values(cls, values: Mapping[str, float]) -> "ControllerParams":
         """The settings of a parameter mapping with every name of CONTROLLER_PARAMETERS."""
         return cls(mode=values["mode"], valve=values["valve"], model=ArmParams.from_values(values),
-                   V=(values["V[1]"], values["V[2]"]), **{n: values[n] for n in (*_SCALARS, *LATER_PARAMETERS)})
+                   V=(values["V[1]"], values["V[2]"]), **{n: values[n] for n in (*_SCALARS, *LATER_SWITCHES)})
 
     @cached_property
     def estimate(self) -> ArmParams:

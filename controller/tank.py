@@ -1,5 +1,5 @@
-"""The coupling tank: the valve's storage S as the tank for the energy the sampled loop creates
-(issue 11; the energy tanks of the two-layer approach, Franken, Stramigioli et al. 2011).
+"""The coupling tank: the controller's own storage, the impedance's spring and the valve's S, as
+the tank for the energy the sampled loop creates (issue 11; the energy tanks of the two-layer approach, Franken, Stramigioli et al. 2011).
 
 The plant reports the exact energy its actuators received, actuator_work W (the integral of
 tau . qd). With it the controller can close the loop's energy balance at a communication point
@@ -12,18 +12,23 @@ energy change (wall_work = W - W0 - (KE - KE0), exact for the plant's own integr
 taken with the controller's estimate of the arm: KE_hat = 1/2 qd^T M_hat qd. E is Eq. (4) for
 IC and PIC and Eq. (17) for RPIC, in which KE_hat cancels. With the exact model R_hat is R.
 
-Whatever R_hat is above zero, the loop has created: the tank pays it, S <- S - R_hat, so that
-R_hat = 0 after the payment, as long as S holds enough; an empty tank pays what it has and S
-stays at 0 (the verdict then fails on min S > 0, and R shows what was not paid). The storage is
-what the valve lets the centre spend (alpha grows with S), so the payment costs the centre's
-travel, not the torque. What the tank cannot promise: S > 0 once the payments exceed what the
-damper returns to it, and R <= 0 where R_hat is not R (model error) or where the controller's
-inputs lag the plant (Jacobi: a step late).
+Whatever R_hat is above the allowance a (E0 + S0) (parameter tank_allowance, a = 0.04: the
+passivity criterion itself tolerates 0.05), the loop has created: the controller pays it from
+its own storage, first from the impedance's spring, 1/2 kd |x - x_d|^2, by moving the centre
+x_d towards x along x - x_d, then, once the spring is relaxed, from S (never below 0), so that
+R_hat = a (E0 + S0) after the payment as long as the controller holds enough. The spring first:
+S is what the valve spends by design (1.3 mJ at the impact, a few uJ after a second), and an
+emptied S fails the criterion (min S > 0); the spring holds the contact's energy and relaxing
+it lowers the very push that makes the held torque create energy. What it costs is force: the
+relaxed centre presses less. What the tank cannot promise: R <= a (E0 + S0) where R_hat is not
+R (model error) or where the controller's inputs lag the plant (Jacobi: a step late).
 """
 from __future__ import annotations
 
+from math import sqrt
 from typing import NamedTuple
 
+from controller.centre import CentreState
 from controller.energy import loop_energy
 from controller.impedance import Kinematics
 from controller.params import ControllerParams, Mode
@@ -63,9 +68,24 @@ def created_energy(params: ControllerParams, kin: Kinematics, x_d: tuple[float, 
 
 
 def paid(S: float, created: float) -> float:
-    """The storage after the tank paid for what was created: nothing when nothing was, and at
+    """The storage after paying ``created`` from it: nothing when nothing was created, and at
     most what it holds. A negative S would undo the valve: Eq. (12) keeps S' >= -gamma S only for
     S >= 0, and below zero alpha grows with |S| and drives S and x_d away without bound."""
     if not created > 0.0 or not S > 0.0:
         return S
     return S - created if created < S else 0.0
+
+
+def pay(params: ControllerParams, x: tuple[float, float], s: CentreState, created: float,
+        o: TankOrigin) -> CentreState:
+    """(x_d, S) after the tank paid what ``created`` (R_hat) exceeds the allowance: from the
+    spring 1/2 kd |x - x_d|^2 first (x_d moves towards the end effector x), then from S."""
+    excess = created - params.tank_allowance * o.energy
+    if not excess > 0.0:  # also for a NaN: the caller refuses a non-finite balance
+        return s
+    ex, ey = x[0] - s[0], x[1] - s[1]
+    spring = 0.5 * params.kd * (ex * ex + ey * ey)
+    if excess < spring:  # keep the fraction of x - x_d that holds what is left: sqrt(1 - excess / spring)
+        keep = sqrt(1.0 - excess / spring)
+        return (x[0] - keep * ex, x[1] - keep * ey, s[2])
+    return (x[0], x[1], paid(s[2], excess - spring))

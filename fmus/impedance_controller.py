@@ -15,7 +15,7 @@ from rpic_fmi import Var, vector
 
 from controller import centre, law, tank
 from controller.impedance import SINGULAR_POSE_CATEGORY, SingularJacobianError, kinematics
-from controller.params import CONTROLLER_PARAMETERS, LATER_PARAMETERS, ControllerParams
+from controller.params import CONTROLLER_PARAMETERS, LATER_PARAMETERS, LATER_SWITCHES, ControllerParams
 from plant import arm
 
 INPUTS = [
@@ -78,9 +78,10 @@ class ImpedanceController(Fmi2Slave):
             init_deps = params + (q if n.startswith("x_d") else list(deps))
             variables.append(Var(n, "output", unit, desc, slot=slot, depends_on=deps, initial_depends_on=init_deps))
         variables.append(Var(WORK_INPUT[0], "input", WORK_INPUT[1], WORK_INPUT[2], start=0.0, slot=6))
-        variables += [v for v in parameters if v.name in LATER_PARAMETERS]
+        variables += [v for v in parameters if v.name in LATER_SWITCHES]
         for slot, (n, unit, desc, deps) in enumerate(later, start=len(outputs)):
             variables.append(Var(n, "output", unit, desc, slot=slot, depends_on=deps, initial_depends_on=params + deps))
+        variables += [v for v in parameters if v.name in LATER_PARAMETERS and v.name not in LATER_SWITCHES]
         # u: q qd fe (2 each), actuator_work; out: tau x_d S alpha z E fe_gain(4) fe_ref(2) q_gain(4)
         # qd_gain(4) q_ref(2) qd_ref(2), computed on demand while valid[0] is 0
         self.declare(variables)
@@ -162,7 +163,7 @@ class ImpedanceController(Fmi2Slave):
         created = tank.created_energy(self.params, kin, (s[0], s[1]), s[2], u[6], origin)
         if created != created or abs(created) == float("inf"):
             raise ValueError(f"actuator_work = {u[6]!r} J makes the balance non-finite")
-        return (s[0], s[1], tank.paid(s[2], created))
+        return tank.pay(self.params, kin.x, s, created, origin)
 
     def do_step(self, current_time: float, step_size: float) -> bool:
         if not self.may_step(step_size):

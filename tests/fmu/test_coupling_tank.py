@@ -1,5 +1,6 @@
-"""ImpedanceController's coupling tank (controller/tank.py): the storage S pays for the energy
-the loop created, as the controller can tell it from its inputs and the plant's actuator_work."""
+"""ImpedanceController's coupling tank (controller/tank.py): the controller's storage (the
+impedance's spring, then S) pays for the energy the loop created beyond the allowance, as the
+controller can tell it from its inputs and the plant's actuator_work."""
 from __future__ import annotations
 
 import numpy as np
@@ -38,10 +39,10 @@ def _random_inputs(rng, w):
 
 
 @pytest.mark.parametrize("mode,scale", [(1, 1.0), (1, 1.8), (2, 1.0)])
-def test_balance_after_payment_is_never_positive_on_random_inputs(fmu_dir, mode, scale):
-    """At every point, E + S - (E0 + S0) + (W - W0) - (KE_hat - KE_hat0) <= 0 from the outputs
-    and inputs alone, for any sequence of inputs at any steps, while the tank holds anything;
-    S never goes below 0."""
+def test_balance_after_payment_is_never_above_the_allowance_on_random_inputs(fmu_dir, mode, scale):
+    """At every point, E + S - (E0 + S0) + (W - W0) - (KE_hat - KE_hat0) <= a (E0 + S0) from the
+    outputs and inputs alone, for any sequence of inputs at any steps, while the tank holds
+    anything; S never goes below 0 (the order of payment: test_the_spring_pays_first_...)."""
     rng = np.random.default_rng(20261214 + mode)
     cp = ControllerParams(mode=mode, mass_scale=scale, coupling_tank=True)
     est = cp.model if mode == 2 else cp.estimate
@@ -56,7 +57,8 @@ def test_balance_after_payment_is_never_positive_on_random_inputs(fmu_dir, mode,
                                                                          (u["qd[1]"], u["qd[2]"])).xdot[0] ** 2
                                                                 + kinematics(cp.model, (u["q[1]"], u["q[2]"]),
                                                                              (u["qd[1]"], u["qd[2]"])).xdot[1] ** 2))
-        origin = energy(first, u0) + first["S"] - ke(u0)
+        e0s0 = energy(first, u0) + first["S"]
+        origin = e0s0 - ke(u0)
         S_before, paid = first["S"], 0
         for _ in range(300):
             h = float(rng.uniform(1e-4, 3e-2))
@@ -67,8 +69,8 @@ def test_balance_after_payment_is_never_positive_on_random_inputs(fmu_dir, mode,
             o = _set(sim, u)
             R_hat = energy(o, u) + o["S"] - origin + (w - u0["actuator_work"]) - ke(u)
             assert o["S"] >= 0.0 and o["S"] <= S_before + 1e-15 + h * 1e3  # pays at most what it holds
-            if o["S"] > 0.0:  # the tank had enough: nothing created is left unpaid
-                assert R_hat <= 1e-12 * max(1.0, abs(w)), R_hat
+            if o["S"] > 0.0:  # the tank had enough: nothing created beyond the allowance is left unpaid
+                assert R_hat <= cp.tank_allowance * e0s0 + 1e-12 * max(1.0, abs(w)), R_hat
             paid = max(paid, int(o["S"] < S_before))
             S_before = o["S"]
         assert paid
@@ -100,17 +102,34 @@ def test_tank_off_ignores_actuator_work_bit_for_bit(fmu_dir):
 
 def test_pure_payment():
     assert tank.paid(0.02, -1.0) == 0.02 and tank.paid(0.02, 0.005) == pytest.approx(0.015)
+    assert tank.paid(0.02, 0.5) == 0.0
+
+
+def test_the_spring_pays_first_then_S_and_nothing_within_the_allowance():
+    cp = ControllerParams(kd=25.0, tank_allowance=0.04)
+    o = tank.TankOrigin(energy=0.02, work=0.0, kinetic=0.0)
+    x, s = (0.6, 0.1), (0.5, 0.1, 0.01)  # spring 1/2 25 0.1^2 = 0.125 J
+    assert tank.pay(cp, x, s, 0.04 * 0.02, o) == s  # within the allowance: nothing paid
+    assert tank.pay(cp, x, s, float("nan"), o) == s
+    xd0, xd1, S = tank.pay(cp, x, s, 0.0008 + 0.1, o)  # 0.1 J of the spring's 0.125 J
+    assert S == 0.01 and xd1 == 0.1 and 0.5 * 25.0 * (0.6 - xd0) ** 2 == pytest.approx(0.025)
+    assert 0.5 < xd0 < 0.6  # towards x, along x - x_d
+    assert tank.pay(cp, x, s, 0.0008 + 0.125 + 0.004, o) == pytest.approx((0.6, 0.1, 0.006))
+    assert tank.pay(cp, x, s, 1.0, o) == (0.6, 0.1, 0.0)  # all of it, never below 0
 
 
 @pytest.mark.parametrize("case", ["pic_exact", "rpic"])
 @pytest.mark.parametrize("step,phase", [(2e-3, 0.0), (7.3e-3, 0.4), (2e-2, 0.85)])
-def test_closed_loop_R_stays_at_round_off_with_gauss_seidel(run, case, step, phase):
+def test_closed_loop_R_stays_within_the_allowance_with_gauss_seidel(run, case, step, phase):
     """With the exact model and Gauss-Seidel, the controller's balance is R itself (to the plant's
-    integration error): R <= 0 at every communication point where the tank still holds energy,
-    at any step; an empty tank stays at S = 0."""
+    integration error): R <= a (E0 + S0) at every communication point where the tank still holds
+    energy, at any step, and S never empties here (the spring pays first)."""
     r = run(Scenario(case=case, coupling="tank", step=step, phase=phase, stop=3.0))
     s = analysis.series(r)
     assert r.completed and np.all(r["S"] >= 0.0)
     holding = r["S"] > 0.0
     assert holding[:10].all()
-    assert np.nanmax(s.R[holding]) <= 1e-9
+    bound = 0.04 * (s.E[0] + r["S"][0])
+    assert holding.all() and np.nanmax(s.R) <= bound + 1e-9
+    if case == "pic_exact" and step > 5e-3:  # plain coupling creates 1.4 mJ and more here: the tank pays
+        assert np.nanmax(s.R) == pytest.approx(bound, rel=1e-6)

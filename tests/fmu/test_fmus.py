@@ -26,7 +26,7 @@ PLANT_OUTPUTS = ["q[1]", "q[2]", "qd[1]", "qd[2]", "fe[1]", "fe[2]", "x[1]", "x[
                  "qdd[1]", "qdd[2]", "kinetic_energy", "wall_work", "actuator_work"]
 CONTROLLER_PARAMETERS = ["mode", "valve", "mass_scale", "m1", "m2", "I1", "I2", "l1", "l2", "L1", "L2",
                          "md", "dd", "kd", "S0", "gamma", "c", "V[1]", "V[2]", "coupling_tank", "fe_feedthrough",
-                         "motion_feedthrough"]
+                         "motion_feedthrough", "tank_allowance"]
 CONTROLLER_INPUTS = ["q[1]", "q[2]", "qd[1]", "qd[2]", "fe[1]", "fe[2]", "actuator_work"]
 CONTROLLER_OUTPUTS = ["tau[1]", "tau[2]", "x_d[1]", "x_d[2]", "S", "alpha", "z", "E", "fe_gain[1]", "fe_gain[2]",
                       "fe_gain[3]", "fe_gain[4]", "fe_ref[1]", "fe_ref[2]",
@@ -69,7 +69,7 @@ def check_contract(root, parameters, inputs, outputs):
     for n, (_, sv) in vs.items():
         assert sv.get("description"), n
         typ = sv[0]
-        if typ.tag == "Real" and n not in ("mass_scale", "wall_normal[1]", "wall_normal[2]", "alpha"):
+        if typ.tag == "Real" and n not in ("mass_scale", "wall_normal[1]", "wall_normal[2]", "alpha", "tank_allowance"):
             assert typ.get("unit"), f"{n} has no unit"
     assert set(vs) == set(parameters) | set(inputs) | set(outputs)
     return vs
@@ -176,6 +176,8 @@ def test_non_finite_input_is_fmi2error_naming_it(fmu_dir, name, inp, value):
     ("ImpedanceController", {"mode": 7}, "mode"),
     ("ImpedanceController", {"coupling_tank": 2}, "coupling_tank"),
     ("ImpedanceController", {"coupling_tank": -1}, "coupling_tank"),
+    ("ImpedanceController", {"tank_allowance": 1.5}, "tank_allowance"),
+    ("ImpedanceController", {"tank_allowance": -0.01}, "tank_allowance"),
     ("ImpedanceController", {"fe_feedthrough": 2}, "fe_feedthrough"),
     ("ImpedanceController", {"motion_feedthrough": -1}, "motion_feedthrough"),
     ("ImpedanceController", {"I2": 0.0}, "I2"),
