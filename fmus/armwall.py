@@ -66,8 +66,8 @@ class ArmWall(Fmi2Slave):
         self.tau_held = (0.0, 0.0)
         self.port_guard = False
         self.guard = None  # the last step's Guard (port_guard on)
-        self.feed = None  # the last step's Feed (gains connected and not all zero)
-        self.motion = None  # the last step's Motion (likewise)
+        #: the last step's torque with its feeds folded (integrator.fold): what the step held
+        self.fed = (0.0, 0.0, None, None)
 
         parameters = self.parameter_variables()
         variables = [v for v in parameters if v.name not in DECLARED_LAST]
@@ -110,7 +110,7 @@ class ArmWall(Fmi2Slave):
         q0, qd0 = (p["q0[1]"], p["q0[2]"]), (p["qd0[1]"], p["qd0[2]"])
         self.model = integrator.PlantModel(a, w)
         self.port_guard = p["port_guard"] == 1
-        self.guard = self.feed = self.motion = None
+        self.guard, self.fed = None, (0.0, 0.0, None, None)
         self.y = (q0[0], q0[1], qd0[0], qd0[1], 0.0, 0.0)
         self.contact = integrator.switching_value(self.model, self.y) > 0.0
         self._update_outputs()
@@ -123,17 +123,16 @@ class ArmWall(Fmi2Slave):
         # parameters are final now; the torque set during initialization is the first one held
         if self._start():
             self.tau_held = (self.u[0], self.u[1])
-            self.feed, self.motion = self._feeds()
+            self.fed = self._fed()
             self._update_outputs()
 
-    def _feeds(self):
-        """The force and motion feeds (integrator.Feed, Motion) of the inputs held now, each None
-        when its gains are all zero: inputs 2-7 are fe_gain and fe_ref, 8-19 q_gain, qd_gain,
-        q_ref and qd_ref."""
-        u = self.u
-        feed, motion = u[2:8], u[8:20]
-        return (integrator.Feed._make(feed) if any(feed[:4]) else None,
-                integrator.Motion._make(motion) if any(motion[:8]) else None)
+    def _fed(self) -> integrator.Folded:
+        """The held torque with the force and motion feeds of the inputs held now folded in, a
+        feed left out when its gains are all zero: inputs 2-7 are fe_gain and fe_ref (in the
+        layout of integrator.Feed), 8-19 q_gain, qd_gain, q_ref and qd_ref (integrator.Motion)."""
+        v = self.u[:20]
+        return integrator.fold(v[0], v[1], v[2:8] if v[2] or v[3] or v[4] or v[5] else None,
+                               v[8:20] if any(v[8:16]) else None)
 
     def _update_outputs(self) -> None:
         m, y = self.model, self.y
@@ -145,8 +144,8 @@ class ArmWall(Fmi2Slave):
             fe = (m.wall.normal[0] * fn, m.wall.normal[1] * fn)
         else:
             fe = (0.0, 0.0)
-        d = integrator.derivatives(m.coefficients, y, self.contact, self.tau_held[0], self.tau_held[1], self.guard,
-                                   self.feed, self.motion)
+        base1, base2, kf, km = self.fed
+        d = integrator.derivatives(m.coefficients, y, self.contact, base1, base2, self.guard, kf, km)
         self.out[:] = [y[0], y[1], y[2], y[3], fe[0], fe[1], x[0], x[1], xdot[0], xdot[1], d[2], d[3],
                        arm.kinetic_energy(m.arm, y[1], y[2], y[3]), y[5], y[4]]
 
@@ -156,12 +155,12 @@ class ArmWall(Fmi2Slave):
         u = self.u
         tau = self.tau_held = (u[0], u[1])
         max_substep = self.built_from["max_substep"]
-        feed, motion = self._feeds()
+        fed = self._fed()
         try:
             guard = (integrator.port_guard_dynamics(self.model, self.y, tau[0], tau[1], step_size, max_substep)
                      if self.port_guard else None)
-            y, contact = integrator.advance(self.model, self.y, self.contact, tau[0], tau[1], step_size,
-                                            max_substep, guard, feed, motion)
+            y, contact = integrator.advance_folded(self.model, self.y, self.contact, fed, step_size, max_substep,
+                                                   guard)
             total = y[0] + y[1] + y[2] + y[3] + y[4] + y[5]
             finite = total - total == 0.0  # false when any entry is NaN or infinite
         except (ArithmeticError, ValueError) as e:  # overflow of a runaway state
@@ -170,6 +169,6 @@ class ArmWall(Fmi2Slave):
             self.fail(f"ArmWall: the state became non-finite in the step from t = {current_time!r} s "
                                 f"(q = ({self.y[0]!r}, {self.y[1]!r}) rad, tau = {self.tau_held!r} N m: {y})")
             return False
-        self.y, self.contact, self.guard, self.feed, self.motion = y, contact, guard, feed, motion
+        self.y, self.contact, self.guard, self.fed = y, contact, guard, fed
         self._update_outputs()
         return True

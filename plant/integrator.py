@@ -21,7 +21,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from functools import cached_property
 from math import ceil, cos, sin
-from typing import NamedTuple, Optional
+from typing import NamedTuple, Optional, Sequence
 
 from plant import arm, wall
 from plant.params import ArmParams, WallParams
@@ -89,13 +89,40 @@ class Motion(NamedTuple):
     w2: float
 
 
+FeedGains = tuple[float, float, float, float]  # K of a Feed, row-major
+MotionGains = tuple[float, float, float, float, float, float, float, float]  # Kq, Kqd of a Motion
+
+
+Folded = tuple[float, float, Optional[FeedGains], Optional[MotionGains]]
+
+
+def fold(tau1: float, tau2: float, feed: "Optional[Sequence[float]]", motion: "Optional[Sequence[float]]") -> Folded:
+    """The fed torque split into what is constant over the step and the gains on the state
+    (``feed`` and ``motion`` in the layout of Feed and Motion):
+    tau_eff(t) = tau + K (f_e(t) - f_ref) + Kq (q(t) - q_ref) + Kqd (qd(t) - qd_ref)
+    = base + K f_e(t) + Kq q(t) + Kqd qd(t), base = tau - K f_ref - Kq q_ref - Kqd qd_ref, taken
+    once per communication step so that ``derivatives`` adds only the products (it runs sixteen
+    times a step and more). Returns (base1, base2, K or None, (Kq, Kqd) or None)."""
+    kf = km = None
+    if feed is not None:
+        k11, k12, k21, k22, r1, r2 = feed
+        tau1, tau2 = tau1 - (k11 * r1 + k12 * r2), tau2 - (k21 * r1 + k22 * r2)
+        kf = (k11, k12, k21, k22)
+    if motion is not None:
+        a11, a12, a21, a22, b11, b12, b21, b22, qr1, qr2, wr1, wr2 = motion
+        tau1 -= a11 * qr1 + a12 * qr2 + b11 * wr1 + b12 * wr2
+        tau2 -= a21 * qr1 + a22 * qr2 + b21 * wr1 + b22 * wr2
+        km = (a11, a12, a21, a22, b11, b12, b21, b22)
+    return tau1, tau2, kf, km
+
+
 def derivatives(k: tuple[float, ...], y: State, contact: bool, tau1: float, tau2: float,
-                guard: "Optional[Guard]" = None, feed: Optional[Feed] = None,
-                motion: Optional[Motion] = None) -> State:
-    """d/dt of the plant state, Eq. (1) with the wall force of the held contact mode; with a
-    ``feed`` (the controller's force feedback, see ``Feed``), a ``motion`` feed (its response to
-    q and qd, see ``Motion``) and a ``guard`` (port_guard on, see ``Guard``) under their
-    effective torque, the feeds first.
+                guard: "Optional[Guard]" = None, feed: Optional[FeedGains] = None,
+                motion: Optional[MotionGains] = None) -> State:
+    """d/dt of the plant state, Eq. (1) with the wall force of the held contact mode; with the
+    gains of a force ``feed`` and a ``motion`` feed (``fold``: tau1, tau2 are then the folded
+    base) and a ``guard`` (port_guard on, see ``Guard``) under their effective torque, the feeds
+    first.
 
     Written out in scalars because it runs forty times per 1 ms communication step; it is the
     same physics as ``arm.forward_dynamics`` with ``wall.contact_force`` (a test holds them equal).
@@ -116,18 +143,15 @@ def derivatives(k: tuple[float, ...], y: State, contact: bool, tau1: float, tau2
         fn = ke * ((px - L1 * c1 - L2 * c12) * nx + (py - L1 * s1 - L2 * s12) * ny) - de * (vx * nx + vy * ny)
         fx, fy = nx * fn, ny * fn
         pw = -(vx * fx + vy * fy)
+        if feed is not None:  # out of contact f_e = 0: the base alone
+            k11, k12, k21, k22 = feed
+            tau1, tau2 = tau1 + (k11 * fx + k12 * fy), tau2 + (k21 * fx + k22 * fy)
     else:
         fx = fy = pw = 0.0
-    if feed is not None:
-        k11, k12, k21, k22, r1, r2 = feed
-        dfx, dfy = fx - r1, fy - r2
-        if dfx != 0.0 or dfy != 0.0:  # e.g. free motion after a sample taken in free motion
-            tau1, tau2 = tau1 + (k11 * dfx + k12 * dfy), tau2 + (k21 * dfx + k22 * dfy)
     if motion is not None:
-        a11, a12, a21, a22, b11, b12, b21, b22, qr1, qr2, wr1, wr2 = motion
-        d1, d2, e1, e2 = q1 - qr1, q2 - qr2, w1 - wr1, w2 - wr2
-        tau1 += a11 * d1 + a12 * d2 + b11 * e1 + b12 * e2
-        tau2 += a21 * d1 + a22 * d2 + b21 * e1 + b22 * e2
+        a11, a12, a21, a22, b11, b12, b21, b22 = motion
+        tau1 += a11 * q1 + a12 * q2 + b11 * w1 + b12 * w2
+        tau2 += a21 * q1 + a22 * q2 + b21 * w1 + b22 * w2
     if guard is not None:
         excess = tau1 * w1 + tau2 * w2 - guard.accounted_power
         if excess > 0.0:
@@ -219,8 +243,10 @@ def port_guard_dynamics(model: PlantModel, y: State, tau1: float, tau2: float, h
 
 
 def rk4_step(k: tuple[float, ...], y: State, dt: float, contact: bool, tau1: float, tau2: float,
-             guard: Optional[Guard] = None, feed: Optional[Feed] = None, motion: Optional[Motion] = None) -> State:
-    """One classical RK4 step of length dt with the contact mode held (and the step's guard and feeds)."""
+             guard: Optional[Guard] = None, feed: Optional[FeedGains] = None,
+             motion: Optional[MotionGains] = None) -> State:
+    """One classical RK4 step of length dt with the contact mode held (and the step's guard and
+    folded feeds, see ``fold``)."""
     f = derivatives
     k1 = f(k, y, contact, tau1, tau2, guard, feed, motion)
     hd = 0.5 * dt
@@ -270,7 +296,7 @@ def switching_value(model: PlantModel, y: State) -> float:
 def _locate_switch(
     k: tuple[float, ...], y: State, dt: float, contact: bool,
     tau1: float, tau2: float, phi_a: float, phi_b: float, guard: Optional[Guard] = None,
-    feed: Optional[Feed] = None, motion: Optional[Motion] = None,
+    feed: Optional[FeedGains] = None, motion: Optional[MotionGains] = None,
 ) -> float:
     """Time in (0, dt] at which the switching function changes sign along the held-mode flow.
 
@@ -311,8 +337,16 @@ def advance(
     switches then follow the guarded flow too); ``feed`` and ``motion``: the controller's force
     feedback and its response to the motion, when their gains are connected (``Feed``, ``Motion``).
     """
+    return advance_folded(model, y, contact, fold(tau1, tau2, feed, motion), h, max_substep, guard)
+
+
+def advance_folded(model: PlantModel, y: State, contact: bool, fed: Folded, h: float, max_substep: float,
+                   guard: Optional[Guard] = None) -> tuple[State, bool]:
+    """``advance`` with the held torque and its feeds already folded (``fold``), as ArmWall
+    takes them once per step for the step and its outputs."""
     k = model.coefficients
     n, dt = substeps(h, max_substep)
+    tau1, tau2, feed, motion = fed
     for _ in range(n):
         rem = dt
         for _ in range(_MAX_SWITCHES_PER_SUBSTEP):
