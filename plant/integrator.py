@@ -152,8 +152,9 @@ def derivatives(k: tuple[float, ...], y: State, contact: bool, tau1: float, tau2
         a11, a12, a21, a22, b11, b12, b21, b22 = motion
         tau1 += a11 * q1 + a12 * q2 + b11 * w1 + b12 * w2
         tau2 += a21 * q1 + a22 * q2 + b21 * w1 + b22 * w2
+    power = tau1 * w1 + tau2 * w2  # the actuators' power, and the guard's test
     if guard is not None:
-        excess = tau1 * w1 + tau2 * w2 - guard.accounted_power
+        excess = power - guard.accounted_power
         if excess > 0.0:
             ww = w1 * w1 + w2 * w2
             if ww > 0.0:
@@ -162,6 +163,7 @@ def derivatives(k: tuple[float, ...], y: State, contact: bool, tau1: float, tau2
                     beta = guard.beta_max
                     guard.capped[0] += 1
                 tau1, tau2 = tau1 - beta * w1, tau2 - beta * w2
+                power = tau1 * w1 + tau2 * w2
     if contact:
         g1 = tau1 + j11 * fx + j21 * fy
         g2 = tau2 + j12 * fx + j22 * fy
@@ -173,7 +175,7 @@ def derivatives(k: tuple[float, ...], y: State, contact: bool, tau1: float, tau2
     m11 = a + 2.0 * b * c2
     m12 = d + b * c2
     det = m11 * d - m12 * m12
-    return (w1, w2, (d * r1 - m12 * r2) / det, (m11 * r2 - m12 * r1) / det, tau1 * w1 + tau2 * w2, pw)
+    return (w1, w2, (d * r1 - m12 * r2) / det, (m11 * r2 - m12 * r1) / det, power, pw)
 
 
 def substeps(h: float, max_substep: float) -> tuple[int, float]:
