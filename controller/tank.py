@@ -1,5 +1,6 @@
 """The coupling tank: the controller's own storage, the impedance's spring and the valve's S, as
-the tank for the energy the sampled loop creates (issue 11; the energy tanks of the two-layer approach, Franken, Stramigioli et al. 2011).
+the tank for the energy the sampled loop creates (issue 11; the energy tanks of the two-layer
+approach, Franken, Stramigioli et al. 2011).
 
 The plant reports the exact energy its actuators received, actuator_work W (the integral of
 tau . qd). With it the controller can close the loop's energy balance at a communication point

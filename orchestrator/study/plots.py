@@ -30,19 +30,50 @@ ERROR_PANELS = [("x_err_max", "max |x - x_ref| (m)"), ("x_err_rms", "RMS |x - x_
 
 
 
+#: Above this many groups a figure draws a row of panels per case, its legend beside the row: a
+#: study over couplings or a parameter axis has dozens, which one legend in the axes buries.
+LINES_PER_PANEL = 8
+
+
 def _save(fig, path: Path) -> Path:
-    """Lay the figure out, write it to ``path`` and release it."""
+    """Lay the figure out, write it to ``path`` (legends beside the axes included) and release it."""
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    fig.savefig(path, dpi=110, bbox_inches="tight")
     plt.close(fig)
     return Path(path)
 
-def _colour(g: "GroupResult", palette: dict) -> str:
-    key = (g.case, g.axes)
-    if key not in palette:
-        base = COLOURS.get(g.case) if not g.axes else None
-        palette[key] = base or f"C{len(palette) % 10}"
-    return palette[key]
+
+def _rows(outcome: "StudyOutcome") -> list[list["GroupResult"]]:
+    """The groups of each row of a figure: all in one, or one row per case when there are more
+    than LINES_PER_PANEL."""
+    groups = list(outcome.groups)
+    if len(groups) <= LINES_PER_PANEL:
+        return [groups]
+    by_case: dict[str, list] = {}
+    for g in groups:
+        by_case.setdefault(g.case, []).append(g)
+    return list(by_case.values())
+
+
+def _legend_beside(ax) -> None:
+    """The legend to the right of the axes, for a row with many lines."""
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend(fontsize=6, loc="upper left", bbox_to_anchor=(1.02, 1.0), borderaxespad=0.0)
+
+class Palette:
+    """A colour per case and axis combination; for a figure with a row per case (``by_axes``) a
+    colour per axis combination, the same in every row."""
+
+    def __init__(self, by_axes: bool = False):
+        self.by_axes = by_axes
+        self.colours: dict = {}
+
+    def colour(self, g: "GroupResult") -> str:
+        key = g.axes if self.by_axes else (g.case, g.axes)
+        if key not in self.colours:
+            base = COLOURS.get(g.case) if not g.axes else None
+            self.colours[key] = base or f"C{len(self.colours) % 10}"
+        return self.colours[key]
 
 
 def _label(g: "GroupResult") -> str:
@@ -64,16 +95,32 @@ def _xy(g: "GroupResult", metric: str, grid_only: bool = True, how: str = "worst
     return h, v
 
 
+def _has_errors(g: "GroupResult") -> bool:
+    return any(np.any(np.isfinite(e) & (e > 0)) for e in (_xy(g, m)[1] for m, _ in ERROR_PANELS))
+
+
 def errors_figure(outcome: "StudyOutcome", path: Path) -> Path:
-    fig, axes = plt.subplots(2, 2, figsize=(11, 8), sharex=True)
-    palette: dict = {}
-    for ax, (metric, ylabel) in zip(axes.flat, ERROR_PANELS):
-        for g in outcome.groups:
+    rows = _rows(outcome)
+    split = len(rows) > 1
+    if split:  # a case none of whose runs has errors (all stopped: IC) gets no row
+        rows = [r for r in rows if any(_has_errors(g) for g in r)] or rows[:1]
+    if not split:
+        fig, axes = plt.subplots(2, 2, figsize=(11, 8), sharex=True)
+        panels = [(ax, metric, ylabel, rows[0]) for ax, (metric, ylabel) in zip(axes.flat, ERROR_PANELS)]
+        bottom = list(axes[-1])
+    else:
+        fig, axes = plt.subplots(len(rows), 4, figsize=(19, 3.3 * len(rows) + 0.6), sharex=True, squeeze=False)
+        panels = [(ax, metric, ylabel, groups) for row, groups in zip(axes, rows)
+                  for ax, (metric, ylabel) in zip(row, ERROR_PANELS)]
+        bottom = list(axes[-1])
+    palette = Palette(by_axes=split)
+    for ax, metric, ylabel, groups in panels:
+        for g in groups:
             h, e = _xy(g, metric)
             ok = np.isfinite(e) & (e > 0)
             if not ok.any():
                 continue
-            c, fit = _colour(g, palette), g.fits[metric]
+            c, fit = palette.colour(g), g.fits[metric]
             order = "p = n/a" if not math.isfinite(fit.order) else \
                 f"p = {fit.order:.2f}" if fit.asymptotic else f"p ~ {fit.order:.2f}, not asymptotic"
             ax.loglog(h[ok], e[ok], STYLE.get(g.algorithm, "-"), color=c, marker="o", ms=3, lw=1.0,
@@ -84,22 +131,42 @@ def errors_figure(outcome: "StudyOutcome", path: Path) -> Path:
                 hc, ec = np.exp(np.mean(np.log(h[sel]))), np.exp(np.mean(np.log(e[sel])))
                 hs = np.array([fit.h_min, fit.h_max])
                 ax.loglog(hs, ec * (hs / hc) ** fit.order, color=c, lw=3.0, alpha=0.25)
-        ax.set_ylabel(ylabel)
+        ax.set_ylabel(ylabel, fontsize=8 if split else None)
         ax.grid(True, which="both", lw=0.3)
-        _legend(ax)
-    for ax in axes[-1]:
+        if not split:
+            _legend(ax)
+        elif metric == ERROR_PANELS[-1][0]:  # the orders differ by metric: the last panel's legend says the RMS force's
+            _legend_beside(ax)
+    for ax in bottom:
         ax.set_xlabel("communication step h (s)")
     fig.suptitle(f"Errors against the reference (h_ref = {outcome.study.ref_step:g} s, phase 0), at each run's own "
-                 "communication points, worst over phases; shaded: the fitted asymptotic range", fontsize=9)
+                 "communication points, worst over phases; shaded: the fitted asymptotic range"
+                 + ("; a row per case, the orders in the legend are the last panel's" if split else ""),
+                 fontsize=9)
     return _save(fig, path)
 
 
 def passivity_figure(outcome: "StudyOutcome", path: Path) -> Path:
-    fig, (ax_r, ax_e) = plt.subplots(1, 2, figsize=(12, 4.8), sharex=True)
-    palette: dict = {}
+    rows = _rows(outcome)
+    fig, axes = plt.subplots(len(rows), 2, figsize=(12 if len(rows) == 1 else 14, 4.8 if len(rows) == 1 else
+                                                    3.6 * len(rows) + 0.8), sharex=True, squeeze=False)
+    palette = Palette(by_axes=len(rows) > 1)
+    for (ax_r, ax_e), groups in zip(axes, rows):
+        _passivity_row(ax_r, ax_e, groups, palette, beside=len(rows) > 1)
+    for ax in axes[-1]:
+        ax.set_xlabel("communication step h (s)")
+    k = outcome.study.phases
+    fig.suptitle(f"Passivity against h over {k} grid phase(s): line = worst phase, band = best to worst, "
+                 "dots = the verification's steps (worst phase),\nx = a phase stopped or blew up; "
+                 "star: the largest passive step" + ("; a row per case" if len(rows) > 1 else ""), fontsize=9)
+    return _save(fig, path)
+
+
+def _passivity_row(ax_r, ax_e, groups: list, palette: Palette, beside: bool) -> None:
+    """max R and max E against h of ``groups`` on one pair of axes."""
     bounds = []
-    for g in outcome.groups:
-        c, ls = _colour(g, palette), STYLE.get(g.algorithm, "-")
+    for g in groups:
+        c, ls = palette.colour(g), STYLE.get(g.algorithm, "-")
         h, r = _xy(g, "max_R", grid_only=False)
         _, r_best = _xy(g, "max_R", grid_only=False, how="best")
         # max R >= R(0) = 0; on log axes 0 is drawn at the floor. A step where some phase has no
@@ -141,17 +208,16 @@ def passivity_figure(outcome: "StudyOutcome", path: Path) -> Path:
         # the passivity question lives near the bound; runs that blow up leave the chart
         ax_r.set_ylim(R_FLOOR / 2, 1e3 * bound)
         ax_e.set_ylim(0.8 * bound, 1e3 * bound)
-    ax_r.set_ylabel(f"max R (J): energy the loop generated (<= {R_FLOOR:g} drawn at {R_FLOOR:g})")
-    ax_e.set_ylabel("max E (J), the mode's energy")
+    ax_r.set_ylabel(f"max R (J): energy the loop generated (<= {R_FLOOR:g} drawn at {R_FLOOR:g})",
+                    fontsize=7 if beside else None)
+    ax_e.set_ylabel("max E (J), the mode's energy", fontsize=8 if beside else None)
     for ax in (ax_r, ax_e):
-        ax.set_xlabel("communication step h (s)")
         ax.grid(True, which="both", lw=0.3)
-        _legend(ax)
-    k = outcome.study.phases
-    fig.suptitle(f"Passivity against h over {k} grid phase(s): line = worst phase, band = best to worst, "
-                 "dots = the verification's steps (worst phase),\nx = a phase stopped or blew up; "
-                 "star: the largest passive step", fontsize=9)
-    return _save(fig, path)
+    if beside:  # one legend for the row: both panels draw the same lines
+        _legend_beside(ax_e)
+    else:
+        _legend(ax_r)
+        _legend(ax_e)
 
 
 def _phase_steps(g: "GroupResult", count: int = 4) -> list:
@@ -197,18 +263,22 @@ def phase_figure(outcome: "StudyOutcome", path: Path) -> Path:
 
 
 def wall_time_figure(outcome: "StudyOutcome", path: Path) -> Path:
-    fig, ax = plt.subplots(figsize=(6.5, 4.5))
-    palette: dict = {}
-    for g in outcome.groups:
-        h, w = _xy(g, "wall_time", how="median")
-        ok = np.isfinite(w) & (w > 0)
-        if ok.any():
-            ax.loglog(h[ok], w[ok], STYLE.get(g.algorithm, "-"), color=_colour(g, palette), marker="o", ms=3,
-                      lw=1.0, label=_label(g))
-    ax.set_xlabel("communication step h (s)")
-    ax.set_ylabel("wall time of the run (s), median over phases")
-    ax.grid(True, which="both", lw=0.3)
-    _legend(ax)
+    rows = _rows(outcome)
+    fig, axes = plt.subplots(len(rows), 1, figsize=(6.5 if len(rows) == 1 else 9.5, 4.5 if len(rows) == 1 else
+                                                    3.0 * len(rows) + 0.4), sharex=True, squeeze=False)
+    palette = Palette(by_axes=len(rows) > 1)
+    for (ax,), groups in zip(axes, rows):
+        for g in groups:
+            h, w = _xy(g, "wall_time", how="median")
+            ok = np.isfinite(w) & (w > 0)
+            if ok.any():
+                ax.loglog(h[ok], w[ok], STYLE.get(g.algorithm, "-"), color=palette.colour(g), marker="o", ms=3,
+                          lw=1.0, label=_label(g))
+        ax.set_ylabel("wall time of the run (s),\nmedian over phases" if len(rows) > 1 else
+                      "wall time of the run (s), median over phases", fontsize=8 if len(rows) > 1 else None)
+        ax.grid(True, which="both", lw=0.3)
+        (_legend_beside if len(rows) > 1 else _legend)(ax)
+    axes[-1][0].set_xlabel("communication step h (s)")
     return _save(fig, path)
 
 

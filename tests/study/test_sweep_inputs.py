@@ -150,3 +150,26 @@ def test_a_coupling_axis_and_the_layers_parameters():
     st = study_from(p.parse_args(["sweep", "--couplings", "layer", "--grid", "layer.inertia_bound=0.1,0.3",
                                   "--cases", "rpic", "--algorithms", "jacobi", "--steps", "1e-3"]))
     assert sorted({r.scenario.layer["inertia_bound"] for r in st.runs() if r.role == "grid"}) == [0.1, 0.3]
+
+
+def test_a_study_with_many_groups_draws_a_row_per_case(tmp_path, fmu_dir):
+    """Ten groups (two cases x five gammas): every figure a row per case, the legend beside it,
+    so that no legend buries its axes; eight or fewer keep the single row of today."""
+    from types import SimpleNamespace
+
+    from matplotlib.image import imread
+
+    from orchestrator.study import plots
+
+    few = [SimpleNamespace(case=c) for c in ("pic_exact", "rpic") for _ in range(4)]
+    assert plots._rows(SimpleNamespace(groups=few)) == [few]
+    many = few + [SimpleNamespace(case="pic_exact")]
+    assert [[g.case for g in row] for row in plots._rows(SimpleNamespace(groups=many))] == [["pic_exact"] * 5,
+                                                                                            ["rpic"] * 4]
+    args = ["--stop", "0.1", "--cases", "pic_exact,rpic", "--algorithms", "jacobi", "--phases", "1", "--verify", "0",
+            "--steps", "2e-2", "--grid", "controller.gamma=10,20,50,100,200"]
+    assert main(_sweep(tmp_path, fmu_dir, *args)) == 0
+    # (height, width) in pixels at 110 dpi; one row: errors 8 x 11 in, passivity 4.8 high, wall time 4.5
+    size = {n: imread(tmp_path / "out" / n).shape[:2] for n in ("errors.png", "passivity.png", "wall_time.png")}
+    assert size["errors.png"][1] > 1.5 * 11 * 110, size  # four panels a row
+    assert size["passivity.png"][0] > 1.4 * 4.8 * 110 and size["wall_time.png"][0] > 1.3 * 4.5 * 110, size
