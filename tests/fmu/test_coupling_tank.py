@@ -133,3 +133,18 @@ def test_closed_loop_R_stays_within_the_allowance_with_gauss_seidel(run, case, s
     assert holding.all() and np.nanmax(s.R) <= bound + 1e-9
     if case == "pic_exact" and step > 5e-3:  # plain coupling creates 1.4 mJ and more here: the tank pays
         assert np.nanmax(s.R) == pytest.approx(bound, rel=1e-6)
+
+
+@pytest.mark.parametrize("case,algorithm,bound", [("pic_exact", "jacobi", 0.05), ("pic_mass1.8", "jacobi", 0.3),
+                                                  ("pic_mass1.8", "gauss-seidel", 0.15)])
+def test_no_blow_up_at_20_ms_where_plain_coupling_blows_up(run, case, algorithm, bound):
+    """Paying from the spring keeps the loop bounded at 20 ms even where R_hat is not R (model
+    error) or a step late (Jacobi): max E stays within ``bound`` J (E0 + S0 = 0.02 J), where zoh
+    reaches joules in the same run."""
+    def max_E(coupling):
+        r = run(Scenario(case=case, algorithm=algorithm, coupling=coupling, step=2e-2, phase=0.375))
+        return r.completed, float(np.nanmax(analysis.series(r).E))
+
+    completed, tank_E = max_E("tank")
+    assert completed and tank_E < bound, tank_E
+    assert max_E("zoh")[1] > 1.0
