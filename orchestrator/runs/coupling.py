@@ -9,7 +9,8 @@ export writes exactly these):
 - ``layer``: PassivityLayer.fmu between controller and plant: a passivity observer of the
   sampled port (from the plant's actuator_work) and a damper that removes what it observed.
 - ``tank``: the controller's ``coupling_tank = 1`` with the plant's actuator_work connected to
-  it: the valve's storage S pays for the energy the loop created (controller/tank.py).
+  it: the controller's storage (the impedance's spring, then S) pays for the energy the loop
+  created beyond an allowance (controller/tank.py).
 - ``force``: the controller's force feedback fed through to the plant (``fe_feedthrough = 1``;
   fe_gain and fe_ref connected): inside its substeps the plant applies the controller's torque
   for the contact force of each instant, tau + K (f_e(t) - f_ref), which Eq. (14) is exactly,
