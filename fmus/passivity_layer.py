@@ -89,19 +89,19 @@ class PassivityLayer(Fmi2Slave):
         and serve the last good values (never raise: hosts die of it, NOTES 7)."""
         out = self.last_out
         if self.params is not None:
-            u = self.u
+            v = self.u[:]  # the five inputs at once (iterating the C array costs five times more)
             try:
-                stale = self.u_at_step is not None and list(u) == self.u_at_step
-                o = layer.outputs(self.params, self._current_state(), (u[0], u[1]), (u[2], u[3]), u[4], stale)
-                new = [o.tau[0], o.tau[1], o.generated_energy, o.dissipated_energy]
-                total = sum(new)
+                state = self.state if self.state is not None else LayerState(W0=v[4])
+                (t1, t2), g, d, _ = layer.outputs(self.params, state, (v[0], v[1]), (v[2], v[3]), v[4],
+                                                  v == self.u_at_step)
+                total = t1 + t2 + g + d
                 if total - total != 0.0:  # some output is NaN or infinite
-                    raise ValueError(f"non-finite output {new!r}")
-                out = self.last_out = new
-                self.served_from, self.computed = (u[0], u[1]), True
+                    raise ValueError(f"non-finite output {[t1, t2, g, d]!r}")
+                out = self.last_out = [t1, t2, g, d]
+                self.served_from, self.computed = (v[0], v[1]), True
             except Exception as e:  # noqa: BLE001 - a getter must never raise
-                self.fail(f"PassivityLayer: tau_in = ({u[0]!r}, {u[1]!r}) N.m, qd = ({u[2]!r}, {u[3]!r}) rad/s, "
-                          f"actuator_work = {u[4]!r} J: {e}")
+                self.fail(f"PassivityLayer: tau_in = ({v[0]!r}, {v[1]!r}) N.m, qd = ({v[2]!r}, {v[3]!r}) rad/s, "
+                          f"actuator_work = {v[4]!r} J: {e}")
         self.out[:] = out
         self.valid[0] = 1
         return self.out
@@ -115,12 +115,13 @@ class PassivityLayer(Fmi2Slave):
         # the plant holds the torque a master read last: after a Gauss-Seidel read the outputs of
         # these inputs; after a Jacobi read (outputs first, then inputs) those of the inputs
         # before; never read since the last step, the outputs of these inputs
-        out = self.out if self.computed else self.outputs_now()
+        if not self.computed:
+            self.outputs_now()
         if self._rpic_error is not None:  # the outputs for these inputs could not be computed
             return False
-        u = self.u
-        self.state = layer.advance(self._current_state(), self.served_from, (out[0], out[1]), (u[2], u[3]),
+        v, out = self.u[:], self.last_out  # last_out: what ``out`` holds, as Python floats
+        self.state = layer.advance(self._current_state(), self.served_from, (out[0], out[1]), (v[2], v[3]),
                                    step_size)
-        self.u_at_step, self.computed = list(u), False
+        self.u_at_step, self.computed = v, False
         self.valid[0] = 0
         return True
