@@ -92,13 +92,13 @@ class PassivityLayer(Fmi2Slave):
             v = self.u[:]  # the five inputs at once (iterating the C array costs five times more)
             try:
                 state = self.state if self.state is not None else LayerState(W0=v[4])
-                (t1, t2), g, d, _ = layer.outputs(self.params, state, (v[0], v[1]), (v[2], v[3]), v[4],
-                                                  v == self.u_at_step)
+                tau_in = (v[0], v[1])
+                (t1, t2), g, d, _ = layer.outputs(self.params, state, tau_in, (v[2], v[3]), v[4], v == self.u_at_step)
                 total = t1 + t2 + g + d
                 if total - total != 0.0:  # some output is NaN or infinite
                     raise ValueError(f"non-finite output {[t1, t2, g, d]!r}")
                 out = self.last_out = [t1, t2, g, d]
-                self.served_from, self.computed = (v[0], v[1]), True
+                self.served_from, self.computed = tau_in, True
             except Exception as e:  # noqa: BLE001 - a getter must never raise
                 self.fail(f"PassivityLayer: tau_in = ({v[0]!r}, {v[1]!r}) N.m, qd = ({v[2]!r}, {v[3]!r}) rad/s, "
                           f"actuator_work = {v[4]!r} J: {e}")
@@ -120,8 +120,8 @@ class PassivityLayer(Fmi2Slave):
         if self._rpic_error is not None:  # the outputs for these inputs could not be computed
             return False
         v, out = self.u[:], self.last_out  # last_out: what ``out`` holds, as Python floats
-        self.state = layer.advance(self._current_state(), self.served_from, (out[0], out[1]), (v[2], v[3]),
-                                   step_size)
+        state = self.state if self.state is not None else self._current_state()
+        self.state = layer.advance(state, self.served_from, (out[0], out[1]), (v[2], v[3]), step_size)
         self.u_at_step, self.computed = v, False
         self.valid[0] = 0
         return True
