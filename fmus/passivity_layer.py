@@ -91,9 +91,9 @@ class PassivityLayer(Fmi2Slave):
         if self.params is not None:
             v = self.u[:]  # the five inputs at once (iterating the C array costs five times more)
             try:
-                state = self.state if self.state is not None else LayerState(W0=v[4])
                 tau_in = (v[0], v[1])
-                (t1, t2), g, d, _ = layer.outputs(self.params, state, tau_in, (v[2], v[3]), v[4], v == self.u_at_step)
+                (t1, t2), g, d, _ = layer.outputs(self.params, self._current_state(), tau_in, (v[2], v[3]), v[4],
+                                                  v == self.u_at_step)
                 total = t1 + t2 + g + d
                 if total - total != 0.0:  # some output is NaN or infinite
                     raise ValueError(f"non-finite output {[t1, t2, g, d]!r}")
@@ -120,8 +120,8 @@ class PassivityLayer(Fmi2Slave):
         if self._rpic_error is not None:  # the outputs for these inputs could not be computed
             return False
         v, out = self.u[:], self.last_out  # last_out: what ``out`` holds, as Python floats
-        state = self.state if self.state is not None else self._current_state()
-        self.state = layer.advance(state, self.served_from, (out[0], out[1]), (v[2], v[3]), step_size)
+        self.state = layer.advance(self._current_state(), self.served_from, (out[0], out[1]), (v[2], v[3]),
+                                   step_size)
         self.u_at_step, self.computed = v, False
         self.valid[0] = 0
         return True
