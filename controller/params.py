@@ -58,9 +58,10 @@ CONTROLLER_PARAMETERS: dict[str, Parameter] = table((
 ))
 #: Switches added after the first release: the FMU declares them last (value references stay).
 LATER_SWITCHES = ("coupling_tank", "fe_feedthrough", "motion_feedthrough")
-#: Every parameter added after the first release, in the order the FMU declares them last.
-LATER_PARAMETERS = (*LATER_SWITCHES, "tank_allowance")
-_SCALARS = ("mass_scale", "md", "dd", "kd", "S0", "gamma", "c", "tank_allowance")
+#: Real parameters added after the switches' outputs: the FMU declares them after those.
+LATER_SCALARS = ("tank_allowance",)
+LATER_PARAMETERS = (*LATER_SWITCHES, *LATER_SCALARS)
+_SCALARS = ("mass_scale", "md", "dd", "kd", "S0", "gamma", "c", *LATER_SCALARS)
 _D = defaults(CONTROLLER_PARAMETERS)
 
 

@@ -15,7 +15,8 @@ from rpic_fmi import Var, vector
 
 from controller import centre, law, tank
 from controller.impedance import SINGULAR_POSE_CATEGORY, SingularJacobianError, kinematics
-from controller.params import CONTROLLER_PARAMETERS, LATER_PARAMETERS, LATER_SWITCHES, ControllerParams
+from controller.params import CONTROLLER_PARAMETERS, LATER_PARAMETERS, LATER_SCALARS, LATER_SWITCHES, \
+    ControllerParams
 from plant import arm
 
 INPUTS = [
@@ -81,7 +82,7 @@ class ImpedanceController(Fmi2Slave):
         variables += [v for v in parameters if v.name in LATER_SWITCHES]
         for slot, (n, unit, desc, deps) in enumerate(later, start=len(outputs)):
             variables.append(Var(n, "output", unit, desc, slot=slot, depends_on=deps, initial_depends_on=params + deps))
-        variables += [v for v in parameters if v.name in LATER_PARAMETERS and v.name not in LATER_SWITCHES]
+        variables += [v for v in parameters if v.name in LATER_SCALARS]
         # u: q qd fe (2 each), actuator_work; out: tau x_d S alpha z E fe_gain(4) fe_ref(2) q_gain(4)
         # qd_gain(4) q_ref(2) qd_ref(2), computed on demand while valid[0] is 0
         self.declare(variables)
