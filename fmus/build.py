@@ -11,7 +11,7 @@ from pathlib import Path
 from pythonfmu import FmuBuilder
 
 from fmus.native import CacheUnavailable, cache_key, cached_entry, platform_key
-from fmus.shim import compile_status_shim, install_status_shim
+from fmus.shim import FMI2_HEADER_FILES, compile_status_shim, install_status_shim
 
 HERE = Path(__file__).resolve().parent
 ROOT = HERE.parent
@@ -29,7 +29,7 @@ PROJECT_FILES = {
 def source_files() -> list[Path]:
     """Every file whose content decides what the FMUs do (for staleness checks)."""
     files = [HERE / "rpic_fmi.py", HERE / "status_shim.c", HERE / "build.py", HERE / "shim.py", HERE / "native.py",
-             *SLAVES.values()]
+             *SLAVES.values(), *FMI2_HEADER_FILES]
     for pkg in ("plant", "controller"):
         files += sorted((ROOT / pkg).glob("*.py"))
     return files

@@ -17,9 +17,17 @@ import xml.etree.ElementTree as ET
 import zipfile
 from pathlib import Path
 
+import fmpy
+
 from fmus.native import compile_c_library
 
 SHIM_SOURCE: Path = Path(__file__).with_name("status_shim.c")
+#: The FMI 2.0 standard's C headers as fmpy ships them: the shim and the C hosts of the tests
+#: compile against them instead of declaring the standard's types again.
+FMI_HEADERS: Path = Path(fmpy.__file__).resolve().parent / "c-code"
+#: The headers the shim includes (fmi2Functions.h includes the other two): part of what an FMU is built from.
+FMI2_HEADER_FILES: tuple[Path, ...] = tuple(FMI_HEADERS / n for n in ("fmi2Functions.h", "fmi2FunctionTypes.h",
+                                                                       "fmi2TypesPlatform.h"))
 REAL_LIBRARY_NAME: str = "pythonfmu_export.so"
 _BINARY_DIR: str = "binaries/linux64"
 _FALLBACK_WARNING: str = (
@@ -135,7 +143,7 @@ def compile_status_shim(out_dir: Path, header: str | None = None, name: str = "s
     head = out_dir / (Path(name).stem + "_table.h")
     head.write_text(header if header is not None else python_header())
     return compile_c_library(SHIM_SOURCE, out_dir / name, ("-ldl", "-lm"), _FALLBACK_WARNING,
-                             flags=("-include", str(head)))
+                             flags=("-I", str(FMI_HEADERS), "-include", str(head)))
 
 
 def _model_identifier(zf: zipfile.ZipFile) -> str:

@@ -30,7 +30,7 @@
  *    "corrupted double-linked list"). The shim resets it first, from an exit handler registered
  *    after that library's static constructors ran.
  *
- * Build: cc -std=c99 -O2 -fPIC -shared -Wall -Wextra [-include table.h] status_shim.c -o X.so -ldl
+ * Build: cc -std=c99 -O2 -fPIC -shared -Wall -Wextra -I FMI_HEADERS [-include table.h] status_shim.c -o X.so -ldl
  * (fmus/shim.py generates table.h from the FMU's modelDescription.xml).
  */
 #define _GNU_SOURCE
@@ -47,53 +47,10 @@
 #include <sys/stat.h>
 #include <unistd.h>
 #include <wchar.h>
-/* ---- FMI 2.0 types (as in fmi2TypesPlatform.h / fmi2FunctionTypes.h) ---- */
-
-typedef void *fmi2Component;
-typedef void *fmi2ComponentEnvironment;
-typedef void *fmi2FMUstate;
-typedef unsigned int fmi2ValueReference;
-typedef double fmi2Real;
-typedef int fmi2Integer;
-typedef int fmi2Boolean;
-typedef char fmi2Char;
-typedef const fmi2Char *fmi2String;
-typedef char fmi2Byte;
-
-#define fmi2True 1
-#define fmi2False 0
-
-typedef enum {
-    fmi2OK,
-    fmi2Warning,
-    fmi2Discard,
-    fmi2Error,
-    fmi2Fatal,
-    fmi2Pending
-} fmi2Status;
-
-typedef enum { fmi2ModelExchange, fmi2CoSimulation } fmi2Type;
-
-typedef enum {
-    fmi2DoStepStatus,
-    fmi2PendingStatus,
-    fmi2LastSuccessfulTime,
-    fmi2Terminated
-} fmi2StatusKind;
-
-typedef void (*fmi2CallbackLogger)(fmi2ComponentEnvironment, fmi2String,
-                                   fmi2Status, fmi2String, fmi2String, ...);
-typedef void *(*fmi2CallbackAllocateMemory)(size_t, size_t);
-typedef void (*fmi2CallbackFreeMemory)(void *);
-typedef void (*fmi2StepFinished)(fmi2ComponentEnvironment, fmi2Status);
-
-typedef struct {
-    const fmi2CallbackLogger logger;
-    const fmi2CallbackAllocateMemory allocateMemory;
-    const fmi2CallbackFreeMemory freeMemory;
-    const fmi2StepFinished stepFinished;
-    const fmi2ComponentEnvironment componentEnvironment;
-} fmi2CallbackFunctions;
+/* ---- FMI 2.0: the standard's own headers (fmi2Functions.h declares every function this
+ * binary defines, so a signature that strays from the standard does not compile); fmus/shim.py
+ * puts them on the include path (FMI_HEADERS) ---- */
+#include "fmi2Functions.h"
 
 #define SHIM_EXPORT __attribute__((visibility("default")))
 #define SHIM_REAL_NAME "pythonfmu_export.so"
@@ -163,100 +120,44 @@ static const char *causality_name(int c)
     return c >= 0 && c <= 5 ? names[c] : "a variable";
 }
 
-/* ---- function pointer types of the real library ---- */
-
-typedef fmi2Status (*SetDebugLogging_t)(fmi2Component, fmi2Boolean, size_t,
-                                        const fmi2String[]);
-typedef fmi2Component (*Instantiate_t)(fmi2String, fmi2Type, fmi2String,
-                                       fmi2String,
-                                       const fmi2CallbackFunctions *,
-                                       fmi2Boolean, fmi2Boolean);
-typedef void (*FreeInstance_t)(fmi2Component);
-typedef fmi2Status (*SetupExperiment_t)(fmi2Component, fmi2Boolean, fmi2Real,
-                                        fmi2Real, fmi2Boolean, fmi2Real);
-typedef fmi2Status (*Simple_t)(fmi2Component);
-typedef fmi2Status (*GetReal_t)(fmi2Component, const fmi2ValueReference[],
-                                size_t, fmi2Real[]);
-typedef fmi2Status (*GetInteger_t)(fmi2Component, const fmi2ValueReference[],
-                                   size_t, fmi2Integer[]);
-typedef fmi2Status (*GetBoolean_t)(fmi2Component, const fmi2ValueReference[],
-                                   size_t, fmi2Boolean[]);
-typedef fmi2Status (*GetString_t)(fmi2Component, const fmi2ValueReference[],
-                                  size_t, fmi2String[]);
-typedef fmi2Status (*SetReal_t)(fmi2Component, const fmi2ValueReference[],
-                                size_t, const fmi2Real[]);
-typedef fmi2Status (*SetInteger_t)(fmi2Component, const fmi2ValueReference[],
-                                   size_t, const fmi2Integer[]);
-typedef fmi2Status (*SetBoolean_t)(fmi2Component, const fmi2ValueReference[],
-                                   size_t, const fmi2Boolean[]);
-typedef fmi2Status (*SetString_t)(fmi2Component, const fmi2ValueReference[],
-                                  size_t, const fmi2String[]);
-typedef fmi2Status (*GetFMUstate_t)(fmi2Component, fmi2FMUstate *);
-typedef fmi2Status (*SetFMUstate_t)(fmi2Component, fmi2FMUstate);
-typedef fmi2Status (*FreeFMUstate_t)(fmi2Component, fmi2FMUstate *);
-typedef fmi2Status (*SerializedFMUstateSize_t)(fmi2Component, fmi2FMUstate,
-                                               size_t *);
-typedef fmi2Status (*SerializeFMUstate_t)(fmi2Component, fmi2FMUstate,
-                                          fmi2Byte[], size_t);
-typedef fmi2Status (*DeSerializeFMUstate_t)(fmi2Component, const fmi2Byte[],
-                                            size_t, fmi2FMUstate *);
-typedef fmi2Status (*GetDirectionalDerivative_t)(
-    fmi2Component, const fmi2ValueReference[], size_t,
-    const fmi2ValueReference[], size_t, const fmi2Real[], fmi2Real[]);
-typedef fmi2Status (*SetRealInputDerivatives_t)(fmi2Component,
-                                                const fmi2ValueReference[],
-                                                size_t, const fmi2Integer[],
-                                                const fmi2Real[]);
-typedef fmi2Status (*GetRealOutputDerivatives_t)(fmi2Component,
-                                                 const fmi2ValueReference[],
-                                                 size_t, const fmi2Integer[],
-                                                 fmi2Real[]);
-typedef fmi2Status (*DoStep_t)(fmi2Component, fmi2Real, fmi2Real, fmi2Boolean);
-typedef fmi2Status (*GetStatus_t)(fmi2Component, const fmi2StatusKind,
-                                  fmi2Status *);
-typedef fmi2Status (*GetRealStatus_t)(fmi2Component, const fmi2StatusKind,
-                                      fmi2Real *);
-typedef fmi2Status (*GetIntegerStatus_t)(fmi2Component, const fmi2StatusKind,
-                                         fmi2Integer *);
-typedef fmi2Status (*GetBooleanStatus_t)(fmi2Component, const fmi2StatusKind,
-                                         fmi2Boolean *);
-typedef fmi2Status (*GetStringStatus_t)(fmi2Component, const fmi2StatusKind,
-                                        fmi2String *);
+/* ---- the real library's functions, by the standard's function types ---- */
 
 typedef struct {
-    SetDebugLogging_t SetDebugLogging;
-    Instantiate_t Instantiate;
-    FreeInstance_t FreeInstance;
-    SetupExperiment_t SetupExperiment;
-    Simple_t EnterInitializationMode;
-    Simple_t ExitInitializationMode;
-    Simple_t Terminate;
-    Simple_t Reset;
-    GetReal_t GetReal;
-    GetInteger_t GetInteger;
-    GetBoolean_t GetBoolean;
-    GetString_t GetString;
-    SetReal_t SetReal;
-    SetInteger_t SetInteger;
-    SetBoolean_t SetBoolean;
-    SetString_t SetString;
-    GetFMUstate_t GetFMUstate;
-    SetFMUstate_t SetFMUstate;
-    FreeFMUstate_t FreeFMUstate;
-    SerializedFMUstateSize_t SerializedFMUstateSize;
-    SerializeFMUstate_t SerializeFMUstate;
-    DeSerializeFMUstate_t DeSerializeFMUstate;
-    GetDirectionalDerivative_t GetDirectionalDerivative;
-    SetRealInputDerivatives_t SetRealInputDerivatives;
-    GetRealOutputDerivatives_t GetRealOutputDerivatives;
-    DoStep_t DoStep;
-    Simple_t CancelStep;
-    GetStatus_t GetStatus;
-    GetRealStatus_t GetRealStatus;
-    GetIntegerStatus_t GetIntegerStatus;
-    GetBooleanStatus_t GetBooleanStatus;
-    GetStringStatus_t GetStringStatus;
-} RealApi;/* ---- fast path: what a slave hands over in rpic_shim_attach (mirrored by fmus/rpic_fmi.py) ---- */
+    fmi2SetDebugLoggingTYPE *SetDebugLogging;
+    fmi2InstantiateTYPE *Instantiate;
+    fmi2FreeInstanceTYPE *FreeInstance;
+    fmi2SetupExperimentTYPE *SetupExperiment;
+    fmi2EnterInitializationModeTYPE *EnterInitializationMode;
+    fmi2ExitInitializationModeTYPE *ExitInitializationMode;
+    fmi2TerminateTYPE *Terminate;
+    fmi2ResetTYPE *Reset;
+    fmi2GetRealTYPE *GetReal;
+    fmi2GetIntegerTYPE *GetInteger;
+    fmi2GetBooleanTYPE *GetBoolean;
+    fmi2GetStringTYPE *GetString;
+    fmi2SetRealTYPE *SetReal;
+    fmi2SetIntegerTYPE *SetInteger;
+    fmi2SetBooleanTYPE *SetBoolean;
+    fmi2SetStringTYPE *SetString;
+    fmi2GetFMUstateTYPE *GetFMUstate;
+    fmi2SetFMUstateTYPE *SetFMUstate;
+    fmi2FreeFMUstateTYPE *FreeFMUstate;
+    fmi2SerializedFMUstateSizeTYPE *SerializedFMUstateSize;
+    fmi2SerializeFMUstateTYPE *SerializeFMUstate;
+    fmi2DeSerializeFMUstateTYPE *DeSerializeFMUstate;
+    fmi2GetDirectionalDerivativeTYPE *GetDirectionalDerivative;
+    fmi2SetRealInputDerivativesTYPE *SetRealInputDerivatives;
+    fmi2GetRealOutputDerivativesTYPE *GetRealOutputDerivatives;
+    fmi2DoStepTYPE *DoStep;
+    fmi2CancelStepTYPE *CancelStep;
+    fmi2GetStatusTYPE *GetStatus;
+    fmi2GetRealStatusTYPE *GetRealStatus;
+    fmi2GetIntegerStatusTYPE *GetIntegerStatus;
+    fmi2GetBooleanStatusTYPE *GetBooleanStatus;
+    fmi2GetStringStatusTYPE *GetStringStatus;
+} RealApi;
+
+/* ---- fast path: what a slave hands over in rpic_shim_attach (mirrored by fmus/rpic_fmi.py) ---- */
 
 #define RPIC_FAST_VERSION 2
 
@@ -1586,49 +1487,36 @@ SHIM_EXPORT fmi2Status fmi2SetupExperiment(fmi2Component c, fmi2Boolean toleranc
     return settle(s, "fmi2SetupExperiment", st);
 }
 
-SHIM_EXPORT fmi2Status fmi2EnterInitializationMode(fmi2Component c)
+/* A call that only moves the state machine: legal in ``allowed``, forwarded, and on success the
+ * instance is in ``next``. */
+static fmi2Status transition(fmi2Component c, const char *fn, int allowed, fmi2Status (*real)(fmi2Component),
+                             int next)
 {
     ShimInstance *s = instance_of(c);
     fmi2Status st;
-    if (s == NULL || !state_ok(s, "fmi2EnterInitializationMode", S_INSTANTIATED) ||
-        !real_api_has(s, "fmi2EnterInitializationMode", (const void *)g_api.EnterInitializationMode)) {
+    if (s == NULL || !state_ok(s, fn, allowed) || !real_api_has(s, fn, (const void *)real)) {
         return fmi2Error;
     }
-    st = merged(s, g_api.EnterInitializationMode(s->real));
+    st = merged(s, real(s->real));
     if (st <= fmi2Warning) {
-        s->state = S_INIT;
+        s->state = next;
     }
-    return settle(s, "fmi2EnterInitializationMode", st);
+    return settle(s, fn, st);
+}
+
+SHIM_EXPORT fmi2Status fmi2EnterInitializationMode(fmi2Component c)
+{
+    return transition(c, "fmi2EnterInitializationMode", S_INSTANTIATED, g_api.EnterInitializationMode, S_INIT);
 }
 
 SHIM_EXPORT fmi2Status fmi2ExitInitializationMode(fmi2Component c)
 {
-    ShimInstance *s = instance_of(c);
-    fmi2Status st;
-    if (s == NULL || !state_ok(s, "fmi2ExitInitializationMode", S_INIT) ||
-        !real_api_has(s, "fmi2ExitInitializationMode", (const void *)g_api.ExitInitializationMode)) {
-        return fmi2Error;
-    }
-    st = merged(s, g_api.ExitInitializationMode(s->real));
-    if (st <= fmi2Warning) {
-        s->state = S_STEP_COMPLETE;
-    }
-    return settle(s, "fmi2ExitInitializationMode", st);
+    return transition(c, "fmi2ExitInitializationMode", S_INIT, g_api.ExitInitializationMode, S_STEP_COMPLETE);
 }
 
 SHIM_EXPORT fmi2Status fmi2Terminate(fmi2Component c)
 {
-    ShimInstance *s = instance_of(c);
-    fmi2Status st;
-    if (s == NULL || !state_ok(s, "fmi2Terminate", S_STEP_COMPLETE | S_STEP_FAILED) ||
-        !real_api_has(s, "fmi2Terminate", (const void *)g_api.Terminate)) {
-        return fmi2Error;
-    }
-    st = merged(s, g_api.Terminate(s->real));
-    if (st <= fmi2Warning) {
-        s->state = S_TERMINATED;
-    }
-    return settle(s, "fmi2Terminate", st);
+    return transition(c, "fmi2Terminate", S_STEP_COMPLETE | S_STEP_FAILED, g_api.Terminate, S_TERMINATED);
 }
 
 SHIM_EXPORT fmi2Status fmi2Reset(fmi2Component c)

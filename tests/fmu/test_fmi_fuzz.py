@@ -11,9 +11,7 @@ FMUs, with and without the fast path. Seeds that once found a failure stay as fi
 """
 from __future__ import annotations
 
-import os
 import random
-import shutil
 import subprocess
 import sys
 import zipfile
@@ -21,6 +19,8 @@ from pathlib import Path
 
 import pytest
 from fmpy import read_model_description
+
+from c_hosts import compile_c_host
 
 if not sys.platform.startswith("linux"):
     pytest.skip("the FMUs' binary is Linux only", allow_module_level=True)
@@ -54,56 +54,40 @@ FUZZ_HOST_SOURCE = r'''/* A hostile FMI 2.0 co-simulation host: random sequences
 #include <stdlib.h>
 #include <string.h>
 
-typedef void *fmi2Component;
-typedef void *fmi2ComponentEnvironment;
-typedef void *fmi2FMUstate;
-typedef unsigned int fmi2ValueReference;
-typedef double fmi2Real;
-typedef int fmi2Integer;
-typedef int fmi2Boolean;
-typedef char fmi2Byte;
-typedef const char *fmi2String;
-typedef enum { fmi2OK, fmi2Warning, fmi2Discard, fmi2Error, fmi2Fatal, fmi2Pending } fmi2Status;
-typedef enum { fmi2ModelExchange, fmi2CoSimulation } fmi2Type;
-typedef struct {
-    void (*logger)(fmi2ComponentEnvironment, fmi2String, fmi2Status, fmi2String, fmi2String, ...);
-    void *(*allocateMemory)(size_t, size_t);
-    void (*freeMemory)(void *);
-    void (*stepFinished)(fmi2ComponentEnvironment, fmi2Status);
-    fmi2ComponentEnvironment componentEnvironment;
-} fmi2CallbackFunctions;
+#include "fmi2FunctionTypes.h" /* the standard's types (fmus/shim.py FMI_HEADERS) */
 
-static fmi2Component (*Instantiate)(fmi2String, fmi2Type, fmi2String, fmi2String, const fmi2CallbackFunctions *,
-                                    fmi2Boolean, fmi2Boolean);
-static void (*FreeInstance)(fmi2Component);
-static fmi2Status (*SetDebugLogging)(fmi2Component, fmi2Boolean, size_t, const fmi2String[]);
-static fmi2Status (*SetupExperiment)(fmi2Component, fmi2Boolean, fmi2Real, fmi2Real, fmi2Boolean, fmi2Real);
-static fmi2Status (*EnterInit)(fmi2Component), (*ExitInit)(fmi2Component), (*Terminate)(fmi2Component),
-    (*Reset)(fmi2Component), (*CancelStep)(fmi2Component);
-static fmi2Status (*GetReal)(fmi2Component, const fmi2ValueReference *, size_t, fmi2Real *);
-static fmi2Status (*GetInteger)(fmi2Component, const fmi2ValueReference *, size_t, fmi2Integer *);
-static fmi2Status (*GetBoolean)(fmi2Component, const fmi2ValueReference *, size_t, fmi2Boolean *);
-static fmi2Status (*GetString)(fmi2Component, const fmi2ValueReference *, size_t, fmi2String *);
-static fmi2Status (*SetReal)(fmi2Component, const fmi2ValueReference *, size_t, const fmi2Real *);
-static fmi2Status (*SetInteger)(fmi2Component, const fmi2ValueReference *, size_t, const fmi2Integer *);
-static fmi2Status (*SetBoolean)(fmi2Component, const fmi2ValueReference *, size_t, const fmi2Boolean *);
-static fmi2Status (*SetString)(fmi2Component, const fmi2ValueReference *, size_t, const fmi2String *);
-static fmi2Status (*GetFMUstate)(fmi2Component, fmi2FMUstate *), (*SetFMUstate)(fmi2Component, fmi2FMUstate),
-    (*FreeFMUstate)(fmi2Component, fmi2FMUstate *);
-static fmi2Status (*SerializedSize)(fmi2Component, fmi2FMUstate, size_t *);
-static fmi2Status (*Serialize)(fmi2Component, fmi2FMUstate, fmi2Byte *, size_t);
-static fmi2Status (*DeSerialize)(fmi2Component, const fmi2Byte *, size_t, fmi2FMUstate *);
-static fmi2Status (*GetDirDer)(fmi2Component, const fmi2ValueReference *, size_t, const fmi2ValueReference *,
-                               size_t, const fmi2Real *, fmi2Real *);
-static fmi2Status (*SetInDer)(fmi2Component, const fmi2ValueReference *, size_t, const fmi2Integer *,
-                              const fmi2Real *);
-static fmi2Status (*GetOutDer)(fmi2Component, const fmi2ValueReference *, size_t, const fmi2Integer *, fmi2Real *);
-static fmi2Status (*DoStep)(fmi2Component, fmi2Real, fmi2Real, fmi2Boolean);
-static fmi2Status (*GetStatus)(fmi2Component, int, fmi2Status *);
-static fmi2Status (*GetRealStatus)(fmi2Component, int, fmi2Real *);
-static fmi2Status (*GetIntegerStatus)(fmi2Component, int, fmi2Integer *);
-static fmi2Status (*GetBooleanStatus)(fmi2Component, int, fmi2Boolean *);
-static fmi2Status (*GetStringStatus)(fmi2Component, int, fmi2String *);
+static fmi2InstantiateTYPE *Instantiate;
+static fmi2FreeInstanceTYPE *FreeInstance;
+static fmi2SetDebugLoggingTYPE *SetDebugLogging;
+static fmi2SetupExperimentTYPE *SetupExperiment;
+static fmi2EnterInitializationModeTYPE *EnterInit;
+static fmi2ExitInitializationModeTYPE *ExitInit;
+static fmi2TerminateTYPE *Terminate;
+static fmi2ResetTYPE *Reset;
+static fmi2CancelStepTYPE *CancelStep;
+static fmi2GetRealTYPE *GetReal;
+static fmi2GetIntegerTYPE *GetInteger;
+static fmi2GetBooleanTYPE *GetBoolean;
+static fmi2GetStringTYPE *GetString;
+static fmi2SetRealTYPE *SetReal;
+static fmi2SetIntegerTYPE *SetInteger;
+static fmi2SetBooleanTYPE *SetBoolean;
+static fmi2SetStringTYPE *SetString;
+static fmi2GetFMUstateTYPE *GetFMUstate;
+static fmi2SetFMUstateTYPE *SetFMUstate;
+static fmi2FreeFMUstateTYPE *FreeFMUstate;
+static fmi2SerializedFMUstateSizeTYPE *SerializedSize;
+static fmi2SerializeFMUstateTYPE *Serialize;
+static fmi2DeSerializeFMUstateTYPE *DeSerialize;
+static fmi2GetDirectionalDerivativeTYPE *GetDirDer;
+static fmi2SetRealInputDerivativesTYPE *SetInDer;
+static fmi2GetRealOutputDerivativesTYPE *GetOutDer;
+static fmi2DoStepTYPE *DoStep;
+static fmi2GetStatusTYPE *GetStatus;
+static fmi2GetRealStatusTYPE *GetRealStatus;
+static fmi2GetIntegerStatusTYPE *GetIntegerStatus;
+static fmi2GetBooleanStatusTYPE *GetBooleanStatus;
+static fmi2GetStringStatusTYPE *GetStringStatus;
 
 typedef struct {
     unsigned vr;
@@ -699,15 +683,9 @@ int main(int argc, char **argv)
 
 @pytest.fixture(scope="module")
 def fuzz_host(tmp_path_factory) -> Path:
-    cc = shutil.which(os.environ.get("CC", "cc")) or shutil.which("gcc")
-    if cc is None:
-        pytest.skip("no C compiler")
     folder = tmp_path_factory.mktemp("fuzz_host")
     (folder / "fuzz_host.c").write_text(FUZZ_HOST_SOURCE)
-    exe = folder / "fuzz_host"
-    subprocess.run([cc, "-std=c99", "-D_GNU_SOURCE", "-O1", "-g", "-Wall", "-o", str(exe), str(folder / "fuzz_host.c"),
-                    "-ldl", "-lm"], check=True)
-    return exe
+    return compile_c_host(folder / "fuzz_host.c", folder / "fuzz_host")
 
 
 @pytest.fixture(scope="module")

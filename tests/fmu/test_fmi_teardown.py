@@ -26,10 +26,11 @@ from pathlib import Path
 import pytest
 from fmpy import read_model_description
 
+from c_hosts import DROPIN_HOST_SOURCE, compile_c_host
+
 if not sys.platform.startswith("linux"):
     pytest.skip("the FMUs' binary is Linux only", allow_module_level=True)
 
-HOST_SOURCE = Path(__file__).resolve().parents[1] / "interop" / "dropin_fmi2_host.c"
 # glibc's own heap checks: a double free or a corrupted chunk aborts at once
 HEAP_CHECKS = {"MALLOC_CHECK_": "3", "MALLOC_PERTURB_": "165"}
 SUPPRESSIONS = """
@@ -76,12 +77,7 @@ def valgrind() -> str:
 
 @pytest.fixture(scope="module")
 def c_host(tmp_path_factory) -> Path:
-    cc = shutil.which(os.environ.get("CC", "cc")) or shutil.which("gcc")
-    if cc is None:
-        pytest.skip("no C compiler")
-    exe = tmp_path_factory.mktemp("host") / "dropin_fmi2_host"
-    subprocess.run([cc, "-O1", "-g", "-o", str(exe), str(HOST_SOURCE), "-ldl"], check=True)
-    return exe
+    return compile_c_host(DROPIN_HOST_SOURCE, tmp_path_factory.mktemp("host") / "dropin_fmi2_host")
 
 
 def memcheck(cmd: list[str], env: dict[str, str], tmp_path: Path, stdin: str = "") -> str:

@@ -9,7 +9,8 @@
  * master does; at t_k = k * STEP it sets the inputs of line k, calls fmi2DoStep(t_k, STEP) and
  * prints the outputs at t_k+1. If the environment variable RPIC_HOST_LIBPYTHON names a file,
  * it is dlopen'ed with RTLD_GLOBAL first (the alternative to LD_PRELOAD).
- * Build: cc -o dropin_fmi2_host dropin_fmi2_host.c -ldl
+ * Build: cc -I FMI_HEADERS -o dropin_fmi2_host dropin_fmi2_host.c -ldl (FMI_HEADERS: fmus/shim.py, the
+ * FMI 2.0 headers fmpy ships; tests/c_hosts.py builds it)
  */
 #include <dlfcn.h>
 #include <stdarg.h>
@@ -17,29 +18,7 @@
 #include <stdlib.h>
 #include <string.h>
 
-typedef void *fmi2Component;
-typedef void *fmi2ComponentEnvironment;
-typedef unsigned int fmi2ValueReference;
-typedef double fmi2Real;
-typedef int fmi2Boolean;
-typedef const char *fmi2String;
-typedef enum { fmi2OK, fmi2Warning, fmi2Discard, fmi2Error, fmi2Fatal, fmi2Pending } fmi2Status;
-typedef enum { fmi2ModelExchange, fmi2CoSimulation } fmi2Type;
-typedef struct {
-    void (*logger)(fmi2ComponentEnvironment, fmi2String, fmi2Status, fmi2String, fmi2String, ...);
-    void *(*allocateMemory)(size_t, size_t);
-    void (*freeMemory)(void *);
-    void (*stepFinished)(fmi2ComponentEnvironment, fmi2Status);
-    fmi2ComponentEnvironment componentEnvironment;
-} fmi2CallbackFunctions;
-
-typedef fmi2Component (*Instantiate)(fmi2String, fmi2Type, fmi2String, fmi2String,
-                                     const fmi2CallbackFunctions *, fmi2Boolean, fmi2Boolean);
-typedef fmi2Status (*SetupExperiment)(fmi2Component, fmi2Boolean, fmi2Real, fmi2Real, fmi2Boolean, fmi2Real);
-typedef fmi2Status (*Simple)(fmi2Component);
-typedef fmi2Status (*RealIO)(fmi2Component, const fmi2ValueReference *, size_t, fmi2Real *);
-typedef fmi2Status (*DoStep)(fmi2Component, fmi2Real, fmi2Real, fmi2Boolean);
-typedef void (*FreeInstance)(fmi2Component);
+#include "fmi2FunctionTypes.h" /* the standard's types: build with -I FMI_HEADERS (fmus/shim.py) */
 
 static void logger(fmi2ComponentEnvironment env, fmi2String name, fmi2Status status, fmi2String cat,
                    fmi2String msg, ...) {
@@ -106,15 +85,15 @@ int main(int argc, char **argv) {
     }
     snprintf(uri, sizeof uri, "file://%s/resources", dir);
 
-    Instantiate instantiate = (Instantiate)sym(lib, "fmi2Instantiate");
-    SetupExperiment setup = (SetupExperiment)sym(lib, "fmi2SetupExperiment");
-    Simple enter = (Simple)sym(lib, "fmi2EnterInitializationMode");
-    Simple exit_init = (Simple)sym(lib, "fmi2ExitInitializationMode");
-    Simple terminate = (Simple)sym(lib, "fmi2Terminate");
-    RealIO set_real = (RealIO)sym(lib, "fmi2SetReal");
-    RealIO get_real = (RealIO)sym(lib, "fmi2GetReal");
-    DoStep do_step = (DoStep)sym(lib, "fmi2DoStep");
-    FreeInstance free_instance = (FreeInstance)sym(lib, "fmi2FreeInstance");
+    fmi2InstantiateTYPE *instantiate = (fmi2InstantiateTYPE *)sym(lib, "fmi2Instantiate");
+    fmi2SetupExperimentTYPE *setup = (fmi2SetupExperimentTYPE *)sym(lib, "fmi2SetupExperiment");
+    fmi2EnterInitializationModeTYPE *enter = (fmi2EnterInitializationModeTYPE *)sym(lib, "fmi2EnterInitializationMode");
+    fmi2ExitInitializationModeTYPE *exit_init = (fmi2ExitInitializationModeTYPE *)sym(lib, "fmi2ExitInitializationMode");
+    fmi2TerminateTYPE *terminate = (fmi2TerminateTYPE *)sym(lib, "fmi2Terminate");
+    fmi2SetRealTYPE *set_real = (fmi2SetRealTYPE *)sym(lib, "fmi2SetReal");
+    fmi2GetRealTYPE *get_real = (fmi2GetRealTYPE *)sym(lib, "fmi2GetReal");
+    fmi2DoStepTYPE *do_step = (fmi2DoStepTYPE *)sym(lib, "fmi2DoStep");
+    fmi2FreeInstanceTYPE *free_instance = (fmi2FreeInstanceTYPE *)sym(lib, "fmi2FreeInstance");
 
     fmi2CallbackFunctions cb = {logger, calloc, free, NULL, NULL};
     fmi2Component c = instantiate("host", fmi2CoSimulation, guid, uri, &cb, 0, 1);

@@ -11,7 +11,6 @@
 from __future__ import annotations
 
 import os
-import shutil
 import subprocess
 import sys
 import sysconfig
@@ -23,12 +22,13 @@ import pytest
 from fmpy import read_model_description
 from fmpy.fmi2 import FMU2Slave
 
+from c_hosts import DROPIN_HOST_SOURCE, compile_c_host
+from fmus.native import _find_compiler
 from isolation import BLOCKER
 from orchestrator.runs.scenario import Scenario
 
 pytestmark = pytest.mark.external  # drives fmpy's simulate command line and a C host
 
-HOST_SOURCE = Path(__file__).resolve().parent / "dropin_fmi2_host.c"
 SCENARIO = Scenario(case="pic_exact", stop=1.0, algorithm="jacobi")  # contact from about 0.7 s
 
 
@@ -75,11 +75,8 @@ def libpython() -> Path:
 
 @pytest.fixture(scope="module")
 def c_host(tmp_path_factory) -> Path:
-    cc = shutil.which(os.environ.get("CC", "cc")) or shutil.which("gcc")
-    assert cc, "no C compiler on PATH"
-    exe = tmp_path_factory.mktemp("host") / "dropin_fmi2_host"
-    subprocess.run([cc, "-O1", "-Wall", "-o", str(exe), str(HOST_SOURCE), "-ldl"], check=True)
-    return exe
+    assert _find_compiler(), "no C compiler on PATH"
+    return compile_c_host(DROPIN_HOST_SOURCE, tmp_path_factory.mktemp("host") / "dropin_fmi2_host")
 
 
 @pytest.mark.parametrize("preload", ["LD_PRELOAD", "dlopen RTLD_GLOBAL"])

@@ -22,13 +22,13 @@ import pytest
 from fmpy import extract, read_model_description
 from fmpy.fmi2 import FMU2Slave
 
+from c_hosts import DROPIN_HOST_SOURCE, compile_c_host
 from fmus.shim import compile_status_shim, table_header
 
 if not sys.platform.startswith("linux"):
     pytest.skip("the FMUs' binary and the tools are Linux only", allow_module_level=True)
 
 CLEAN = {"PATH": "/usr/bin:/bin"}  # what `env -i PATH=/usr/bin:/bin` leaves
-HOST_SOURCE = Path(__file__).resolve().parent / "dropin_fmi2_host.c"
 FMUS = ["ArmWall", "ImpedanceController", "PassivityLayer"]
 # constant inputs (fmusim and fmpy then agree on what is held over each step)
 INPUTS = {
@@ -125,11 +125,7 @@ def test_fmusim_in_an_empty_environment_gives_fmpys_numbers(fmu_dir, tmp_path, n
 def test_no_usable_python_is_a_logged_null(fmu_dir, tmp_path):
     """A binary whose recorded Python does not exist, in a host without libpython: NULL from
     fmi2Instantiate, and a message naming what is missing (not `undefined symbol`, not a crash)."""
-    cc = shutil.which(os.environ.get("CC", "cc")) or shutil.which("gcc")
-    if cc is None:
-        pytest.skip("no C compiler")
-    host = tmp_path / "host"
-    subprocess.run([cc, "-O1", "-o", str(host), str(HOST_SOURCE), "-ldl"], check=True)
+    host = compile_c_host(DROPIN_HOST_SOURCE, tmp_path / "host")
     unzipped = tmp_path / "ArmWall"
     zipfile.ZipFile(fmu_dir / "ArmWall.fmu").extractall(unzipped)
     md_bytes = (unzipped / "modelDescription.xml").read_bytes()
