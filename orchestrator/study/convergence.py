@@ -23,6 +23,7 @@ from typing import Mapping, Sequence
 import numpy as np
 
 from orchestrator.study.grid import round_sig
+from orchestrator.study.task import STATUS_OK, STATUS_STOPPED
 
 ERROR_METRICS = ("x_err_max", "x_err_rms", "fe_err_max", "fe_err_rms")
 #: Local slopes may differ from the fitted order by this much inside the asymptotic range.
@@ -34,19 +35,31 @@ MIN_FIT_POINTS = 3
 VERIFY_MARGIN = 0.9
 
 
+#: The row field that says up to when the errors were taken (s): the end of the shorter of the
+#: run and its reference.
+ERROR_SPAN = "errors_until"
+
+
 def trajectory_errors(run: Mapping[str, np.ndarray], ref: Mapping[str, np.ndarray]) -> dict[str, float]:
-    """Max and RMS of |x - x_ref| and |f_e - f_e_ref| at the run's communication points."""
+    """Max and RMS of |x - x_ref| and |f_e - f_e_ref| at the run's communication points, over the
+    span both cover: a run or a reference that stopped early (IC at the singular pose) is compared
+    up to the shorter one's end, never extrapolated. Also ERROR_SPAN, that end (NaN: nothing to
+    compare)."""
     t, tr = np.asarray(run["t"]), np.asarray(ref["t"])
-    nan = {m: float("nan") for m in ERROR_METRICS}
-    if len(t) == 0 or len(tr) < 2 or t[-1] > tr[-1] * (1 + 1e-12) + 1e-12:
-        return nan  # the reference must cover the run
+    nan = {m: float("nan") for m in (*ERROR_METRICS, ERROR_SPAN)}
+    if len(t) == 0 or len(tr) < 2:
+        return nan
+    n = int(np.searchsorted(t, tr[-1] * (1 + 1e-12) + 1e-12, side="right"))  # the points within the reference
+    if n == 0:
+        return nan
+    t = t[:n]
 
     def dist(prefix: str) -> np.ndarray:
-        d = [np.asarray(run[f"{prefix}[{i}]"]) - np.interp(t, tr, np.asarray(ref[f"{prefix}[{i}]"]))
+        d = [np.asarray(run[f"{prefix}[{i}]"])[:n] - np.interp(t, tr, np.asarray(ref[f"{prefix}[{i}]"]))
              for i in (1, 2)]
         return np.hypot(d[0], d[1])
 
-    out = {}
+    out = {ERROR_SPAN: float(t[-1])}
     for prefix, name in (("x", "x"), ("fe", "fe")):
         e = dist(prefix)
         if not np.isfinite(e).all():
@@ -242,6 +255,14 @@ def grid_resolution(steps: Sequence[float], h: float) -> float:
 # -- per step, over its phases ----------------------------------------------------------------------
 #: The per-step statistics kept over phases (max over the run, so "worst" is the largest).
 PHASE_METRICS = ("max_R", "max_E", "coupling_energy", *ERROR_METRICS, "wall_time")
+#: The statuses whose trajectories are compared with the reference: a run that stopped (at the
+#: singular pose, say) is compared up to where it stopped; its other metrics count only if it ended well.
+COMPARED = (STATUS_OK, STATUS_STOPPED)
+
+
+def _counted_statuses(metric: str) -> tuple[str, ...]:
+    """The statuses of the runs whose ``metric`` a step's statistics take."""
+    return COMPARED if metric in ERROR_METRICS else (STATUS_OK,)
 
 
 @dataclass(frozen=True)
@@ -255,6 +276,9 @@ class StepStats:
     values: Mapping[str, tuple[float, ...]]  # metric -> its value at each phase (NaN kept)
     worst_phase: float  # the phase of the largest max R (NaN: none finite)
     checked: bool = False  # a verification pass ran it too (at more phases)
+    #: the earliest end of the errors' span over the phases that were compared short of their stop
+    #: (a run or its reference stopped early); NaN when every phase was compared to its stop
+    errors_until: float = float("nan")
 
     @property
     def passive(self) -> bool:
@@ -287,12 +311,14 @@ def per_step(rows: Sequence[Mapping]) -> list[StepStats]:
     out = []
     for h in sorted(by):
         rs = sorted(by[h], key=lambda r: r.get("phase", 0.0))
-        values = {m: tuple(float(r.get(m, float("nan"))) if r.get("status") == "ok" else float("nan") for r in rs)
-                  for m in PHASE_METRICS}
+        values = {m: tuple(float(r.get(m, float("nan"))) if r.get("status") in _counted_statuses(m) else float("nan")
+                           for r in rs) for m in PHASE_METRICS}
+        spans = [float(r[ERROR_SPAN]) for r in rs if r.get("status") in COMPARED and ERROR_SPAN in r
+                 and float(r.get("stop", 0.0)) - float(r[ERROR_SPAN]) > 0.5 * float(r["step"])]
         R = np.asarray(values["max_R"], dtype=float)
         worst_phase = float(rs[int(np.nanargmax(R))].get("phase", 0.0)) if np.isfinite(R).any() else float("nan")
         roles = sorted({str(r.get("role", "")) for r in rs}, key=lambda x: (x == "verify", x))
         out.append(StepStats(h, roles[0], len(rs),
-                             sum(bool(r.get("status") == "ok" and r.get("passive")) for r in rs), values, worst_phase,
-                             "verify" in roles))
+                             sum(bool(r.get("status") == STATUS_OK and r.get("passive")) for r in rs), values,
+                             worst_phase, "verify" in roles, min(spans) if spans else float("nan")))
     return out

@@ -11,8 +11,8 @@ from orchestrator.runs.analysis import R_TOLERANCE_FRACTION
 from orchestrator.runs.scenario import DEFAULTS_OF, Scenario
 from orchestrator.study import convergence as cv
 from orchestrator.study import plots, report
-from orchestrator.study.grid import ROLE_GRID, ROLE_REFERENCE, ROLE_REFINE, ROLE_VERIFY, RunSpec, Study, \
-    check_parameters
+from orchestrator.study.grid import COUPLING_AXIS, ROLE_GRID, ROLE_REFERENCE, ROLE_REFINE, ROLE_VERIFY, RunSpec, \
+    Study, check_parameters
 from orchestrator.study.outcome import GroupResult, StudyOutcome
 from orchestrator.study.executors import OnDone, Progress
 from orchestrator.study.store import RunStore
@@ -194,13 +194,13 @@ def run_study(study: Study, fmu_dir: Path, out_dir: Path, executor: Executor, pr
     for group in study.groups():
         ref_key = next(k for k, s in keyed if s.group == group and s.role == ROLE_REFERENCE)
         ref_row = rows_by_key[ref_key]
-        ref_traj = store.trajectory(ref_key) if ref_row["status"] == STATUS_OK else None
+        ref_traj = store.trajectory(ref_key) if ref_row["status"] in cv.COMPARED else None
         members = sorted((rows_by_key[k] for k, s in tried[group]), key=lambda r: (r["step"], r["phase"]))
         for row in members + [ref_row]:
             row["reference_step"] = ref_row["step"]
-            ok = ref_traj is not None and row["status"] == STATUS_OK
+            ok = ref_traj is not None and row["status"] in cv.COMPARED
             errs = cv.trajectory_errors(store.trajectory(row["key"]), ref_traj) if ok else \
-                {m: float("nan") for m in cv.ERROR_METRICS}
+                {m: float("nan") for m in (*cv.ERROR_METRICS, cv.ERROR_SPAN)}
             row.update(errs)
         per_step = cv.per_step(members)
         grid_stats = [p for p in per_step if p.role == ROLE_GRID]
@@ -214,7 +214,8 @@ def run_study(study: Study, fmu_dir: Path, out_dir: Path, executor: Executor, pr
                                  cv.grid_resolution(study.steps, b.largest), tuple(passes[group]), group in verified,
                                  kind)
         groups.append(GroupResult(group, members, ref_row, fits, passive, median_fits, per_step))
-    rows = [r for g in groups for r in [g.reference] + g.rows]
+    # one row per run: the groups of a coupling study share their reference run
+    rows = list({r["key"]: r for g in groups for r in [g.reference] + g.rows}.values())
     outcome = StudyOutcome(study, rows, groups, runner.computed, runner.failed)
     if write_outputs:
         outcome.outputs.update(report.write_tables(outcome, out_dir))
@@ -231,6 +232,8 @@ def _row(key: str, spec: RunSpec, record: dict) -> dict:
     row = {"key": key, "role": spec.role, "case": sc.case, "algorithm": sc.algorithm, "step": sc.step,
            "phase": sc.phase, "stop": sc.stop, "start": sc.start}
     row.update({name: value for name, value in spec.axes})
+    if COUPLING_AXIS in row:  # what the run ran: a group's reference is the zoh run, whatever its group's coupling
+        row[COUPLING_AXIS] = sc.coupling
     row.update({"status": "missing", "completed": False, "error": "", "passive": False})
     row.update(record)
     for who, values in sc.parameters().items():  # as given: a value the FMU refused is that run's error

@@ -99,10 +99,20 @@ def _has_errors(g: "GroupResult") -> bool:
     return any(np.any(np.isfinite(e) & (e > 0)) for e in (_xy(g, m)[1] for m, _ in ERROR_PANELS))
 
 
+def _row_figure(rows: list, ncols: int, single: tuple[float, float], width: float, per_row: float,
+                extra: float) -> tuple:
+    """(figure, axes[row][col], palette) with a row of ``ncols`` panels per row of groups: the
+    ``single`` size for one row, else ``width`` wide and ``per_row`` high a row (plus ``extra``)."""
+    one = len(rows) == 1
+    fig, axes = plt.subplots(len(rows), ncols, figsize=single if one else (width, per_row * len(rows) + extra),
+                             sharex=True, squeeze=False)
+    return fig, axes, Palette(by_axes=not one)
+
+
 def errors_figure(outcome: "StudyOutcome", path: Path) -> Path:
     rows = _rows(outcome)
     split = len(rows) > 1
-    if split:  # a case none of whose runs has errors (all stopped: IC) gets no row
+    if split:  # a case none of whose runs has errors (every run failed, or its reference did) gets no row
         rows = [r for r in rows if any(_has_errors(g) for g in r)] or rows[:1]
     if not split:
         fig, axes = plt.subplots(2, 2, figsize=(11, 8), sharex=True)
@@ -148,9 +158,7 @@ def errors_figure(outcome: "StudyOutcome", path: Path) -> Path:
 
 def passivity_figure(outcome: "StudyOutcome", path: Path) -> Path:
     rows = _rows(outcome)
-    fig, axes = plt.subplots(len(rows), 2, figsize=(12 if len(rows) == 1 else 14, 4.8 if len(rows) == 1 else
-                                                    3.6 * len(rows) + 0.8), sharex=True, squeeze=False)
-    palette = Palette(by_axes=len(rows) > 1)
+    fig, axes, palette = _row_figure(rows, 2, single=(12, 4.8), width=14, per_row=3.6, extra=0.8)
     for (ax_r, ax_e), groups in zip(axes, rows):
         _passivity_row(ax_r, ax_e, groups, palette, beside=len(rows) > 1)
     for ax in axes[-1]:
@@ -264,9 +272,7 @@ def phase_figure(outcome: "StudyOutcome", path: Path) -> Path:
 
 def wall_time_figure(outcome: "StudyOutcome", path: Path) -> Path:
     rows = _rows(outcome)
-    fig, axes = plt.subplots(len(rows), 1, figsize=(6.5 if len(rows) == 1 else 9.5, 4.5 if len(rows) == 1 else
-                                                    3.0 * len(rows) + 0.4), sharex=True, squeeze=False)
-    palette = Palette(by_axes=len(rows) > 1)
+    fig, axes, palette = _row_figure(rows, 1, single=(6.5, 4.5), width=9.5, per_row=3.0, extra=0.4)
     for (ax,), groups in zip(axes, rows):
         for g in groups:
             h, w = _xy(g, "wall_time", how="median")

@@ -10,7 +10,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Sequence
 
 from orchestrator.runs.analysis import R_TOLERANCE_FRACTION
-from orchestrator.study.convergence import ERROR_METRICS, VERIFY_MARGIN
+from orchestrator.study.convergence import ERROR_METRICS, ERROR_SPAN, VERIFY_MARGIN
 from orchestrator.runs.scenario import CASE_LABELS
 from orchestrator.study.grid import axis_text
 
@@ -20,7 +20,7 @@ if TYPE_CHECKING:
 FIRST = ["key", "role", "case", "algorithm", "step", "phase", "stop", "start", "status", "completed", "error", "passive",
          "steps", "wall_time", "analysis_time", "task_time", "stopped_at", "first_contact", "peak_fe", "final_fe", "E0_plus_S0",
          "max_E", "max_R", "min_S", "max_wall_work", "coupling_energy", "max_abs_coupling_energy",
-         "reference_step", *ERROR_METRICS]
+         "reference_step", *ERROR_METRICS, ERROR_SPAN]
 
 
 
@@ -103,7 +103,8 @@ def _three(st, metric: str) -> str:
 
 def step_table(g: "GroupResult") -> list[str]:
     """One line per step of a group: the verdict over phases, max R, max E and the four error
-    measures as worst / median / best over phases."""
+    measures as worst / median / best over phases (``(to t s)``: some run or the reference stopped
+    early, and the errors are those up to t, the earliest such end)."""
     head = ["h (s)", "role", "passive phases", "worst phase", "max R (J) worst / median / best",
             "max E (J) worst / median / best", "max |x - x_ref| (m) worst / median / best",
             "rms |x - x_ref| (m) worst / median / best", "max |f_e - f_e_ref| (N) worst / median / best",
@@ -112,8 +113,9 @@ def step_table(g: "GroupResult") -> list[str]:
     for st in g.steps:
         verdict = f"{st.passive_phases}/{st.phases}" + ("" if st.passive else " **not passive**")
         role = st.role + (" + verify" if st.checked and st.role != "verify" else "")
+        short = f" (to {st.errors_until:.4g} s)" if math.isfinite(st.errors_until) else ""
         cells = [f"{st.step:.4g}", role, verdict, _fmt(st.worst_phase, ".4g"), _three(st, "max_R"),
-                 _three(st, "max_E"), *(_three(st, m) for m in ERROR_METRICS)]
+                 _three(st, "max_E"), *(_three(st, m) + short for m in ERROR_METRICS)]
         lines.append("| " + " | ".join(_cell(c) for c in cells) + " |")
     return lines
 

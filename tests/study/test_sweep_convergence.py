@@ -47,9 +47,21 @@ def test_errors_are_taken_at_the_coarse_points():
     assert e["x_err_max"] == pytest.approx(0.5, rel=1e-12)
     assert e["x_err_rms"] == pytest.approx(math.sqrt(np.mean((0.5 * t) ** 2)), rel=1e-12)
     assert e["fe_err_max"] == pytest.approx(1e-3, rel=1e-9) and e["fe_err_rms"] == pytest.approx(1e-3, rel=1e-9)
-    # a reference that does not reach the run's end gives no errors rather than extrapolated ones
+    assert e[cv.ERROR_SPAN] == t[-1]
+    # a reference that stopped early (at 0.4975 s) is compared up to there, never extrapolated:
+    # the run's points up to 0.49 s
     short = {k: v[:200] for k, v in ref.items()}
-    assert all(math.isnan(v) for v in cv.trajectory_errors(run, short).values())
+    es = cv.trajectory_errors(run, short)
+    within = t[t <= short["t"][-1]]
+    assert es[cv.ERROR_SPAN] == within[-1] == pytest.approx(0.49)
+    assert es["x_err_max"] == pytest.approx(0.5 * within[-1], rel=1e-12)
+    assert es["x_err_rms"] == pytest.approx(math.sqrt(np.mean((0.5 * within) ** 2)), rel=1e-12)
+    # and so is a run that stopped early, against a whole reference
+    cut = {k: v[:31] for k, v in run.items()}
+    ec = cv.trajectory_errors(cut, ref)
+    assert ec[cv.ERROR_SPAN] == pytest.approx(0.3) and ec["x_err_max"] == pytest.approx(0.15, rel=1e-12)
+    # nothing in common: no errors
+    assert all(math.isnan(v) for v in cv.trajectory_errors(run, {k: v[:1] for k, v in ref.items()}).values())
 
 
 def test_the_fit_finds_the_asymptotic_range_and_reports_it():
@@ -103,3 +115,21 @@ def test_coupling_energy_is_the_zoh_residual_and_vanishes_with_h(run):
 def find_group(outcome, case: str, algorithm: str, axes: tuple = ()):
     """The group of (case, algorithm, axes) in a study's outcome, or None."""
     return next((g for g in outcome.groups if g.group == (case, algorithm, tuple(axes))), None)
+
+
+def test_a_stopped_run_counts_with_its_errors_up_to_where_it_stopped_and_not_with_its_verdict():
+    def row(phase, status, x_err, until, max_R):
+        return {"step": 1e-3, "phase": phase, "role": "grid", "status": status, "passive": status == "ok",
+                "stop": 8.0, "max_R": max_R, "max_E": 0.02, "x_err_max": x_err, "x_err_rms": x_err,
+                "fe_err_max": x_err, "fe_err_rms": x_err, cv.ERROR_SPAN: until, "coupling_energy": 0.0,
+                "wall_time": 1.0}
+    (st,) = cv.per_step([row(0.0, "ok", 1e-4, 8.0, 1e-4), row(0.5, "stopped", 3e-4, 5.63, 5.0)])
+    assert st.worst("x_err_max") == 3e-4 and st.best("x_err_max") == 1e-4  # the stopped run's errors count
+    assert math.isnan(st.worst("max_R")) and st.median("max_R") == 1e-4  # its max R does not
+    assert not st.passive and st.passive_phases == 1
+    assert st.errors_until == 5.63
+    (whole,) = cv.per_step([row(0.0, "ok", 1e-4, 8.0, 1e-4)])
+    assert math.isnan(whole.errors_until)  # compared to the stop: nothing to say
+    # an error, a NaN run or a lost one has no errors to count
+    (bad,) = cv.per_step([row(0.0, "ok", 1e-4, 8.0, 1e-4), row(0.5, "error", 3e-4, 5.63, 5.0)])
+    assert math.isnan(bad.worst("x_err_max"))

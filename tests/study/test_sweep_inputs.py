@@ -173,3 +173,16 @@ def test_a_study_with_many_groups_draws_a_row_per_case(tmp_path, fmu_dir):
     size = {n: imread(tmp_path / "out" / n).shape[:2] for n in ("errors.png", "passivity.png", "wall_time.png")}
     assert size["errors.png"][1] > 1.5 * 11 * 110, size  # four panels a row
     assert size["passivity.png"][0] > 1.4 * 4.8 * 110 and size["wall_time.png"][0] > 1.3 * 4.5 * 110, size
+
+
+def test_the_shared_reference_of_a_coupling_study_is_one_row_recorded_as_the_zoh_run_it_is(tmp_path, fmu_dir):
+    import csv
+
+    args = ["--stop", "0.05", "--cases", "rpic", "--algorithms", "jacobi", "--phases", "1", "--verify", "0",
+            "--steps", "1e-2", "--couplings", "zoh,guard"]
+    assert main(_sweep(tmp_path, fmu_dir, *args)) == 0
+    rows = list(csv.DictReader((tmp_path / "out" / "runs.csv").open()))
+    refs = [r for r in rows if r["role"] == "reference"]
+    assert len(refs) == 1 and refs[0]["coupling"] == "zoh" and refs[0]["plant.port_guard"] == "0.0"  # one row a run
+    assert len({r["key"] for r in rows}) == len(rows)
+    assert {r["coupling"] for r in rows if r["role"] == "grid"} == {"zoh", "guard"}
