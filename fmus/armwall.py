@@ -132,7 +132,7 @@ class ArmWall(Fmi2Slave):
         layout of integrator.Feed), 8-19 q_gain, qd_gain, q_ref and qd_ref (integrator.Motion)."""
         v = self.u[:20]
         return integrator.fold(v[0], v[1], v[2:8] if v[2] or v[3] or v[4] or v[5] else None,
-                               v[8:20] if any(v[8:16]) else None)
+                               v[8:20] if any(v[8:16]) else None, self.model.wall.normal)
 
     def _update_outputs(self) -> None:
         m, y = self.model, self.y

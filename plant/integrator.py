@@ -89,25 +89,28 @@ class Motion(NamedTuple):
     w2: float
 
 
-FeedGains = tuple[float, float, float, float]  # K of a Feed, row-major
+FeedGains = tuple[float, float]  # K n of a Feed: the torque per newton of the wall's normal force
 MotionGains = tuple[float, float, float, float, float, float, float, float]  # Kq, Kqd of a Motion
 
 
 Folded = tuple[float, float, Optional[FeedGains], Optional[MotionGains]]
 
 
-def fold(tau1: float, tau2: float, feed: "Optional[Sequence[float]]", motion: "Optional[Sequence[float]]") -> Folded:
+def fold(tau1: float, tau2: float, feed: "Optional[Sequence[float]]", motion: "Optional[Sequence[float]]",
+         normal: tuple[float, float]) -> Folded:
     """The fed torque split into what is constant over the step and the gains on the state
-    (``feed`` and ``motion`` in the layout of Feed and Motion):
+    (``feed`` and ``motion`` in the layout of Feed and Motion; ``normal``: the wall's unit normal n):
     tau_eff(t) = tau + K (f_e(t) - f_ref) + Kq (q(t) - q_ref) + Kqd (qd(t) - qd_ref)
-    = base + K f_e(t) + Kq q(t) + Kqd qd(t), base = tau - K f_ref - Kq q_ref - Kqd qd_ref, taken
-    once per communication step so that ``derivatives`` adds only the products (it runs sixteen
-    times a step and more). Returns (base1, base2, K or None, (Kq, Kqd) or None)."""
+    = base + (K n) f_n(t) + Kq q(t) + Kqd qd(t), base = tau - K f_ref - Kq q_ref - Kqd qd_ref,
+    taken once per communication step so that ``derivatives`` adds only the products (it runs
+    sixteen times a step and more); the wall pushes along n alone (f_e = n f_n), so the force
+    feed is the two gains K n. Returns (base1, base2, K n or None, (Kq, Kqd) or None)."""
     kf = km = None
     if feed is not None:
         k11, k12, k21, k22, r1, r2 = feed
+        nx, ny = normal
         tau1, tau2 = tau1 - (k11 * r1 + k12 * r2), tau2 - (k21 * r1 + k22 * r2)
-        kf = (k11, k12, k21, k22)
+        kf = (k11 * nx + k12 * ny, k21 * nx + k22 * ny)
     if motion is not None:
         a11, a12, a21, a22, b11, b12, b21, b22, qr1, qr2, wr1, wr2 = motion
         tau1 -= a11 * qr1 + a12 * qr2 + b11 * wr1 + b12 * wr2
@@ -143,9 +146,9 @@ def derivatives(k: tuple[float, ...], y: State, contact: bool, tau1: float, tau2
         fn = ke * ((px - L1 * c1 - L2 * c12) * nx + (py - L1 * s1 - L2 * s12) * ny) - de * (vx * nx + vy * ny)
         fx, fy = nx * fn, ny * fn
         pw = -(vx * fx + vy * fy)
-        if feed is not None:  # out of contact f_e = 0: the base alone
-            k11, k12, k21, k22 = feed
-            tau1, tau2 = tau1 + (k11 * fx + k12 * fy), tau2 + (k21 * fx + k22 * fy)
+        if feed is not None:  # K f_e = (K n) f_n; out of contact f_e = 0: the base alone
+            kn1, kn2 = feed
+            tau1, tau2 = tau1 + kn1 * fn, tau2 + kn2 * fn
     else:
         fx = fy = pw = 0.0
     if motion is not None:
@@ -339,7 +342,8 @@ def advance(
     switches then follow the guarded flow too); ``feed`` and ``motion``: the controller's force
     feedback and its response to the motion, when their gains are connected (``Feed``, ``Motion``).
     """
-    return advance_folded(model, y, contact, fold(tau1, tau2, feed, motion), h, max_substep, guard)
+    return advance_folded(model, y, contact, fold(tau1, tau2, feed, motion, model.wall.normal), h, max_substep,
+                          guard)
 
 
 def advance_folded(model: PlantModel, y: State, contact: bool, fed: Folded, h: float, max_substep: float,

@@ -116,7 +116,7 @@ def test_plant_applies_the_fed_torque_inside_its_substeps_on_random_sequences(ar
             fmu.doStep(currentCommunicationPoint=t, communicationStepSize=h)
             t += h
             y, contact = integrator.advance(model, y, contact, tau[0], tau[1], h, 2.5e-4, None, feed, motion)
-            base1, base2, kf, km = integrator.fold(tau[0], tau[1], feed, motion)
+            base1, base2, kf, km = integrator.fold(tau[0], tau[1], feed, motion, model.wall.normal)
             d = integrator.derivatives(model.coefficients, y, contact, base1, base2, None, kf, km)
             got = dict(zip(OUT, fmu.getReal([vr[n] for n in OUT])))
             assert [got[n] for n in ("q[1]", "q[2]", "qd[1]", "qd[2]")] == list(y[:4]), k
