@@ -10,7 +10,7 @@ by every fmi2DoStep after it.
 from __future__ import annotations
 
 from rpic_fmi import ContractSlave as Fmi2Slave  # the name pythonfmu's binary looks for
-from rpic_fmi import Var, vector
+from rpic_fmi import Var
 
 from controller import passivity_layer as layer
 from controller.passivity_layer import LAYER_PARAMETERS, LayerParams, LayerState

@@ -214,7 +214,7 @@ def test_controller_getters_never_raise_at_a_singular_pose(fmu_dir):
 def test_fmus_are_self_contained(fmu_dir, tmp_path):
     """Run the closed loop with plain fmpy in a process where the project is not importable."""
     script = tmp_path / "standalone.py"
-    script.write_text(BLOCKER + fmpy_loader(fmu_dir, "plant") + textwrap.dedent(f"""
+    script.write_text(BLOCKER + fmpy_loader(fmu_dir, "plant") + textwrap.dedent("""
         p, pv = load("ArmWall"); c, cv = load("ImpedanceController")
         meas = ["q[1]", "q[2]", "qd[1]", "qd[2]", "fe[1]", "fe[2]"]
         c.setReal([cv[n] for n in meas], p.getReal([pv[n] for n in meas]))

@@ -8,7 +8,6 @@ non-finite parameter is an fmi2Error naming it (bad inputs and out-of-range para
 test_fmus.py with the other FMUs'); the three FMUs close the loop with exactly the contract's
 connections, in a process where the project is not importable.
 """
-import math
 import os
 import random
 import struct
@@ -221,7 +220,7 @@ def test_the_three_fmus_close_the_loop_self_contained(fmu_dir, tmp_path):
     what the plant got within what the controller's samples account (W - W0 - sum tau_in . qd h),
     which the loop without it exceeds by 0.6 mJ over 4 s."""
     script = tmp_path / "loop.py"
-    script.write_text(BLOCKER + fmpy_loader(fmu_dir, "controller") + textwrap.dedent(f"""
+    script.write_text(BLOCKER + fmpy_loader(fmu_dir, "controller") + textwrap.dedent("""
         p, pv = load("ArmWall"); c, cv = load("ImpedanceController"); l, lv = load("PassivityLayer")
         meas = ["q[1]", "q[2]", "qd[1]", "qd[2]", "fe[1]", "fe[2]", "actuator_work"]
         lin = [lv[n] for n in ("tau_in[1]", "tau_in[2]", "qd[1]", "qd[2]", "actuator_work")]
