@@ -15,7 +15,8 @@ anything.
 process under valgrind's callgrind, to --stop and to ten steps, and the difference of the two
 processes' instruction counts, over the difference of their steps, is what a communication
 step executes (loading and start-up cancel). The count varies by some tens of instructions
-per step (in 500 000) from one run to the next, whatever else the machine does (with BLAS threads off: idle ones
+per step (in 500 000) from one run to the next (the layer's, between machines and builds, by 0.4 %),
+whatever else the machine does (with BLAS threads off: idle ones
 spin, and their count once varied by 1 %), so it tells a change of a per cent that the wall
 times' spread hides; it is not time (cache misses and branches are not in it), so the wall-time
 ratio stays the figure the bound is about. Needs valgrind on the PATH.
