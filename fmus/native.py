@@ -23,7 +23,7 @@ def cache_root() -> Path:
     return Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache")) / "rpic"
 
 
-def _find_compiler() -> list[str] | None:
+def find_compiler() -> list[str] | None:
     """Return the C compiler command (possibly with flags), or None."""
     configured = sysconfig.get_config_var("CC")
     candidates: list[list[str]] = []
@@ -49,7 +49,7 @@ def compile_c_library(source: Path, out: Path, libs: tuple[str, ...] = (),
 
     if not sys.platform.startswith("linux"):
         return None
-    compiler = _find_compiler()
+    compiler = find_compiler()
     name = Path(source).name
     if compiler is None:
         give_up(f"No C compiler found to build {name}")
@@ -90,7 +90,7 @@ class CacheUnavailable(OSError):
 def compiler_identity() -> str:
     """What the compiler is, for cache keys: its command, resolved path, size and modification
     time ("none" without one), so a compiler that appears, goes or changes makes a new key."""
-    cmd = _find_compiler()
+    cmd = find_compiler()
     if cmd is None:
         return "none"
     path = os.path.realpath(shutil.which(cmd[0]) or cmd[0])

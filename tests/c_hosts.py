@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-from fmus.native import _find_compiler
+from fmus.native import find_compiler
 from fmus.shim import FMI_HEADERS
 
 DROPIN_HOST_SOURCE = Path(__file__).resolve().parent / "interop" / "dropin_fmi2_host.c"
@@ -17,7 +17,7 @@ DROPIN_HOST_SOURCE = Path(__file__).resolve().parent / "interop" / "dropin_fmi2_
 def compile_c_host(source: Path, exe: Path) -> Path:
     """``exe`` compiled from ``source`` with debug information (valgrind reads it) and every
     warning, by the compiler the FMU binary is built with; the test is skipped when there is none."""
-    cc = _find_compiler()
+    cc = find_compiler()
     if cc is None:
         pytest.skip("no C compiler")
     subprocess.run([*cc, "-std=c99", "-D_GNU_SOURCE", "-O1", "-g", "-Wall", "-Wextra", "-I", str(FMI_HEADERS),

@@ -38,7 +38,7 @@ def test_a_truncated_cached_fmu_is_rebuilt_not_loaded(cache):
 def test_fmus_built_without_a_compiler_are_cached_apart(cache, monkeypatch):
     with_shim = build.ensure_fmus()["ArmWall"].parent
     with monkeypatch.context() as m, warnings.catch_warnings():
-        m.setattr(native, "_find_compiler", lambda: None)
+        m.setattr(native, "find_compiler", lambda: None)
         warnings.simplefilter("ignore")  # the build says it falls back to pythonfmu's statuses
         without = build.ensure_fmus()["ArmWall"].parent
     assert without != with_shim and without.parent == with_shim.parent

@@ -23,7 +23,7 @@ from fmpy import read_model_description
 from fmpy.fmi2 import FMU2Slave
 
 from c_hosts import DROPIN_HOST_SOURCE, compile_c_host
-from fmus.native import _find_compiler
+from fmus.native import find_compiler
 from isolation import BLOCKER
 from orchestrator.runs.scenario import Scenario
 
@@ -75,7 +75,7 @@ def libpython() -> Path:
 
 @pytest.fixture(scope="module")
 def c_host(tmp_path_factory) -> Path:
-    assert _find_compiler(), "no C compiler on PATH"
+    assert find_compiler(), "no C compiler on PATH"
     return compile_c_host(DROPIN_HOST_SOURCE, tmp_path_factory.mktemp("host") / "dropin_fmi2_host")
 
 
