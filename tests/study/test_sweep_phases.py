@@ -12,7 +12,7 @@ import pytest
 from orchestrator.cli.main import main
 from orchestrator.runs.scenario import Scenario
 from orchestrator.study import convergence as cv
-from orchestrator.study.executors import InProcessExecutor
+from orchestrator.study.executors import DaskExecutor, InProcessExecutor, dask_client
 from orchestrator.study.grid import Study, StudyError, load_study
 from orchestrator.study.pipeline import VERIFY_MARGIN, run_study
 
@@ -100,14 +100,16 @@ def test_the_verification_pass_lowers_an_answer_in_the_default_scenario(fmu_dir,
     """PIC with the exact model under Gauss-Seidel, the default scenario (8 s): at the grid's 8
     phases 1.45 ms is passive (the default study's bisection stopped there), but the verification
     runs it at 16 phases and at theta = 11/16 it is not. The answer is lowered below it, and the
-    next pass confirms the lower one."""
+    next pass confirms the lower one. On a local Dask cluster, as `rpic sweep` runs it (runs of
+    8 s: the suite's longest test, so on both cores)."""
     study = Study(steps=(1e-3, 1.45e-3), cases=("pic_exact",), algorithms=("gauss-seidel",), verify=2,
                   reference_step=5e-4)
     assert study.base == Scenario() and study.phases == 8
-    grid_only = run_study(replace(study, verify=0), fmu_dir, tmp_path, InProcessExecutor(), progress=False,
-                          write_outputs=False)
-    assert find_group(grid_only, "pic_exact", "gauss-seidel").passive.largest == 1.45e-3
-    outcome = run_study(study, fmu_dir, tmp_path, InProcessExecutor(), progress=False)
+    with dask_client(workers=2) as client:
+        grid_only = run_study(replace(study, verify=0), fmu_dir, tmp_path, DaskExecutor(client), progress=False,
+                              write_outputs=False)
+        assert find_group(grid_only, "pic_exact", "gauss-seidel").passive.largest == 1.45e-3
+        outcome = run_study(study, fmu_dir, tmp_path, DaskExecutor(client), progress=False)
     g = find_group(outcome, "pic_exact", "gauss-seidel")
     p = g.passive
     assert p.passes[0].answer == 1.45e-3 and 1.45e-3 in p.passes[0].failing  # the grid's answer was broken
