@@ -40,18 +40,22 @@ VERIFY_MARGIN = 0.9
 ERROR_SPAN = "errors_until"
 
 
+def no_errors() -> dict[str, float]:
+    """The error fields of a run with nothing to compare (it failed, or its reference did): NaN."""
+    return {m: float("nan") for m in (*ERROR_METRICS, ERROR_SPAN)}
+
+
 def trajectory_errors(run: Mapping[str, np.ndarray], ref: Mapping[str, np.ndarray]) -> dict[str, float]:
     """Max and RMS of |x - x_ref| and |f_e - f_e_ref| at the run's communication points, over the
     span both cover: a run or a reference that stopped early (IC at the singular pose) is compared
     up to the shorter one's end, never extrapolated. Also ERROR_SPAN, that end (NaN: nothing to
     compare)."""
     t, tr = np.asarray(run["t"]), np.asarray(ref["t"])
-    nan = {m: float("nan") for m in (*ERROR_METRICS, ERROR_SPAN)}
     if len(t) == 0 or len(tr) < 2:
-        return nan
+        return no_errors()
     n = int(np.searchsorted(t, tr[-1] * (1 + 1e-12) + 1e-12, side="right"))  # the points within the reference
     if n == 0:
-        return nan
+        return no_errors()
     t = t[:n]
 
     def dist(prefix: str) -> np.ndarray:

@@ -199,8 +199,7 @@ def run_study(study: Study, fmu_dir: Path, out_dir: Path, executor: Executor, pr
         for row in members + [ref_row]:
             row["reference_step"] = ref_row["step"]
             ok = ref_traj is not None and row["status"] in cv.COMPARED
-            errs = cv.trajectory_errors(store.trajectory(row["key"]), ref_traj) if ok else \
-                {m: float("nan") for m in (*cv.ERROR_METRICS, cv.ERROR_SPAN)}
+            errs = cv.trajectory_errors(store.trajectory(row["key"]), ref_traj) if ok else cv.no_errors()
             row.update(errs)
         per_step = cv.per_step(members)
         grid_stats = [p for p in per_step if p.role == ROLE_GRID]
