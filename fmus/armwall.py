@@ -14,13 +14,19 @@ The inputs ``fe_gain[1..4]`` and ``fe_ref[1..2]`` (start 0: no effect) take the 
 force feedback: inside the substeps the torque is tau + K (f_e(t) - f_ref) (integrator.Feed),
 with K = d tau / d f_e row by row; PIC's Eq. (14) is affine in f_e, so the plant then applies
 the controller's torque for the contact force of each instant, not of the step's start.
+
+Each step is ``integrator.advance_folded``, through the compiled copy the build ships beside
+this script (plant/compiled.py, one call per step) or, without one, in Python: the same doubles.
 """
 from __future__ import annotations
 
+from pathlib import Path
+
+from pythonfmu.enums import Fmi2Status
 from rpic_fmi import ContractSlave as Fmi2Slave  # the name pythonfmu's binary looks for
 from rpic_fmi import Var, vector
 
-from plant import arm, integrator, wall
+from plant import arm, compiled, integrator, wall
 from plant.params import PLANT_PARAMETERS, ArmParams, WallParams
 
 OUTPUTS = [
@@ -68,6 +74,7 @@ class ArmWall(Fmi2Slave):
         self.guard = None  # the last step's Guard (port_guard on)
         #: the last step's torque with its feeds folded (integrator.fold): what the step held
         self.fed = (0.0, 0.0, None, None)
+        self.advance = self._integrator()
 
         parameters = self.parameter_variables()
         variables = [v for v in parameters if v.name not in DECLARED_LAST]
@@ -92,6 +99,17 @@ class ArmWall(Fmi2Slave):
         self.declare(variables)
         self._start()
         self.attach_fast_path()
+
+    def _integrator(self):
+        """integrator.advance_folded compiled (plant/compiled.py), from the library the build
+        put beside this script; the Python one when there is none (the same numbers, slower)."""
+        try:
+            fast = compiled.load(Path(__file__).parent)
+        except OSError as e:
+            self.log(f"ArmWall: the compiled integrator does not load ({e}); integrating in Python "
+                     f"(the same numbers, slower)", Fmi2Status.warning)
+            fast = None
+        return fast or integrator.advance_folded
 
     def outputs_now(self) -> list[float]:
         return self.out
@@ -159,8 +177,7 @@ class ArmWall(Fmi2Slave):
         try:
             guard = (integrator.port_guard_dynamics(self.model, self.y, tau[0], tau[1], step_size, max_substep)
                      if self.port_guard else None)
-            y, contact = integrator.advance_folded(self.model, self.y, self.contact, fed, step_size, max_substep,
-                                                   guard)
+            y, contact = self.advance(self.model, self.y, self.contact, fed, step_size, max_substep, guard)
             total = y[0] + y[1] + y[2] + y[3] + y[4] + y[5]
             finite = total - total == 0.0  # false when any entry is NaN or infinite
         except (ArithmeticError, ValueError) as e:  # overflow of a runaway state

@@ -10,8 +10,9 @@ from pathlib import Path
 
 from pythonfmu import FmuBuilder
 
-from fmus.native import CacheUnavailable, cache_key, cached_entry, platform_key
+from fmus.native import CacheUnavailable, cache_key, cached_entry, compile_c_library, platform_key
 from fmus.shim import FMI2_HEADER_FILES, compile_status_shim, install_status_shim
+from plant import compiled
 
 HERE = Path(__file__).resolve().parent
 ROOT = HERE.parent
@@ -32,7 +33,7 @@ def source_files() -> list[Path]:
              *SLAVES.values(), *FMI2_HEADER_FILES]
     for pkg in ("plant", "controller"):
         files += sorted((ROOT / pkg).glob("*.py"))
-    return files
+    return files + [compiled.SOURCE]
 
 
 def build_fmus(out_dir: Path) -> dict[str, Path]:
@@ -43,11 +44,12 @@ def build_fmus(out_dir: Path) -> dict[str, Path]:
     built: dict[str, Path] = {}
     with tempfile.TemporaryDirectory(prefix="rpic_shim_") as tmp:
         shim = compile_status_shim(Path(tmp))  # None (with a warning) without a C compiler
+        plant_library = compile_plant_integrator(Path(tmp))  # likewise
         for name, script in SLAVES.items():
+            files = PROJECT_FILES[name] + ([plant_library] if name == "ArmWall" and plant_library else [])
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")
-                path = Path(FmuBuilder.build_FMU(script, dest=out_dir / f"{name}.fmu",
-                                                 project_files=PROJECT_FILES[name]))
+                path = Path(FmuBuilder.build_FMU(script, dest=out_dir / f"{name}.fmu", project_files=files))
             sys.modules.pop(script.stem, None)
             vendor_namespace(path)
             if shim is not None:
@@ -55,6 +57,14 @@ def build_fmus(out_dir: Path) -> dict[str, Path]:
             path.chmod(0o644)
             built[name] = path
     return built
+
+
+def compile_plant_integrator(out_dir: Path) -> Path | None:
+    """plant/integrator.c compiled into ``out_dir`` as the library ArmWall.fmu ships beside its
+    slave (plant/compiled.py); None, with a warning, without a working C compiler: ArmWall then
+    integrates in Python, the same numbers some seven times slower."""
+    return compile_c_library(compiled.SOURCE, Path(out_dir) / compiled.LIBRARY, ("-lm",),
+                             "ArmWall.fmu integrates in Python (the same numbers, slower)", flags=compiled.FLAGS)
 
 
 def source_digest() -> str:

@@ -1,4 +1,4 @@
-"""A small mutation check: five plausible mistakes, applied one at a time to a copy of the
+"""A small mutation check: six plausible mistakes, applied one at a time to a copy of the
 source tree, must each make the named tests of their own layer fail (tests/mutation/README.md).
 
 Each mutant runs in a subprocess on a temporary copy of plant/, controller/, fmus/,
@@ -46,6 +46,10 @@ MUTATIONS = (
              ("tests/physics/test_arm.py::test_integrator_rhs_is_the_independent_model_in_each_contact_mode",
               "tests/physics/test_arm.py::test_integrator_rhs_matches_the_generic_model",
               "tests/physics/test_arm.py::test_work_ledger_through_contact_onset_and_release")),
+    Mutation("compiled-centripetal-sign", "plant/integrator.c",
+             "double r2 = g2 + h * w1 * w1;", "double r2 = g2 - h * w1 * w1;",
+             ("tests/physics/test_compiled_integrator.py::test_single_steps_are_the_python_integrators_bit_for_bit",
+              "tests/physics/test_compiled_integrator.py::test_runs_stay_the_python_integrators_bit_for_bit")),
     Mutation("f_m-coriolis-sign", "orchestrator/runs/analysis.py",
              "mt[0] + ct[0], mt[1] + ct[1]", "mt[0] - ct[0], mt[1] - ct[1]",
              ("tests/runs/test_eq16_along_a_run.py::test_f_m_is_the_residual_of_eq3_point_by_point",)),
