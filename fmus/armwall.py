@@ -102,9 +102,14 @@ class ArmWall(Fmi2Slave):
 
     def _integrator(self):
         """integrator.advance_folded compiled (plant/compiled.py), from the library the build
-        put beside this script; the Python one when there is none (the same numbers, slower)."""
+        put beside this script, in this instance's resources: not beside ``__file__``, which is
+        where the process first imported this module from (once per process: docs/fmu-binary.md,
+        "One process, many versions"), a folder its host may have removed since. The Python one
+        when there is none (the same numbers, slower)."""
+        if self.resources is None:  # constructed outside an FMU (pythonfmu's build, a test)
+            return integrator.advance_folded
         try:
-            fast = compiled.load(Path(__file__).parent)
+            fast = compiled.load(Path(self.resources) / __name__.split(".")[0])
         except OSError as e:
             self.log(f"ArmWall: the compiled integrator does not load ({e}); integrating in Python "
                      f"(the same numbers, slower)", Fmi2Status.warning)
