@@ -20,23 +20,25 @@ import os
 import statistics
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
 from controller import centre, law
 from controller.params import ControllerParams
-from fmus.build import ensure_fmus
+from fmus.build import compile_plant_integrator, ensure_fmus
 from orchestrator.master.observers import Observer
 from orchestrator.runs.runner import run_scenario
 from orchestrator.runs.scenario import Scenario
-from plant import arm, integrator, wall
+from plant import arm, compiled, integrator, wall
 from plant.params import ArmParams, WallParams
 
 H, STOP = 1e-3, 10.0
 
 
-def direct_loop() -> tuple[float, float, float]:
-    """The same work as the two FMUs do per step, without FMI: (total, plant, controller) in s."""
+def direct_loop(advance) -> tuple[float, float, float]:
+    """The same work as the two FMUs do per step, without FMI: (total, plant, controller) in s.
+    ``advance``: the integrator ArmWall steps with (plant/compiled.py's, or the Python one)."""
     model = integrator.PlantModel(ArmParams(), WallParams())
     k = model.coefficients
     cp = ControllerParams()
@@ -62,7 +64,8 @@ def direct_loop() -> tuple[float, float, float]:
         xm = arm.forward_kinematics(cp.model, y[0], y[1])
         s = centre.advance(cp, xm, o.P, s, H)
         c = clock()
-        y, contact = integrator.advance(model, y, contact, tau[0], tau[1], H, 2.5e-4)
+        y, contact = advance(model, y, contact, integrator.fold(tau[0], tau[1], None, None, model.wall.normal), H,
+                             2.5e-4)
         d = clock()
         t_plant += (b - a) + (d - c)
         t_ctrl += c - b
@@ -119,11 +122,15 @@ def cosim_split(fmu_dir: Path) -> tuple[float, float, float]:
         return next(m for n, m in sys.modules.items() if n.startswith(f"rpic_{model}_") and n.endswith("." + name))
 
     armwall = vendored("armwall", "armwall")
-    integ = vendored("armwall", "plant.integrator")
     law_m, centre_m = (vendored("impedancecontroller", n) for n in ("controller.law", "controller.centre"))
-    wrap(integ, "advance", "plant")
+    # the instances' own integrator (the compiled one, or the Python one without a compiler)
+    wrap(vendored("armwall", "plant.compiled").CompiledAdvance, "__call__", "plant")
+    wrap(vendored("armwall", "plant.integrator"), "advance_folded", "plant")
     wrap(armwall.ArmWall, "_update_outputs", "plant")
-    wrap(law_m, "evaluate", "controller")
+    # what ImpedanceController's refresh and do_step call (refresh: the measurement's kinematics,
+    # then the law on them; do_step: the held motion and the centre)
+    wrap(vendored("impedancecontroller", "impedance_controller").ImpedanceController, "_kinematics", "controller")
+    wrap(law_m, "evaluate_motion", "controller")
     wrap(law_m, "held_motion", "controller")
     wrap(centre_m, "advance", "controller")
     clock_ = SteppingClock()
@@ -180,13 +187,16 @@ def python_loop(fmu_dir: Path) -> float:
 def measure(repeats: int) -> dict[str, float]:
     """One process's medians, in us per step (fmi_call in us per call, whole_run in s)."""
     fmu_dir = next(iter(ensure_fmus().values())).parent
+    # the integrator ArmWall.fmu steps with, as its build compiles it (Python without a compiler)
+    with tempfile.TemporaryDirectory(prefix="rpic_plant_integrator_") as folder:
+        advance = compiled.load(folder) if compile_plant_integrator(Path(folder)) else integrator.advance_folded
     cosim, whole, direct, plant, ctrl, nokernel = [], [], [], [], [], []
     for _ in range(repeats):  # alternate, so all see the same machine noise
         stepping, run = cosim_loop(fmu_dir)
         cosim.append(stepping)
         whole.append(run)
         nokernel.append(python_loop(fmu_dir))
-        t, p, c = direct_loop()
+        t, p, c = direct_loop(advance)
         direct.append(t)
         plant.append(p)
         ctrl.append(c)
