@@ -62,7 +62,7 @@ def build_fmus(out_dir: Path) -> dict[str, Path]:
 def compile_plant_integrator(out_dir: Path) -> Path | None:
     """plant/integrator.c compiled into ``out_dir`` as the library ArmWall.fmu ships beside its
     slave (plant/compiled.py); None, with a warning, without a working C compiler: ArmWall then
-    integrates in Python, the same numbers some seven times slower."""
+    integrates in Python: the same numbers, its integration some seven times slower."""
     return compile_c_library(compiled.SOURCE, Path(out_dir) / compiled.LIBRARY, ("-lm",),
                              "ArmWall.fmu integrates in Python (the same numbers, slower)", flags=compiled.FLAGS)
 
