@@ -188,6 +188,7 @@ def measure(repeats: int) -> dict[str, float]:
     """One process's medians, in us per step (fmi_call in us per call, whole_run in s)."""
     fmu_dir = next(iter(ensure_fmus().values())).parent
     # the integrator ArmWall.fmu steps with, as its build compiles it (Python without a compiler)
+    # (the folder goes when loaded: a loaded library outlives its file)
     with tempfile.TemporaryDirectory(prefix="rpic_plant_integrator_") as folder:
         advance = compiled.load(folder) if compile_plant_integrator(Path(folder)) else integrator.advance_folded
     cosim, whole, direct, plant, ctrl, nokernel = [], [], [], [], [], []
