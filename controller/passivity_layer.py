@@ -7,7 +7,8 @@ controller is a damper tau = tau_in - beta qd that removes, over the next step, 
 plant has received beyond what the controller's own samples account (sum tau_in . qd h).
 
 Pure functions, no FMI: the FMU (fmus/passivity_layer.py) keeps the state (W0, A, D, h_last)
-and calls ``outputs`` at each read and ``advance`` at each fmi2DoStep. Every dot product is
+and applies ``outputs`` at each read and ``advance`` at each fmi2DoStep, through
+controller/layer_kernel.py (in Python, or compiled from passivity_layer.c, its transcription). Every dot product is
 ``(a[0] * b[0] + a[1] * b[1]) * h`` in that order, so a hand computation can repeat it exactly.
 """
 from __future__ import annotations

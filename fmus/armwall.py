@@ -20,9 +20,7 @@ this script (plant/compiled.py, one call per step) or, without one, in Python: t
 """
 from __future__ import annotations
 
-from pathlib import Path
 
-from pythonfmu.enums import Fmi2Status
 from rpic_fmi import ContractSlave as Fmi2Slave  # the name pythonfmu's binary looks for
 from rpic_fmi import Var, vector
 
@@ -101,20 +99,10 @@ class ArmWall(Fmi2Slave):
         self.attach_fast_path()
 
     def _integrator(self):
-        """integrator.advance_folded compiled (plant/compiled.py), from the library the build
-        put beside this script, in this instance's resources: not beside ``__file__``, which is
-        where the process first imported this module from (once per process: docs/fmu-binary.md,
-        "One process, many versions"), a folder its host may have removed since. The Python one
-        when there is none (the same numbers, slower)."""
-        if self.resources is None:  # constructed outside an FMU (pythonfmu's build, a test)
-            return integrator.advance_folded
-        try:
-            fast = compiled.load(Path(self.resources) / __name__.split(".")[0])
-        except OSError as e:
-            self.log(f"ArmWall: the compiled integrator does not load ({e}); integrating in Python "
-                     f"(the same numbers, slower)", Fmi2Status.warning)
-            fast = None
-        return fast or integrator.advance_folded
+        """integrator.advance_folded compiled (plant/compiled.py) from the library the build
+        ships beside this script, or the Python one when there is none."""
+        return (self.shipped_library(compiled.load, "the compiled integrator", "integrating")
+                or integrator.advance_folded)
 
     def outputs_now(self) -> list[float]:
         return self.out

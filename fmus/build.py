@@ -12,6 +12,7 @@ from pythonfmu import FmuBuilder
 
 from fmus.native import CacheUnavailable, cache_key, cached_entry, compile_c_library, platform_key
 from fmus.shim import FMI2_HEADER_FILES, compile_status_shim, install_status_shim
+from controller import layer_kernel
 from plant import compiled
 
 HERE = Path(__file__).resolve().parent
@@ -33,7 +34,7 @@ def source_files() -> list[Path]:
              *SLAVES.values(), *FMI2_HEADER_FILES]
     for pkg in ("plant", "controller"):
         files += sorted((ROOT / pkg).glob("*.py"))
-    return files + [compiled.SOURCE]
+    return files + [compiled.SOURCE, layer_kernel.SOURCE]
 
 
 def build_fmus(out_dir: Path) -> dict[str, Path]:
@@ -44,9 +45,11 @@ def build_fmus(out_dir: Path) -> dict[str, Path]:
     built: dict[str, Path] = {}
     with tempfile.TemporaryDirectory(prefix="rpic_shim_") as tmp:
         shim = compile_status_shim(Path(tmp))  # None (with a warning) without a C compiler
-        plant_library = compile_plant_integrator(Path(tmp))  # likewise
+        libraries = {"ArmWall": compile_plant_integrator(Path(tmp)),  # likewise
+                     "PassivityLayer": compile_layer_kernel(Path(tmp))}
         for name, script in SLAVES.items():
-            files = PROJECT_FILES[name] + ([plant_library] if name == "ArmWall" and plant_library else [])
+            library = libraries.get(name)
+            files = PROJECT_FILES[name] + ([library] if library else [])
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")
                 path = Path(FmuBuilder.build_FMU(script, dest=out_dir / f"{name}.fmu", project_files=files))
@@ -65,6 +68,15 @@ def compile_plant_integrator(out_dir: Path) -> Path | None:
     integrates in Python: the same numbers, its integration some seven times slower."""
     return compile_c_library(compiled.SOURCE, Path(out_dir) / compiled.LIBRARY, ("-lm",),
                              "ArmWall.fmu integrates in Python (the same numbers, slower)", flags=compiled.FLAGS)
+
+
+def compile_layer_kernel(out_dir: Path) -> Path | None:
+    """controller/passivity_layer.c compiled into ``out_dir`` as the library PassivityLayer.fmu
+    ships beside its slave (controller/layer_kernel.py); None, with a warning, without a working
+    C compiler: the layer then computes in Python, the same numbers."""
+    return compile_c_library(layer_kernel.SOURCE, Path(out_dir) / layer_kernel.LIBRARY, (),
+                             "PassivityLayer.fmu computes in Python (the same numbers, slower)",
+                             flags=layer_kernel.FLAGS)
 
 
 def source_digest() -> str:

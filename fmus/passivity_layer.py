@@ -12,7 +12,7 @@ from __future__ import annotations
 from rpic_fmi import ContractSlave as Fmi2Slave  # the name pythonfmu's binary looks for
 from rpic_fmi import Var
 
-from controller import passivity_layer as layer
+from controller import layer_kernel
 from controller.passivity_layer import LAYER_PARAMETERS, LayerParams, LayerState
 
 INPUTS = [
@@ -33,11 +33,6 @@ class PassivityLayer(Fmi2Slave):
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
         self.params = None
-        self.state = None  # LayerState from the end of initialization on
-        self.last_out = [0.0] * 4
-        self.served_from = (0.0, 0.0)  # the tau_in of the outputs last computed (what a master read)
-        self.computed = False  # outputs computed since the last step
-        self.u_at_step = None  # the inputs the last step started from
 
         variables = self.parameter_variables()
         for slot, (n, unit, desc) in enumerate(INPUTS):
@@ -55,6 +50,12 @@ class PassivityLayer(Fmi2Slave):
             variables.append(Var(n, "output", unit, desc, slot=slot, depends_on=deps, initial_depends_on=init_deps))
         # u: tau_in qd actuator_work; out: tau generated_energy dissipated_energy, computed on demand
         self.declare(variables)
+        # the state (layer_kernel's layout) and the kernel that reads and steps on these buffers
+        self.s = layer_kernel.new_state()
+        buffers = (self.u, self.s, self.out, self.valid)
+        self.kernel = (self.shipped_library(lambda folder: layer_kernel.load(folder, *buffers), "the compiled layer",
+                                            "stepping")
+                       or layer_kernel.PythonKernel(*buffers))
         self._configure()
         self.attach_fast_path()
 
@@ -67,6 +68,8 @@ class PassivityLayer(Fmi2Slave):
 
     def _configure(self) -> bool:
         self.params = self.checked_parameters(LayerParams.from_values)
+        if self.params is not None:
+            self.kernel.configure(self.params)
         self.valid[0] = 0
         return self.params is not None
 
@@ -75,36 +78,38 @@ class PassivityLayer(Fmi2Slave):
 
     def exit_initialization_mode(self):
         if self._configure():
-            self.state = LayerState(W0=self.u[4])  # A = D = 0, h_last = 0
+            self.kernel.start()
 
-    def _current_state(self) -> LayerState:
+    @property
+    def state(self) -> LayerState:
         """The state; W0 is the actuator_work held at the end of initialization (the plant's
         initial value for a master that sets the inputs during initialization, as NOTES 4 says;
         0, the input's start value, for one that does not, which is the plant's too). During
         initialization it is the actuator_work held now: generated_energy is 0 there."""
-        return self.state if self.state is not None else LayerState(W0=self.u[4])
+        s = self.s
+        return layer_kernel.layer_state(s) if s[layer_kernel.S_STARTED] else LayerState(W0=self.u[4])
 
     def refresh(self):
         """Compute the outputs for the current inputs and state into ``out``; on failure log it
         and serve the last good values (never raise: hosts die of it, NOTES 7)."""
-        out = self.last_out
-        if self.params is not None:
-            v = self.u[:]  # the five inputs at once (iterating the C array costs five times more)
+        if self.params is None:  # the parameter's error was logged when it was checked
+            self.out[:] = self.s[layer_kernel.S_LAST_OUT:layer_kernel.S_LAST_OUT + 4]
+            self.valid[0] = 1
+        else:
             try:
-                tau_in = (v[0], v[1])
-                (t1, t2), g, d, _ = layer.outputs(self.params, self._current_state(), tau_in, (v[2], v[3]), v[4],
-                                                  v == self.u_at_step)
-                total = t1 + t2 + g + d
-                if total - total != 0.0:  # some output is NaN or infinite
-                    raise ValueError(f"non-finite output {[t1, t2, g, d]!r}")
-                out = self.last_out = [t1, t2, g, d]
-                self.served_from, self.computed = tau_in, True
+                if self.kernel.refresh():
+                    self._outputs_failed()
             except Exception as e:  # noqa: BLE001 - a getter must never raise
-                self.fail(f"PassivityLayer: tau_in = ({v[0]!r}, {v[1]!r}) N.m, qd = ({v[2]!r}, {v[3]!r}) rad/s, "
-                          f"actuator_work = {v[4]!r} J: {e}")
-        self.out[:] = out
-        self.valid[0] = 1
+                self._outputs_failed(e)
         return self.out
+
+    def _outputs_failed(self, error: "Exception | None" = None) -> None:
+        v, c = self.u, layer_kernel.S_CANDIDATE
+        why = error if error is not None else f"non-finite output {self.s[c:c + 4]!r}"
+        self.fail(f"PassivityLayer: tau_in = ({v[0]!r}, {v[1]!r}) N.m, qd = ({v[2]!r}, {v[3]!r}) rad/s, "
+                  f"actuator_work = {v[4]!r} J: {why}")
+        self.out[:] = self.s[layer_kernel.S_LAST_OUT:layer_kernel.S_LAST_OUT + 4]
+        self.valid[0] = 1
 
     def do_step(self, current_time: float, step_size: float) -> bool:
         if not self.may_step(step_size):
@@ -112,16 +117,8 @@ class PassivityLayer(Fmi2Slave):
         if self.params is None:  # the parameter's error was logged when it was checked
             self.fail("PassivityLayer: no valid parameters")
             return False
-        # the plant holds the torque a master read last: after a Gauss-Seidel read the outputs of
-        # these inputs; after a Jacobi read (outputs first, then inputs) those of the inputs
-        # before; never read since the last step, the outputs of these inputs
-        if not self.computed:
-            self.outputs_now()
-        if self._rpic_error is not None:  # the outputs for these inputs could not be computed
+        # the plant holds the torque a master read last (layer_kernel's step says which)
+        if self.kernel.step(step_size):
+            self._outputs_failed()
             return False
-        v, out = self.u[:], self.last_out  # last_out: what ``out`` holds, as Python floats
-        self.state = layer.advance(self._current_state(), self.served_from, (out[0], out[1]), (v[2], v[3]),
-                                   step_size)
-        self.u_at_step, self.computed = v, False
-        self.valid[0] = 0
         return True

@@ -265,6 +265,25 @@ class ContractSlave(Fmi2Slave):
         else:
             self.fail(f"{name} = {value!r} is not finite")
 
+    # -- compiled libraries the build ships --------------------------------------------------------
+    def shipped_library(self, load: Callable[[Path], object], what: str, doing: str):
+        """``load(folder)`` on the folder the build put the slave's compiled libraries in, inside
+        this instance's resources: not beside the slave's ``__file__``, which is where the process
+        first imported the module from (once per process: docs/fmu-binary.md, "One process, many
+        versions"), a folder its host may have removed since. None when there is none (the
+        slave then computes in Python: the same numbers, slower), also, logged as a warning,
+        when it does not load (``load`` raised OSError); None outside an FMU (pythonfmu's
+        build, a test)."""
+        if self.resources is None:
+            return None
+        try:
+            # this module travels in that folder too, as <folder>.rpic_fmi (build.vendor_namespace)
+            return load(Path(self.resources) / __name__.split(".")[0])
+        except OSError as e:
+            self.log(f"{type(self).__name__}: {what} does not load ({e}); {doing} in Python "
+                     f"(the same numbers, slower)", Fmi2Status.warning)
+            return None
+
     # -- errors ----------------------------------------------------------------------------------
     def checked_parameters(self, build):
         """``build(par)``: the validated settings of the parameters set now; None, with the error

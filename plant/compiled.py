@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import ctypes
 from pathlib import Path
-from typing import Optional
+from typing import Callable, Optional, TypeVar
 
 from plant.integrator import Folded, Guard, PlantModel, State
 
@@ -55,14 +55,21 @@ class CompiledAdvance:
         return tuple(buf[0:6]), bool(r & 1)
 
 
-def load(folder: "str | Path") -> Optional[CompiledAdvance]:
-    """The compiled integrator of LIBRARY in ``folder``, None when there is none there (an FMU
-    built without a C compiler). Raises OSError when the file is there but does not load (not
-    a library for this machine, or one without rpic_advance)."""
-    path = Path(folder) / LIBRARY
+T = TypeVar("T")
+
+
+def open_library(path: Path, make: Callable[[Path], T]) -> Optional[T]:
+    """``make(path)``, the wrapper of a compiled library an FMU ships; None when ``path`` is not
+    there (an FMU built without a C compiler). Raises OSError when the file is there but does
+    not load (not a library for this machine, or one without the functions ``make`` binds)."""
     if not path.is_file():
         return None
     try:
-        return CompiledAdvance(path)
-    except AttributeError as e:  # ctypes: the library has no rpic_advance
+        return make(path)
+    except AttributeError as e:  # ctypes: the library lacks a function
         raise OSError(f"{path}: {e}") from None
+
+
+def load(folder: "str | Path") -> Optional[CompiledAdvance]:
+    """The compiled integrator of LIBRARY in ``folder`` (``open_library``)."""
+    return open_library(Path(folder) / LIBRARY, CompiledAdvance)

@@ -1,0 +1,168 @@
+"""ArmWall.fmu steps with the compiled integrator it ships (plant/compiled.py), PassivityLayer.fmu
+with its compiled kernel (controller/layer_kernel.py); without them (a build without a C
+compiler) or with a file in their place that does not load (a warning says so) each gives the
+same outputs bit for bit. Each variant runs in a child process of its own: the FMU's slave
+module is imported once per process, so one process cannot hold two of them."""
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import zipfile
+from pathlib import Path
+
+import pytest
+
+from controller import layer_kernel
+from fmus.native import compile_c_library
+from plant import compiled
+
+if not sys.platform.startswith("linux"):
+    pytest.skip("the FMUs' binary is Linux only", allow_module_level=True)
+
+CHILD = r"""
+import json, random, shutil, sys
+from ctypes import byref
+from fmpy import read_model_description
+from fmpy.fmi2 import (FMU2Slave, addLoggerProxy, calloc, free, fmi2CallbackAllocateMemoryTYPE,
+                       fmi2CallbackFreeMemoryTYPE, fmi2CallbackFunctions, fmi2CallbackLoggerTYPE)
+
+def run(folder):
+    md = read_model_description(folder)
+    if md.coSimulation.modelIdentifier == "PassivityLayer":
+        return run_layer(folder, md)
+    vr = {v.name: v.valueReference for v in md.modelVariables}
+    log = []
+    def logger(env, name, status, category, message):
+        log.append([status, message.decode()])
+    cb = fmi2CallbackFunctions()
+    cb.logger = fmi2CallbackLoggerTYPE(logger)
+    cb.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
+    cb.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
+    addLoggerProxy(byref(cb))
+    fmu = FMU2Slave(guid=md.guid, unzipDirectory=folder, modelIdentifier=md.coSimulation.modelIdentifier,
+                    instanceName="plant")
+    fmu.instantiate(callbacks=cb, loggingOn=True)
+    fmu.setupExperiment(startTime=0.0)
+    fmu.setInteger([vr["port_guard"]], [1])
+    fmu.enterInitializationMode()
+    fmu.exitInitializationMode()
+    outs = [vr[v.name] for v in md.modelVariables if v.causality == "output"]
+    gains = [vr[f"{v}_gain[{i}]"] for v in ("q", "qd") for i in (1, 2, 3, 4)] + [vr[f"fe_gain[{i}]"] for i in (1, 2, 3, 4)]
+    rng = random.Random(3)
+    t, rows = 0.0, []
+    for k in range(1500):
+        fmu.setReal([vr["tau[1]"], vr["tau[2]"]], [rng.uniform(-5, 25), rng.uniform(-5, 25)])
+        if k % 2:
+            fmu.setReal(gains, [rng.uniform(-30, 0) for _ in range(8)] + [rng.uniform(-0.5, 0.5) for _ in range(4)])
+        h = rng.choice([1e-3, 5e-3])
+        fmu.doStep(t, h)
+        t += h
+        rows.append([v.hex() for v in fmu.getReal(outs)])
+    fmu.terminate()
+    fmu.freeInstance()
+    return {"rows": rows, "log": log}
+
+def run_layer(folder, md):
+    # random inputs at random steps, read as Gauss-Seidel reads (inputs, then outputs), as Jacobi
+    # reads (outputs, then inputs) or not at all before the step
+    vr = {v.name: v.valueReference for v in md.modelVariables}
+    log = []
+    def logger(env, name, status, category, message):
+        log.append([status, message.decode()])
+    cb = fmi2CallbackFunctions()
+    cb.logger = fmi2CallbackLoggerTYPE(logger)
+    cb.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
+    cb.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
+    addLoggerProxy(byref(cb))
+    fmu = FMU2Slave(guid=md.guid, unzipDirectory=folder, modelIdentifier="PassivityLayer", instanceName="layer")
+    fmu.instantiate(callbacks=cb, loggingOn=True)
+    fmu.setupExperiment(startTime=0.0)
+    fmu.enterInitializationMode()
+    fmu.exitInitializationMode()
+    ins = [vr[n] for n in ("tau_in[1]", "tau_in[2]", "qd[1]", "qd[2]", "actuator_work")]
+    outs = [vr[n] for n in ("tau[1]", "tau[2]", "generated_energy", "dissipated_energy")]
+    rng = random.Random(5)
+    t, work, rows = 0.0, 0.0, []
+    for k in range(3000):
+        h = rng.choice([1e-3, 2e-2, rng.uniform(1e-4, 2e-2)])
+        qd = [rng.choice([0.0, rng.gauss(0, 1)]), rng.gauss(0, 1)]
+        tau = [rng.gauss(0, 5), rng.gauss(0, 5)]
+        work += (tau[0] * qd[0] + tau[1] * qd[1]) * h * rng.uniform(0.5, 1.5)
+        order = rng.choice(["gs", "jacobi", "blind"])
+        if order == "jacobi":
+            rows.append([v.hex() for v in fmu.getReal(outs)])
+        fmu.setReal(ins, tau + qd + [work])
+        if order == "gs":
+            rows.append([v.hex() for v in fmu.getReal(outs)])
+        fmu.doStep(t, h)
+        t += h
+    rows.append([v.hex() for v in fmu.getReal(outs)])
+    fmu.terminate()
+    fmu.freeInstance()
+    return {"rows": rows, "log": log}
+
+results = []
+for folder in sys.argv[1:]:  # one after the other in this process, each folder removed after its run
+    results.append(run(folder))
+    shutil.rmtree(folder)
+print(json.dumps(results))
+"""
+
+
+def run_child(*folders: Path) -> list[dict]:
+    """The runs of ``folders`` in one child process, in turn, each folder removed after its run
+    (as a host removes an FMU's extraction when it is done with it)."""
+    out = subprocess.run([sys.executable, "-c", CHILD, *map(str, folders)], capture_output=True, text=True,
+                         timeout=300)
+    assert out.returncode == 0, out.stderr[-2000:]
+    return json.loads(out.stdout)
+
+
+#: per FMU: the library's source and file name, how to build it, a change to its source that
+#: shifts what it computes, and what the FMU logs when it does not load
+LIBRARIES = {
+    "ArmWall": (compiled.SOURCE, compiled.LIBRARY, ("-lm",), compiled.FLAGS,
+                # the torque off by 1 mN m
+                ("double tau1 = r->tau1, tau2 = r->tau2;", "double tau1 = r->tau1 + 1e-3, tau2 = r->tau2;"),
+                ("compiled integrator does not load", "integrating in Python")),
+    "PassivityLayer": (layer_kernel.SOURCE, layer_kernel.LIBRARY, (), layer_kernel.FLAGS,
+                       # generated_energy off by 1 nJ
+                       ("double generated = (u[4] - W0) - A;", "double generated = (u[4] - W0) - A + 1e-9;"),
+                       ("compiled layer does not load", "stepping in Python")),
+}
+
+
+@pytest.mark.parametrize("name", list(LIBRARIES))
+def test_an_fmu_without_its_compiled_library_gives_the_same_outputs(name, fmu_dir, tmp_path):
+    source, library_name, libs, flags, (line, changed), warning = LIBRARIES[name]
+    variants = ("as built", "none", "foreign", "altered", "first", "second")
+    with zipfile.ZipFile(fmu_dir / f"{name}.fmu") as z:
+        shipped = [n for n in z.namelist() if n.endswith("/" + library_name)]
+        assert len(shipped) == 1, f"{name}.fmu ships its compiled library beside its slave"
+        folders = {v: tmp_path / v.replace(" ", "_") for v in variants}
+        for folder in folders.values():
+            z.extractall(folder)
+    library = Path(shipped[0])
+    (folders["none"] / library).unlink()
+    (folders["foreign"] / library).write_bytes(b"\x7fELF but not a library")
+    # a library that computes something else: the FMU must be seen to step with what it ships
+    altered = tmp_path / "altered.c"
+    text = source.read_text()
+    assert text.count(line) == 1
+    altered.write_text(text.replace(line, changed))
+    assert compile_c_library(altered, folders["altered"] / library, libs, flags=flags)
+    runs = {v: run_child(folders[v])[0] for v in ("as built", "none", "foreign")}
+    # one process, as a master that runs one FMU after another: the module is imported once, from
+    # the first folder, which is gone when the next instance starts; each steps with its own library
+    runs["first"], runs["altered"], runs["second"] = run_child(folders["first"], folders["altered"], folders["second"])
+    assert all(runs[v]["log"] == [] for v in ("as built", "none", "first", "altered", "second"))
+    assert any(all(w in m for w in warning) for _, m in runs["foreign"]["log"]), runs["foreign"]["log"]
+    base = runs["as built"]["rows"]
+    if name == "ArmWall":
+        assert len(base) == 1500 and len({r[4] for r in base}) > 100  # fe moved: the arm met the wall
+    else:  # the damper acted: tau differs from tau_in in many rows (generated and withheld energy moved)
+        assert len(base) > 1000 and len({r[3] for r in base}) > 100
+    for variant in ("none", "foreign", "first", "second"):
+        assert runs[variant]["rows"] == base, variant
+    assert runs["altered"]["rows"] != base
