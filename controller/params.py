@@ -45,7 +45,8 @@ CONTROLLER_PARAMETERS: dict[str, Parameter] = table((
     bounded("V[1]", "m/s", "nominal velocity of the impedance centre, x", 1.0, 1e3),
     bounded("V[2]", "m/s", "nominal velocity of the impedance centre, y", 0.0, 1e3),
     Parameter("coupling_tank", "1", "0 = off, 1 = the controller's storage (the impedance's spring, then S) pays "
-              "for the energy the sampled loop creates (needs the input actuator_work from the plant)", 0,
+              "for the energy the sampled loop creates, and the spring gets it back where the loop has room "
+              "(needs the input actuator_work from the plant)", 0,
               choices={0: "off", 1: "on"}),
     Parameter("fe_feedthrough", "1", "0 = off (fe_gain outputs 0), 1 = output d tau / d f_e (fe_gain) and the "
               "f_e it is taken at (fe_ref), for a plant that applies the force feedback inside its steps",

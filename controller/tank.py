@@ -21,7 +21,14 @@ R_hat = a (E0 + S0) after the payment as long as the controller holds enough. Th
 S is what the valve spends by design (1.3 mJ at the impact, a few uJ after a second), and an
 emptied S fails the criterion (min S > 0); the spring holds the contact's energy and relaxing
 it lowers the very push that makes the held torque create energy. What it costs is force: the
-relaxed centre presses less. What the tank cannot promise: R <= a (E0 + S0) where R_hat is not
+relaxed centre presses less, for as long as the tank keeps what it paid. It keeps it only while
+the loop needs it: the tank owes what it paid, and wherever R_hat is below the allowance it
+gives back into the spring (x_d moves away from x along x - x_d) what it owes, up to the
+allowance. So it only moves energy between the loop's storage and itself, never makes any, and
+R_hat stays at most the allowance either way; where the loop dissipates after an impact what
+the impact created, the spring, and with it the force, comes back (PIC at 1 ms with Jacobi: the
+final force was 2.2 % lower in the worst phase while the tank kept what it paid, 0.76 % now).
+What the tank cannot promise: R <= a (E0 + S0) where R_hat is not
 R (model error) or where the controller's inputs lag the plant (Jacobi: a step late).
 """
 from __future__ import annotations
@@ -78,15 +85,22 @@ def paid(S: float, created: float) -> float:
 
 
 def pay(params: ControllerParams, x: tuple[float, float], s: CentreState, created: float,
-        o: TankOrigin) -> CentreState:
-    """(x_d, S) after the tank paid what ``created`` (R_hat) exceeds the allowance: from the
-    spring 1/2 kd |x - x_d|^2 first (x_d moves towards the end effector x), then from S."""
+        o: TankOrigin, owed: float = 0.0) -> tuple[CentreState, float]:
+    """((x_d, S), owed) after the tank paid what ``created`` (R_hat) exceeds the allowance: from
+    the spring 1/2 kd |x - x_d|^2 first (x_d moves towards the end effector x), then from S; or,
+    where R_hat is below the allowance, after it gave back what it owes (what it paid before and
+    has not given back) into the spring, up to the allowance."""
     excess = created - params.tank_allowance * o.energy
-    if not excess > 0.0:  # also for a NaN: the caller refuses a non-finite balance
-        return s
     ex, ey = x[0] - s[0], x[1] - s[1]
     spring = 0.5 * params.kd * (ex * ex + ey * ey)
+    if excess < 0.0 and owed > 0.0 and spring > 0.0:  # give back: x_d moves away from x
+        back = owed if owed < -excess else -excess
+        grow = sqrt(1.0 + back / spring)
+        return (x[0] - grow * ex, x[1] - grow * ey, s[2]), owed - back
+    if not excess > 0.0:  # also for a NaN: the caller refuses a non-finite balance
+        return s, owed
     if excess < spring:  # keep the fraction of x - x_d that holds what is left: sqrt(1 - excess / spring)
         keep = sqrt(1.0 - excess / spring)
-        return (x[0] - keep * ex, x[1] - keep * ey, s[2])
-    return (x[0], x[1], paid(s[2], excess - spring))
+        return (x[0] - keep * ex, x[1] - keep * ey, s[2]), owed + excess
+    S = paid(s[2], excess - spring)
+    return (x[0], x[1], S), owed + spring + (s[2] - S)

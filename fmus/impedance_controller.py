@@ -44,6 +44,7 @@ class ImpedanceController(Fmi2Slave):
         self.held = None  # (x, xdot^T Dd xdot) of the inputs the outputs were computed from
         self.tank_origin = None  # the coupling tank's balance at t0, fixed by the first step
         self.paid = None  # the state after the tank paid, for the inputs the outputs are of
+        self.owed = 0.0  # what the coupling tank paid and has not given back (J)
 
         parameters = self.parameter_variables()
         variables = [v for v in parameters if v.name not in LATER_PARAMETERS]
@@ -128,7 +129,7 @@ class ImpedanceController(Fmi2Slave):
             u = self.u
             try:
                 kin = self._kinematics()
-                s = self.paid = self._paid_state(self.state or self._current_state(), kin)
+                s, _ = self.paid = self._paid_state(self.state or self._current_state(), kin)
                 o = law.evaluate_motion(self.params, kin, (u[4], u[5]), s)
                 new = [o.tau[0], o.tau[1], s[0], s[1], s[2], o.alpha, o.z, o.E, *o.fe_gain, u[4], u[5],
                        *o.motion_gain, u[0], u[1], u[2], u[3]]
@@ -153,18 +154,18 @@ class ImpedanceController(Fmi2Slave):
         """The tank's balance at t0 from the inputs held now (their kinematics ``kin``)."""
         return tank.origin(self.params, kin, (s[0], s[1]), s[2], self.u[6])
 
-    def _paid_state(self, s: centre.CentreState, kin) -> centre.CentreState:
-        """The state with the coupling tank's payment for the current inputs, whose kinematics
-        are ``kin`` (s itself when the tank is off): what the outputs show and what the next step
-        starts from."""
+    def _paid_state(self, s: centre.CentreState, kin) -> tuple[centre.CentreState, float]:
+        """(state, owed) with the coupling tank's payment or give-back for the current inputs,
+        whose kinematics are ``kin`` ((s, 0) when the tank is off): the state the outputs show and
+        the next step starts from, and what the tank owes after it."""
         if not self.params.coupling_tank:
-            return s
+            return s, 0.0
         u = self.u
         origin = self.tank_origin or self._tank_origin(s, kin)
         created = tank.created_energy(self.params, kin, (s[0], s[1]), s[2], u[6], origin)
         if created != created or abs(created) == float("inf"):
             raise ValueError(f"actuator_work = {u[6]!r} J makes the balance non-finite")
-        return tank.pay(self.params, kin.x, s, created, origin)
+        return tank.pay(self.params, kin.x, s, created, origin, self.owed)
 
     def do_step(self, current_time: float, step_size: float) -> bool:
         if not self.may_step(step_size):
@@ -182,7 +183,7 @@ class ImpedanceController(Fmi2Slave):
             if first:
                 self.tank_origin = self._tank_origin(s, kin)
             try:
-                s = self.paid if kin is None else self._paid_state(s, kin)
+                s, self.owed = self.paid if kin is None else self._paid_state(s, kin)
             except (ArithmeticError, ValueError) as e:
                 self.fail(f"ImpedanceController: the coupling tank's balance at t = {current_time!r} s: {e}")
                 return False

@@ -109,13 +109,54 @@ def test_the_spring_pays_first_then_S_and_nothing_within_the_allowance():
     cp = ControllerParams(kd=25.0, tank_allowance=0.04)
     o = tank.TankOrigin(energy=0.02, work=0.0, kinetic=0.0)
     x, s = (0.6, 0.1), (0.5, 0.1, 0.01)  # spring 1/2 25 0.1^2 = 0.125 J
-    assert tank.pay(cp, x, s, 0.04 * 0.02, o) == s  # within the allowance: nothing paid
-    assert tank.pay(cp, x, s, float("nan"), o) == s
-    xd0, xd1, S = tank.pay(cp, x, s, 0.0008 + 0.1, o)  # 0.1 J of the spring's 0.125 J
+    assert tank.pay(cp, x, s, 0.04 * 0.02, o) == (s, 0.0)  # within the allowance: nothing paid
+    assert tank.pay(cp, x, s, float("nan"), o) == (s, 0.0)
+    (xd0, xd1, S), owed = tank.pay(cp, x, s, 0.0008 + 0.1, o)  # 0.1 J of the spring's 0.125 J
     assert S == 0.01 and xd1 == 0.1 and 0.5 * 25.0 * (0.6 - xd0) ** 2 == pytest.approx(0.025)
-    assert 0.5 < xd0 < 0.6  # towards x, along x - x_d
-    assert tank.pay(cp, x, s, 0.0008 + 0.125 + 0.004, o) == pytest.approx((0.6, 0.1, 0.006))
-    assert tank.pay(cp, x, s, 1.0, o) == (0.6, 0.1, 0.0)  # all of it, never below 0
+    assert 0.5 < xd0 < 0.6 and owed == pytest.approx(0.1)  # towards x, along x - x_d; the tank owes it
+    after, owed = tank.pay(cp, x, s, 0.0008 + 0.125 + 0.004, o, 0.001)
+    assert after == pytest.approx((0.6, 0.1, 0.006)) and owed == pytest.approx(0.001 + 0.129)
+    after, owed = tank.pay(cp, x, s, 1.0, o)
+    assert after == (0.6, 0.1, 0.0) and owed == pytest.approx(0.125 + 0.01)  # all of it, never below 0
+
+
+def test_what_the_tank_paid_it_gives_back_into_the_spring_up_to_the_allowance():
+    cp = ControllerParams(kd=25.0, tank_allowance=0.04)
+    o = tank.TankOrigin(energy=0.02, work=0.0, kinetic=0.0)  # the allowance: 0.0008 J
+    x, s = (0.6, 0.1), (0.5, 0.1, 0.01)  # spring 0.125 J
+    spring = lambda st: 0.5 * 25.0 * ((x[0] - st[0]) ** 2 + (x[1] - st[1]) ** 2)  # noqa: E731
+    assert tank.pay(cp, x, s, 0.0, o, 0.0) == (s, 0.0)  # below the allowance, nothing owed: nothing
+    back, owed = tank.pay(cp, x, s, 0.0003, o, 0.002)  # room for 0.0005 J of the 0.002 J owed
+    assert owed == pytest.approx(0.0015) and spring(back) == pytest.approx(0.125 + 0.0005)
+    assert back[0] < 0.5 and back[1] == 0.1 and back[2] == 0.01  # away from x, along x - x_d; S as it was
+    back, owed = tank.pay(cp, x, s, 0.0003, o, 0.0002)  # all it owes
+    assert owed == 0.0 and spring(back) == pytest.approx(0.125 + 0.0002)
+    assert tank.pay(cp, x, (0.6, 0.1, 0.01), 0.0, o, 0.002) == ((0.6, 0.1, 0.01), 0.002)  # no spring to fill
+    assert tank.pay(cp, x, s, float("nan"), o, 0.002) == (s, 0.002)
+
+
+def test_the_tank_neither_makes_nor_loses_energy_it_only_moves_it():
+    """On random balances: what the storage (spring + S) loses the tank owes, what the tank gives
+    back the storage gains, owed never goes below 0, and the balance after a give-back is at
+    most the allowance."""
+    rng = np.random.default_rng(11)
+    cp = ControllerParams(kd=25.0, tank_allowance=0.04)
+    o = tank.TankOrigin(energy=0.02, work=0.0, kinetic=0.0)
+    allowance = 0.04 * 0.02
+    s, owed, gave_back, paid = (0.5, 0.1, 0.01), 0.0, 0, 0
+    for _ in range(2000):
+        x = (0.6 + rng.normal(0, 0.02), 0.1 + rng.normal(0, 0.02))
+        created = allowance + rng.normal(0, 0.003)
+        storage = lambda st: 0.5 * cp.kd * ((x[0] - st[0]) ** 2 + (x[1] - st[1]) ** 2) + st[2]  # noqa: E731
+        after, owed_after = tank.pay(cp, x, s, created, o, owed)
+        assert owed_after >= 0.0 and after[2] >= 0.0
+        assert storage(after) - storage(s) == pytest.approx(owed - owed_after, abs=1e-15)
+        if owed_after < owed:
+            gave_back += 1
+            assert created + (storage(after) - storage(s)) <= allowance * (1 + 1e-12)
+        paid += owed_after > owed
+        s, owed = after, owed_after
+    assert gave_back > 100 and paid > 100
 
 
 @pytest.mark.parametrize("case", ["pic_exact", "rpic"])
@@ -148,3 +189,18 @@ def test_no_blow_up_at_20_ms_where_plain_coupling_blows_up(run, case, algorithm,
     completed, tank_E = max_E("tank")
     assert completed and tank_E < bound, tank_E
     assert max_E("zoh")[1] > 1.0
+
+
+@pytest.mark.parametrize("phase", [0.0, 0.5])
+def test_at_1_ms_with_jacobi_what_the_tank_paid_at_the_impact_it_gives_back(run, phase):
+    """Under Jacobi at 1 ms the impact creates energy the tank pays from the spring (x_d moves),
+    and the loop dissipates more than that afterwards: the tank gives it back, so the final
+    force is plain coupling's within 1 % (it was 1.2 % lower in phase 0 and 2.2 % in the worst
+    phase while the tank kept what it paid)."""
+    z, t = (run(Scenario(case="pic_exact", algorithm="jacobi", step=1e-3, phase=phase, coupling=c))
+            for c in ("zoh", "tank"))
+    assert z.completed and t.completed
+    moved = np.max(np.abs(t["x_d[1]"] - z["x_d[1]"]))
+    assert moved > 1e-5  # the tank paid: the centre left plain coupling's path
+    final = lambda r: float(np.hypot(r["fe[1]"][-1], r["fe[2]"][-1]))  # noqa: E731
+    assert final(t) == pytest.approx(final(z), rel=0.01)
