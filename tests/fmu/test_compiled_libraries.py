@@ -27,11 +27,8 @@ from fmpy import read_model_description
 from fmpy.fmi2 import (FMU2Slave, addLoggerProxy, calloc, free, fmi2CallbackAllocateMemoryTYPE,
                        fmi2CallbackFreeMemoryTYPE, fmi2CallbackFunctions, fmi2CallbackLoggerTYPE)
 
-def run(folder):
-    md = read_model_description(folder)
-    if md.coSimulation.modelIdentifier == "PassivityLayer":
-        return run_layer(folder, md)
-    vr = {v.name: v.valueReference for v in md.modelVariables}
+def open_logged(folder, md):
+    # an instance through fmpy whose log messages (formatted as a C host would) go to a list
     log = []
     def logger(env, name, status, category, message):
         log.append([status, message.decode()])
@@ -41,9 +38,18 @@ def run(folder):
     cb.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
     addLoggerProxy(byref(cb))
     fmu = FMU2Slave(guid=md.guid, unzipDirectory=folder, modelIdentifier=md.coSimulation.modelIdentifier,
-                    instanceName="plant")
+                    instanceName="child")
     fmu.instantiate(callbacks=cb, loggingOn=True)
     fmu.setupExperiment(startTime=0.0)
+    fmu._rpic_keep = (cb, logger)  # the callbacks live as long as the instance
+    return fmu, log
+
+def run(folder):
+    md = read_model_description(folder)
+    if md.coSimulation.modelIdentifier == "PassivityLayer":
+        return run_layer(folder, md)
+    vr = {v.name: v.valueReference for v in md.modelVariables}
+    fmu, log = open_logged(folder, md)
     fmu.setInteger([vr["port_guard"]], [1])
     fmu.enterInitializationMode()
     fmu.exitInitializationMode()
@@ -67,17 +73,7 @@ def run_layer(folder, md):
     # random inputs at random steps, read as Gauss-Seidel reads (inputs, then outputs), as Jacobi
     # reads (outputs, then inputs) or not at all before the step
     vr = {v.name: v.valueReference for v in md.modelVariables}
-    log = []
-    def logger(env, name, status, category, message):
-        log.append([status, message.decode()])
-    cb = fmi2CallbackFunctions()
-    cb.logger = fmi2CallbackLoggerTYPE(logger)
-    cb.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
-    cb.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
-    addLoggerProxy(byref(cb))
-    fmu = FMU2Slave(guid=md.guid, unzipDirectory=folder, modelIdentifier="PassivityLayer", instanceName="layer")
-    fmu.instantiate(callbacks=cb, loggingOn=True)
-    fmu.setupExperiment(startTime=0.0)
+    fmu, log = open_logged(folder, md)
     fmu.enterInitializationMode()
     fmu.exitInitializationMode()
     ins = [vr[n] for n in ("tau_in[1]", "tau_in[2]", "qd[1]", "qd[2]", "actuator_work")]
