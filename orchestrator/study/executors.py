@@ -310,6 +310,8 @@ def dask_client(scheduler: Optional[str] = None, workers: Optional[int] = None,
     with dask.config.set(LOCAL_CLUSTER_CONFIG):
         import logging
 
-        with _local_cluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None,
+        # the dashboard on a free port: None means Dask's default :8787, which a second local
+        # cluster (another sweep, a test) finds taken and warns about
+        with _local_cluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=":0",
                           silence_logs=logging.ERROR) as cluster, Client(cluster) as client:
             yield client
