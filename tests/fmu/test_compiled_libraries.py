@@ -44,6 +44,11 @@ def open_logged(folder, md):
     fmu._rpic_keep = (cb, logger)  # the callbacks live as long as the instance
     return fmu, log
 
+def closed(fmu, rows, log):
+    fmu.terminate()
+    fmu.freeInstance()
+    return {"rows": rows, "log": log}
+
 def run(folder):
     md = read_model_description(folder)
     if md.coSimulation.modelIdentifier == "PassivityLayer":
@@ -65,9 +70,7 @@ def run(folder):
         fmu.doStep(t, h)
         t += h
         rows.append([v.hex() for v in fmu.getReal(outs)])
-    fmu.terminate()
-    fmu.freeInstance()
-    return {"rows": rows, "log": log}
+    return closed(fmu, rows, log)
 
 def run_layer(folder, md):
     # random inputs at random steps, read as Gauss-Seidel reads (inputs, then outputs), as Jacobi
@@ -94,9 +97,7 @@ def run_layer(folder, md):
         fmu.doStep(t, h)
         t += h
     rows.append([v.hex() for v in fmu.getReal(outs)])
-    fmu.terminate()
-    fmu.freeInstance()
-    return {"rows": rows, "log": log}
+    return closed(fmu, rows, log)
 
 results = []
 for folder in sys.argv[1:]:  # one after the other in this process, each folder removed after its run
