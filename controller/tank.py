@@ -91,14 +91,16 @@ def pay(params: ControllerParams, x: tuple[float, float], s: CentreState, create
     where R_hat is below the allowance, after it gave back what it owes (what it paid before and
     has not given back) into the spring, up to the allowance."""
     excess = created - params.tank_allowance * o.energy
+    if not excess > 0.0 and not (excess < 0.0 and owed > 0.0):  # nothing to pay or give back (also NaN:
+        return s, owed  # the caller refuses a non-finite balance); the common case, so it comes first
     ex, ey = x[0] - s[0], x[1] - s[1]
     spring = 0.5 * params.kd * (ex * ex + ey * ey)
-    if excess < 0.0 and owed > 0.0 and spring > 0.0:  # give back: x_d moves away from x
+    if excess < 0.0:  # give back: x_d moves away from x
+        if not spring > 0.0:  # no direction to move it in
+            return s, owed
         back = owed if owed < -excess else -excess
         grow = sqrt(1.0 + back / spring)
         return (x[0] - grow * ex, x[1] - grow * ey, s[2]), owed - back
-    if not excess > 0.0:  # also for a NaN: the caller refuses a non-finite balance
-        return s, owed
     if excess < spring:  # keep the fraction of x - x_d that holds what is left: sqrt(1 - excess / spring)
         keep = sqrt(1.0 - excess / spring)
         return (x[0] - keep * ex, x[1] - keep * ey, s[2]), owed + excess
