@@ -1,6 +1,6 @@
 """What each coupling element adds to a communication step of our master, against zoh, in one run.
 
-    python benchmarks/coupling_cost.py [--repeats 7] [--stop 4] [--step 1e-3] [--case pic_exact]
+    python benchmarks/coupling_cost.py [--repeats 7] [--stop 4] [--step 1e-3] [--case pic_exact] [--couplings zoh,layer]
     python benchmarks/coupling_cost.py --instructions [--stop 4] ...
 
 Each round runs the same scenario once per coupling, in an order that rotates from round to
@@ -45,17 +45,24 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--step", type=float, default=1e-3)
     p.add_argument("--case", default="pic_exact")
     p.add_argument("--algorithm", default="gauss-seidel")
+    p.add_argument("--couplings", default=",".join(COUPLINGS),
+                   help="the couplings compared, zoh always among them (default: all)")
     p.add_argument("--instructions", action="store_true",
                    help="count the instructions per step under valgrind's callgrind instead of timing")
     p.add_argument("--run-one", metavar="COUPLING", help=argparse.SUPPRESS)  # the child of --instructions
     args = p.parse_args(argv)
+    chosen = ["zoh"] + [c for c in args.couplings.split(",") if c != "zoh"]
+    unknown = [c for c in chosen if c not in COUPLINGS]
+    if unknown:
+        p.error(f"unknown coupling {unknown[0]!r}: choose from {', '.join(COUPLINGS)}")
+    args.couplings = chosen
     if args.run_one:
         return run_one(args)
     if args.instructions:
         return count_instructions(args)
 
     fmu_dir = _fmu_dir()
-    names = list(COUPLINGS)
+    names = args.couplings
     scenarios = {c: _scenario(args, c) for c in names}
     for sc in scenarios.values():  # warm: modules imported, FMUs unpacked once, the step loop compiled
         run_scenario(replace(sc, stop=10 * args.step), fmu_dir)
@@ -120,7 +127,7 @@ def count_instructions(args: argparse.Namespace) -> int:
         return 2
     ensure_fmus()  # built before the children start, so no child counts a build
     per_step: dict[str, float] = {}
-    for c in COUPLINGS:
+    for c in args.couplings:
         (i_long, n_long), (i_short, n_short) = _counted(args, c, args.stop), _counted(args, c, 10 * args.step)
         per_step[c] = (i_long - i_short) / (n_long - n_short)
     print(f"{args.case}, {args.algorithm}, h = {args.step:g} s, {args.stop:g} s per run, instructions per step "

@@ -36,7 +36,8 @@ S_U_AT_STEP = 10  # 5 doubles
 S_SERVED_FROM = 15  # 2 doubles: the tau_in of the outputs last computed (what a master read)
 S_LAST_OUT = 17  # 4 doubles: the last good outputs
 S_CANDIDATE = 21  # 4 doubles: the outputs of a refresh that were not all finite
-S_SIZE = 25
+S_CONFIGURED = 25  # 1.0 while the parameters are valid (what the compiled fast path checks)
+S_SIZE = 26
 
 
 def new_state() -> ctypes.Array:
@@ -56,10 +57,18 @@ class Kernel:
         self.u, self.s, self.out, self.valid = u, s, out, valid
         self.params = LayerParams()
 
-    def configure(self, params: LayerParams) -> None:
-        """Step with ``params`` from now on."""
-        self.params = params
-        self.s[S_INERTIA_BOUND] = params.inertia_bound
+    def configure(self, params: Optional[LayerParams]) -> None:
+        """Step with ``params`` from now on; None: the parameters set are not valid (the slave
+        refuses to step and serves its last outputs)."""
+        if params is not None:
+            self.params = params
+            self.s[S_INERTIA_BOUND] = params.inertia_bound
+        self.s[S_CONFIGURED] = 0.0 if params is None else 1.0
+
+    def native(self) -> Optional[tuple[int, int, int]]:
+        """The status shim's compiled fast path (rpic_fmi.ContractSlave.attach_fast_path): None,
+        this kernel has none."""
+        return None
 
     def start(self) -> None:
         """Initialization ended: the state starts from the actuator_work held now (A = D = 0, no
@@ -131,6 +140,15 @@ class CompiledKernel(Kernel):
         buffers = [ctypes.addressof(b) for b in (u, s, out, valid)]
         self.refresh = partial(refresh, *buffers)
         self.step = partial(step, *buffers)
+        self._lib = lib
+        self._ctx = (ctypes.c_void_p * 4)(*buffers)  # passivity_layer.c's Buffers
+
+    def native(self) -> Optional[tuple[int, int, int]]:
+        """(rpic_layer_native_refresh, rpic_layer_native_step, their buffers): what the status
+        shim calls in place of the slave's refresh and do_step, without Python."""
+        fn = ctypes.c_void_p
+        return (ctypes.cast(self._lib.rpic_layer_native_refresh, fn).value,
+                ctypes.cast(self._lib.rpic_layer_native_step, fn).value, ctypes.addressof(self._ctx))
 
 
 def load(folder: "str | Path", u: ctypes.Array, s: ctypes.Array, out: ctypes.Array,

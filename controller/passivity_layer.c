@@ -23,7 +23,8 @@ enum {
     S_SERVED_FROM = S_U_AT_STEP + 5,          /* 2 doubles: the tau_in of the outputs last computed */
     S_LAST_OUT = S_SERVED_FROM + 2,           /* 4 doubles: the last good outputs */
     S_CANDIDATE = S_LAST_OUT + 4,             /* 4 doubles: outputs that were not finite */
-    S_SIZE = S_CANDIDATE + 4
+    S_CONFIGURED = S_CANDIDATE + 4,           /* 1 while the parameters are valid */
+    S_SIZE
 };
 
 int rpic_layer_size(void) { return S_SIZE; }
@@ -120,4 +121,26 @@ int rpic_layer_step(const double *u, double *s, double *out, int *valid, double 
     s[S_COMPUTED] = 0.0;
     valid[0] = 0;
     return 0;
+}
+
+/* The status shim's native fast path (FastSpec in fmus/status_shim.c): refresh and step on the
+   buffers ctx points to, without Python; nonzero (the shim then calls the slave's Python method,
+   which reports it) when the parameters are not valid or the outputs not finite. */
+typedef struct {
+    const double *u;
+    double *s;
+    double *out;
+    int *valid;
+} Buffers;
+
+int rpic_layer_native_refresh(void *ctx)
+{
+    Buffers *b = ctx;
+    return b->s[S_CONFIGURED] == 0.0 ? 2 : rpic_layer_refresh(b->u, b->s, b->out, b->valid);
+}
+
+int rpic_layer_native_step(void *ctx, double h)
+{
+    Buffers *b = ctx;
+    return b->s[S_CONFIGURED] == 0.0 ? 2 : rpic_layer_step(b->u, b->s, b->out, b->valid, h);
 }

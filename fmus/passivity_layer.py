@@ -57,7 +57,8 @@ class PassivityLayer(Fmi2Slave):
                                             "stepping")
                        or layer_kernel.PythonKernel(*buffers))
         self._configure()
-        self.attach_fast_path()
+        # the compiled kernel reads and steps straight from the shim, Python only to report
+        self.attach_fast_path(self.kernel.native())
 
     def inputs_changed(self) -> None:
         self.valid[0] = 0  # every output but dissipated_energy depends directly on the inputs
@@ -68,8 +69,7 @@ class PassivityLayer(Fmi2Slave):
 
     def _configure(self) -> bool:
         self.params = self.checked_parameters(LayerParams.from_values)
-        if self.params is not None:
-            self.kernel.configure(self.params)
+        self.kernel.configure(self.params)
         self.valid[0] = 0
         return self.params is not None
 

@@ -65,7 +65,7 @@ class Var:
 
 # ---- the status shim's fast path (FastSpec in status_shim.c) --------------------------------
 
-FAST_VERSION = 2
+FAST_VERSION = 3
 
 
 class FastSpec(ctypes.Structure):
@@ -83,6 +83,9 @@ class FastSpec(ctypes.Structure):
         ("do_step", ctypes.py_object),
         ("refresh", ctypes.py_object),
         ("log_queue", ctypes.py_object),
+        ("native_refresh", ctypes.c_void_p),
+        ("native_step", ctypes.c_void_p),
+        ("native_ctx", ctypes.c_void_p),
     ]
 
 
@@ -317,9 +320,12 @@ class ContractSlave(Fmi2Slave):
         return True
 
     # -- the status shim's fast path --------------------------------------------------------------
-    def attach_fast_path(self) -> bool:
+    def attach_fast_path(self, native: Optional[tuple[int, int, int]] = None) -> bool:
         """Offer the status shim ``u``, ``out`` and the slave's do_step (and refresh); True if it
-        took them.
+        took them. ``native``: the addresses of compiled functions that do what refresh and
+        do_step do, int f(void *ctx) and int f(void *ctx, double h), returning 0 when they did
+        it, and of their ctx: the shim calls them first and the Python methods only when they
+        return nonzero (an error to report, a state they leave to Python).
 
         Then fmi2SetReal of finite inputs and fmi2GetReal of outputs never enter Python, and
         fmi2DoStep calls ``do_step`` straight from C instead of through pythonfmu's wrapper. False
@@ -350,6 +356,8 @@ class ContractSlave(Fmi2Slave):
                             ctypes.py_object(self.do_step), log_queue=ctypes.py_object(self.log_queue))
             if self.lazy_outputs:
                 spec.refresh = ctypes.py_object(self.refresh)
+            if native is not None:
+                spec.native_refresh, spec.native_step, spec.native_ctx = native
             attach.restype = ctypes.c_int
             taken = attach(ctypes.byref(spec)) == 0
         finally:

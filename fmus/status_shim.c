@@ -159,7 +159,7 @@ typedef struct {
 
 /* ---- fast path: what a slave hands over in rpic_shim_attach (mirrored by fmus/rpic_fmi.py) ---- */
 
-#define RPIC_FAST_VERSION 2
+#define RPIC_FAST_VERSION 3
 
 typedef struct {
     int version;                      /* RPIC_FAST_VERSION */
@@ -173,6 +173,12 @@ typedef struct {
     void *do_step;                    /* PyObject *: the slave's bound do_step(t, h) -> bool */
     void *refresh;                    /* PyObject * or NULL: bound refresh(), recomputes out[] */
     void *log_queue;                  /* PyObject *: the slave's list of queued log messages */
+    /* or NULL: compiled code that does what refresh() and do_step(t, h) do, without Python, on
+       native_ctx; 0 when it did, nonzero when it could not (the shim then calls the Python one,
+       which does it or says why not) */
+    int (*native_refresh)(void *ctx);
+    int (*native_step)(void *ctx, double h);
+    void *native_ctx;
 } FastSpec;
 /* The Python C API functions the shim calls, found in the running process (the shim does not
    link libpython: it may have to load it first). */
@@ -1102,7 +1108,9 @@ SHIM_EXPORT int rpic_shim_attach(const FastSpec *spec)
     }
     if (spec->n_in < 0 || spec->n_out < 0 || (spec->n_in > 0 && (spec->in == NULL || spec->in_vr == NULL)) ||
         (spec->n_out > 0 && (spec->out == NULL || spec->out_vr == NULL)) || spec->valid == NULL ||
-        spec->do_step == NULL || spec->log_queue == NULL) {
+        spec->do_step == NULL || spec->log_queue == NULL ||
+        (spec->native_refresh == NULL) != (spec->native_step == NULL) ||
+        (spec->native_refresh != NULL && (spec->refresh == NULL || spec->native_ctx == NULL))) {
         return -2;
     }
     if (resolve_python() != NULL) {
@@ -1226,7 +1234,8 @@ static int fast_get(ShimInstance *s, const fmi2ValueReference vr[], size_t nvr, 
         }
     }
     *st = fmi2OK;
-    if (!*f->valid && f->refresh != NULL) {
+    if (!*f->valid && f->refresh != NULL &&
+        (f->native_refresh == NULL || f->native_refresh(f->native_ctx) != 0)) {
         *st = call_slave(s, f->refresh, 0, 0.0, 0.0, "fmi2GetReal");
         if (*st == fmi2Fatal) {
             return 1;
@@ -1820,7 +1829,9 @@ SHIM_EXPORT fmi2Status fmi2DoStep(fmi2Component c, fmi2Real currentCommunication
         }
     }
     if (s->fast_on) {
-        st = call_slave(s, s->fast.do_step, 1, t, h, "fmi2DoStep");
+        st = (s->fast.native_step != NULL && s->fast.native_step(s->fast.native_ctx, h) == 0)
+                 ? fmi2OK
+                 : call_slave(s, s->fast.do_step, 1, t, h, "fmi2DoStep");
     } else {
         st = g_api.DoStep(s->real, t, h, noSetFMUStatePriorToCurrentPoint);
         if (st == fmi2Discard && s->worst >= fmi2Error) {

@@ -83,6 +83,12 @@ def run_layer(folder, md):
     outs = [vr[n] for n in ("tau[1]", "tau[2]", "generated_energy", "dissipated_energy")]
     rng = random.Random(5)
     t, work, rows = 0.0, 0.0, []
+    calls = []  # the slave's Python refresh and do_step, as the status shim calls them
+    def count(frame, event, arg):
+        code = frame.f_code
+        if event == "call" and code.co_name in ("refresh", "do_step") and code.co_filename.endswith("passivity_layer.py"):
+            calls.append(code.co_name)
+    sys.setprofile(count)
     for k in range(3000):
         h = rng.choice([1e-3, 2e-2, rng.uniform(1e-4, 2e-2)])
         qd = [rng.choice([0.0, rng.gauss(0, 1)]), rng.gauss(0, 1)]
@@ -97,7 +103,10 @@ def run_layer(folder, md):
         fmu.doStep(t, h)
         t += h
     rows.append([v.hex() for v in fmu.getReal(outs)])
-    return closed(fmu, rows, log)
+    sys.setprofile(None)
+    out = closed(fmu, rows, log)
+    out["python_calls"] = len(calls)
+    return out
 
 results = []
 for folder in sys.argv[1:]:  # one after the other in this process, each folder removed after its run
@@ -163,3 +172,6 @@ def test_an_fmu_without_its_compiled_library_gives_the_same_outputs(name, fmu_di
     for variant in ("none", "foreign", "first", "second"):
         assert runs[variant]["rows"] == base, variant
     assert runs["altered"]["rows"] != base
+    if name == "PassivityLayer":  # the compiled kernel reads and steps without entering Python at all
+        assert [runs[v]["python_calls"] for v in ("as built", "first", "altered", "second")] == [0] * 4
+        assert min(runs[v]["python_calls"] for v in ("none", "foreign")) > 3000  # the Python kernel
