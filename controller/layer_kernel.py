@@ -1,7 +1,8 @@
 """The PassivityLayer slave's two calls, a read (``refresh``) and a step (``step``), on the
 buffers the slave shares with the status shim: in Python (``PythonKernel``, the specification
 over controller/passivity_layer.py's law) or compiled from passivity_layer.c
-(``CompiledKernel``, one ctypes call each). The same doubles either way (a test holds them
+(``CompiledKernel``, one ctypes call each, and two C entries the status shim calls itself,
+without Python: ``native``). The same doubles either way (a test holds them
 equal bit for bit); the build ships the compiled one in PassivityLayer.fmu, and the slave uses
 the Python one when there is none (a build without a C compiler, a library that does not load).
 
@@ -140,15 +141,16 @@ class CompiledKernel(Kernel):
         buffers = [ctypes.addressof(b) for b in (u, s, out, valid)]
         self.refresh = partial(refresh, *buffers)
         self.step = partial(step, *buffers)
-        self._lib = lib
+        # the status shim's entries, looked up here so that a library without them does not load
         self._ctx = (ctypes.c_void_p * 4)(*buffers)  # passivity_layer.c's Buffers
+        self._native = (ctypes.cast(lib.rpic_layer_native_refresh, ctypes.c_void_p).value,
+                        ctypes.cast(lib.rpic_layer_native_step, ctypes.c_void_p).value, ctypes.addressof(self._ctx))
+        self._lib = lib  # the functions above live as long as the library is loaded
 
     def native(self) -> Optional[tuple[int, int, int]]:
         """(rpic_layer_native_refresh, rpic_layer_native_step, their buffers): what the status
         shim calls in place of the slave's refresh and do_step, without Python."""
-        fn = ctypes.c_void_p
-        return (ctypes.cast(self._lib.rpic_layer_native_refresh, fn).value,
-                ctypes.cast(self._lib.rpic_layer_native_step, fn).value, ctypes.addressof(self._ctx))
+        return self._native
 
 
 def load(folder: "str | Path", u: ctypes.Array, s: ctypes.Array, out: ctypes.Array,

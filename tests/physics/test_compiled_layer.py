@@ -15,6 +15,7 @@ from controller import layer_kernel as kernel
 from controller import passivity_layer as layer
 from controller.passivity_layer import LayerParams, LayerState
 from fmus.build import compile_layer_kernel
+from fmus.native import compile_c_library
 
 
 @pytest.fixture(scope="module")
@@ -108,4 +109,17 @@ def test_a_library_that_is_not_the_kernel_is_an_error_and_none_is_none(tmp_path)
     assert kernel.load(tmp_path, *buffers()) is None
     (tmp_path / kernel.LIBRARY).write_bytes(b"not a library")
     with pytest.raises(OSError):
+        kernel.load(tmp_path, *buffers())
+
+
+def test_a_library_without_the_shims_entries_is_not_the_kernel(tmp_path):
+    """One built from an older passivity_layer.c (the read and the step, not the entries the
+    status shim calls): an OSError, so the FMU warns and computes in Python."""
+    source = kernel.SOURCE.read_text()
+    cut = source.index("/* The status shim's native fast path")
+    older = tmp_path / "older.c"
+    older.write_text(source[:cut])
+    if compile_c_library(older, tmp_path / kernel.LIBRARY, flags=kernel.FLAGS) is None:
+        pytest.skip("no working C compiler")
+    with pytest.raises(OSError, match="rpic_layer_native"):
         kernel.load(tmp_path, *buffers())
