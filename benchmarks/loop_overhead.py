@@ -26,7 +26,7 @@ from pathlib import Path
 
 from controller import centre, law
 from controller.params import ControllerParams
-from fmus.build import compile_plant_integrator, ensure_fmus
+from fmus.build import compile_shipped_library, ensure_fmus
 from orchestrator.master.observers import Observer
 from orchestrator.runs.runner import run_scenario
 from orchestrator.runs.scenario import Scenario
@@ -190,7 +190,7 @@ def measure(repeats: int) -> dict[str, float]:
     # the integrator ArmWall.fmu steps with, as its build compiles it (Python without a compiler)
     # (the folder goes when loaded: a loaded library outlives its file)
     with tempfile.TemporaryDirectory(prefix="rpic_plant_integrator_") as folder:
-        advance = compiled.load(folder) if compile_plant_integrator(Path(folder)) else integrator.advance_folded
+        advance = compiled.load(folder) if compile_shipped_library("ArmWall", Path(folder)) else integrator.advance_folded
     cosim, whole, direct, plant, ctrl, nokernel = [], [], [], [], [], []
     for _ in range(repeats):  # alternate, so all see the same machine noise
         stepping, run = cosim_loop(fmu_dir)

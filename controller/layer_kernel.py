@@ -73,10 +73,17 @@ class Kernel:
 
     def start(self) -> None:
         """Initialization ended: the state starts from the actuator_work held now (A = D = 0, no
-        step yet)."""
+        step yet). W0 is so the plant's initial value for a master that sets the inputs during
+        initialization, as NOTES 4 says; 0, the input's start value, for one that does not,
+        which is the plant's too."""
         s = self.s
         s[S_W0:S_D_PREV + 1] = list(LayerState(W0=self.u[4]))
         s[S_STARTED] = 1.0
+
+    def state(self) -> LayerState:
+        """The state; during initialization that of the actuator_work held now (generated_energy
+        is 0 there)."""
+        return layer_state(self.s) if self.s[S_STARTED] != 0.0 else LayerState(W0=self.u[4])
 
 
 class PythonKernel(Kernel):
@@ -86,11 +93,9 @@ class PythonKernel(Kernel):
         """The outputs for the current inputs and state into ``out`` (and valid[0] = 1); 1, the
         last good outputs served and the bad ones in S_CANDIDATE, when one is not finite."""
         v, s = self.u[:], self.s  # the five inputs at once (iterating the C array costs five times more)
-        started = s[S_STARTED] != 0.0
-        state = layer_state(s) if started else LayerState(W0=v[4])
-        stale = started and s[S_HAVE_STEP_INPUTS] != 0.0 and v == s[S_U_AT_STEP:S_U_AT_STEP + 5]
-        (t1, t2), g, d, _ = layer.outputs(self.params, state, (v[0], v[1]), (v[2], v[3]),
-                                          v[4], stale)
+        # the inputs a step started from are there only once the state started
+        stale = s[S_HAVE_STEP_INPUTS] != 0.0 and v == s[S_U_AT_STEP:S_U_AT_STEP + 5]
+        (t1, t2), g, d, _ = layer.outputs(self.params, self.state(), (v[0], v[1]), (v[2], v[3]), v[4], stale)
         total = t1 + t2 + g + d
         bad = total - total != 0.0  # some output is NaN or infinite
         if bad:
@@ -112,9 +117,8 @@ class PythonKernel(Kernel):
         if s[S_COMPUTED] == 0.0 and not self.valid[0] and self.refresh():
             return 1
         v = self.u[:]
-        state = layer_state(s) if s[S_STARTED] != 0.0 else LayerState(W0=v[4])
         tau = (s[S_LAST_OUT], s[S_LAST_OUT + 1])
-        after = layer.advance(state, (s[S_SERVED_FROM], s[S_SERVED_FROM + 1]), tau, (v[2], v[3]), h)
+        after = layer.advance(self.state(), (s[S_SERVED_FROM], s[S_SERVED_FROM + 1]), tau, (v[2], v[3]), h)
         s[S_W0:S_D_PREV + 1] = list(after)
         s[S_STARTED] = 1.0
         s[S_U_AT_STEP:S_U_AT_STEP + 5] = v

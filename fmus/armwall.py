@@ -20,7 +20,6 @@ this script (plant/compiled.py, one call per step) or, without one, in Python: t
 """
 from __future__ import annotations
 
-
 from rpic_fmi import ContractSlave as Fmi2Slave  # the name pythonfmu's binary looks for
 from rpic_fmi import Var, vector
 

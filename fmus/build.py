@@ -7,6 +7,7 @@ import sys
 import tempfile
 import warnings
 from pathlib import Path
+from typing import NamedTuple
 
 from pythonfmu import FmuBuilder
 
@@ -34,7 +35,7 @@ def source_files() -> list[Path]:
              *SLAVES.values(), *FMI2_HEADER_FILES]
     for pkg in ("plant", "controller"):
         files += sorted((ROOT / pkg).glob("*.py"))
-    return files + [compiled.SOURCE, layer_kernel.SOURCE]
+    return files + [lib.source for lib in SHIPPED_LIBRARIES.values()]
 
 
 def build_fmus(out_dir: Path) -> dict[str, Path]:
@@ -45,8 +46,7 @@ def build_fmus(out_dir: Path) -> dict[str, Path]:
     built: dict[str, Path] = {}
     with tempfile.TemporaryDirectory(prefix="rpic_shim_") as tmp:
         shim = compile_status_shim(Path(tmp))  # None (with a warning) without a C compiler
-        libraries = {"ArmWall": compile_plant_integrator(Path(tmp)),  # likewise
-                     "PassivityLayer": compile_layer_kernel(Path(tmp))}
+        libraries = {name: compile_shipped_library(name, Path(tmp)) for name in SHIPPED_LIBRARIES}  # likewise
         for name, script in SLAVES.items():
             library = libraries.get(name)
             files = PROJECT_FILES[name] + ([library] if library else [])
@@ -62,21 +62,32 @@ def build_fmus(out_dir: Path) -> dict[str, Path]:
     return built
 
 
-def compile_plant_integrator(out_dir: Path) -> Path | None:
-    """plant/integrator.c compiled into ``out_dir`` as the library ArmWall.fmu ships beside its
-    slave (plant/compiled.py); None, with a warning, without a working C compiler: ArmWall then
-    integrates in Python: the same numbers, its integration some seven times slower."""
-    return compile_c_library(compiled.SOURCE, Path(out_dir) / compiled.LIBRARY, ("-lm",),
-                             "ArmWall.fmu integrates in Python (the same numbers, slower)", flags=compiled.FLAGS)
+class ShippedLibrary(NamedTuple):
+    """A C file the build compiles into a library that an FMU ships beside its slave."""
+
+    source: Path
+    library: str  # its file name in the FMU, resources/<build>/<library>
+    libs: tuple[str, ...]  # what it links with
+    flags: tuple[str, ...]  # what makes each operation round as Python's does
+    without: str  # what the FMU does without it
 
 
-def compile_layer_kernel(out_dir: Path) -> Path | None:
-    """controller/passivity_layer.c compiled into ``out_dir`` as the library PassivityLayer.fmu
-    ships beside its slave (controller/layer_kernel.py); None, with a warning, without a working
-    C compiler: the layer then computes in Python, the same numbers."""
-    return compile_c_library(layer_kernel.SOURCE, Path(out_dir) / layer_kernel.LIBRARY, (),
-                             "PassivityLayer.fmu computes in Python (the same numbers, slower)",
-                             flags=layer_kernel.FLAGS)
+#: per FMU: its compiled library (plant/compiled.py, controller/layer_kernel.py load them); an FMU
+#: without it (no C compiler) or whose library does not load computes in Python, the same numbers
+SHIPPED_LIBRARIES = {
+    # its integration some seven times slower in Python
+    "ArmWall": ShippedLibrary(compiled.SOURCE, compiled.LIBRARY, ("-lm",), compiled.FLAGS,
+                              "ArmWall.fmu integrates in Python (the same numbers, slower)"),
+    "PassivityLayer": ShippedLibrary(layer_kernel.SOURCE, layer_kernel.LIBRARY, (), layer_kernel.FLAGS,
+                                     "PassivityLayer.fmu computes in Python (the same numbers, slower)"),
+}
+
+
+def compile_shipped_library(name: str, out_dir: Path) -> Path | None:
+    """SHIPPED_LIBRARIES[name] compiled into ``out_dir`` as the build compiles it; None, with a
+    warning, without a working C compiler."""
+    lib = SHIPPED_LIBRARIES[name]
+    return compile_c_library(lib.source, Path(out_dir) / lib.library, lib.libs, lib.without, flags=lib.flags)
 
 
 def source_digest() -> str:

@@ -13,7 +13,7 @@ from rpic_fmi import ContractSlave as Fmi2Slave  # the name pythonfmu's binary l
 from rpic_fmi import Var
 
 from controller import layer_kernel
-from controller.passivity_layer import LAYER_PARAMETERS, LayerParams, LayerState
+from controller.passivity_layer import LAYER_PARAMETERS, LayerParams
 
 INPUTS = [
     ("tau_in[1]", "N.m", "the controller's joint torque 1 (connect ImpedanceController.tau[1])"),
@@ -80,21 +80,11 @@ class PassivityLayer(Fmi2Slave):
         if self._configure():
             self.kernel.start()
 
-    @property
-    def state(self) -> LayerState:
-        """The state; W0 is the actuator_work held at the end of initialization (the plant's
-        initial value for a master that sets the inputs during initialization, as NOTES 4 says;
-        0, the input's start value, for one that does not, which is the plant's too). During
-        initialization it is the actuator_work held now: generated_energy is 0 there."""
-        s = self.s
-        return layer_kernel.layer_state(s) if s[layer_kernel.S_STARTED] else LayerState(W0=self.u[4])
-
     def refresh(self):
         """Compute the outputs for the current inputs and state into ``out``; on failure log it
         and serve the last good values (never raise: hosts die of it, NOTES 7)."""
         if self.params is None:  # the parameter's error was logged when it was checked
-            self.out[:] = self.s[layer_kernel.S_LAST_OUT:layer_kernel.S_LAST_OUT + 4]
-            self.valid[0] = 1
+            self._serve_last()
         else:
             try:
                 if self.kernel.refresh():
@@ -108,6 +98,10 @@ class PassivityLayer(Fmi2Slave):
         why = error if error is not None else f"non-finite output {self.s[c:c + 4]!r}"
         self.fail(f"PassivityLayer: tau_in = ({v[0]!r}, {v[1]!r}) N.m, qd = ({v[2]!r}, {v[3]!r}) rad/s, "
                   f"actuator_work = {v[4]!r} J: {why}")
+        self._serve_last()
+
+    def _serve_last(self) -> None:
+        """The last good outputs (0 before any) for the current inputs."""
         self.out[:] = self.s[layer_kernel.S_LAST_OUT:layer_kernel.S_LAST_OUT + 4]
         self.valid[0] = 1
 

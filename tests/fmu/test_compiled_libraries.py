@@ -13,9 +13,8 @@ from pathlib import Path
 
 import pytest
 
-from controller import layer_kernel
+from fmus.build import SHIPPED_LIBRARIES
 from fmus.native import compile_c_library
-from plant import compiled
 
 if not sys.platform.startswith("linux"):
     pytest.skip("the FMUs' binary is Linux only", allow_module_level=True)
@@ -125,26 +124,25 @@ def run_child(*folders: Path) -> list[dict]:
     return json.loads(out.stdout)
 
 
-#: per FMU: the library's source and file name, how to build it, a change to its source that
-#: shifts what it computes, and what the FMU logs when it does not load
+#: per FMU (its library as the build makes it: fmus.build.SHIPPED_LIBRARIES): a change to its
+#: source that shifts what it computes, and what the FMU logs when it does not load
 LIBRARIES = {
-    "ArmWall": (compiled.SOURCE, compiled.LIBRARY, ("-lm",), compiled.FLAGS,
-                # the torque off by 1 mN m
-                ("double tau1 = r->tau1, tau2 = r->tau2;", "double tau1 = r->tau1 + 1e-3, tau2 = r->tau2;"),
+    # the torque off by 1 mN m
+    "ArmWall": (("double tau1 = r->tau1, tau2 = r->tau2;", "double tau1 = r->tau1 + 1e-3, tau2 = r->tau2;"),
                 ("compiled integrator does not load", "integrating in Python")),
-    "PassivityLayer": (layer_kernel.SOURCE, layer_kernel.LIBRARY, (), layer_kernel.FLAGS,
-                       # generated_energy off by 1 nJ
-                       ("double generated = (u[4] - W0) - A;", "double generated = (u[4] - W0) - A + 1e-9;"),
+    # generated_energy off by 1 nJ
+    "PassivityLayer": (("double generated = (u[4] - W0) - A;", "double generated = (u[4] - W0) - A + 1e-9;"),
                        ("compiled layer does not load", "stepping in Python")),
 }
 
 
 @pytest.mark.parametrize("name", list(LIBRARIES))
 def test_an_fmu_without_its_compiled_library_gives_the_same_outputs(name, fmu_dir, tmp_path):
-    source, library_name, libs, flags, (line, changed), warning = LIBRARIES[name]
+    (line, changed), warning = LIBRARIES[name]
+    lib = SHIPPED_LIBRARIES[name]
     variants = ("as built", "none", "foreign", "altered", "first", "second")
     with zipfile.ZipFile(fmu_dir / f"{name}.fmu") as z:
-        shipped = [n for n in z.namelist() if n.endswith("/" + library_name)]
+        shipped = [n for n in z.namelist() if n.endswith("/" + lib.library)]
         assert len(shipped) == 1, f"{name}.fmu ships its compiled library beside its slave"
         folders = {v: tmp_path / v.replace(" ", "_") for v in variants}
         for folder in folders.values():
@@ -154,10 +152,10 @@ def test_an_fmu_without_its_compiled_library_gives_the_same_outputs(name, fmu_di
     (folders["foreign"] / library).write_bytes(b"\x7fELF but not a library")
     # a library that computes something else: the FMU must be seen to step with what it ships
     altered = tmp_path / "altered.c"
-    text = source.read_text()
+    text = lib.source.read_text()
     assert text.count(line) == 1
     altered.write_text(text.replace(line, changed))
-    assert compile_c_library(altered, folders["altered"] / library, libs, flags=flags)
+    assert compile_c_library(altered, folders["altered"] / library, lib.libs, flags=lib.flags)
     runs = {v: run_child(folders[v])[0] for v in ("as built", "none", "foreign")}
     # one process, as a master that runs one FMU after another: the module is imported once, from
     # the first folder, which is gone when the next instance starts; each steps with its own library

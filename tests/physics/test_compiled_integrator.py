@@ -1,7 +1,7 @@
 """plant/integrator.c (through plant/compiled.py) is plant/integrator.py's advance_folded bit for
 bit: on random states, torques, force and motion feeds, guards and steps, through contact onsets
 and releases and guard caps, in single steps and along runs whose differences would compound.
-Compiled as the FMU build compiles it (fmus.build.compile_plant_integrator)."""
+Compiled as the FMU build compiles it (fmus.build.compile_shipped_library)."""
 from __future__ import annotations
 
 import math
@@ -9,7 +9,7 @@ import random
 
 import pytest
 
-from fmus.build import compile_plant_integrator
+from fmus.build import compile_shipped_library
 from plant import compiled, integrator
 from plant.params import ArmParams, WallParams
 
@@ -23,7 +23,7 @@ MODELS = [integrator.PlantModel(ArmParams(), WallParams()),
 @pytest.fixture(scope="module")
 def fast(tmp_path_factory) -> compiled.CompiledAdvance:
     folder = tmp_path_factory.mktemp("plant_integrator")
-    if compile_plant_integrator(folder) is None:
+    if compile_shipped_library("ArmWall", folder) is None:
         pytest.skip("no working C compiler: the FMUs integrate in Python")
     loaded = compiled.load(folder)
     assert loaded is not None

@@ -3,7 +3,7 @@ PythonKernel bit for bit, and the PythonKernel is controller/passivity_layer.py'
 inputs, read fresh (Gauss-Seidel), stale (Jacobi: the inputs the last step started from) or not
 at all before a step, at random steps, with the damper acting, capped and idle, and with inputs
 so large that an output is not finite. Compiled as the FMU build compiles it
-(fmus.build.compile_layer_kernel)."""
+(fmus.build.compile_shipped_library)."""
 from __future__ import annotations
 
 import ctypes
@@ -14,14 +14,14 @@ import pytest
 from controller import layer_kernel as kernel
 from controller import passivity_layer as layer
 from controller.passivity_layer import LayerParams, LayerState
-from fmus.build import compile_layer_kernel
+from fmus.build import compile_shipped_library
 from fmus.native import compile_c_library
 
 
 @pytest.fixture(scope="module")
 def library(tmp_path_factory):
     folder = tmp_path_factory.mktemp("layer_kernel")
-    if compile_layer_kernel(folder) is None:
+    if compile_shipped_library("PassivityLayer", folder) is None:
         pytest.skip("no working C compiler: the layer computes in Python")
     return folder
 
