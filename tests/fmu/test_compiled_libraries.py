@@ -13,34 +13,23 @@ from pathlib import Path
 
 import pytest
 
+from fmpy_hosts import CHILD_PREAMBLE
 from fmus.build import SHIPPED_LIBRARIES
 from fmus.native import compile_c_library
 
 if not sys.platform.startswith("linux"):
     pytest.skip("the FMUs' binary is Linux only", allow_module_level=True)
 
-CHILD = r"""
+CHILD = CHILD_PREAMBLE + r"""
 import json, random, shutil, sys
-from ctypes import byref
 from fmpy import read_model_description
-from fmpy.fmi2 import (FMU2Slave, addLoggerProxy, calloc, free, fmi2CallbackAllocateMemoryTYPE,
-                       fmi2CallbackFreeMemoryTYPE, fmi2CallbackFunctions, fmi2CallbackLoggerTYPE)
+from fmpy_hosts import host_callbacks, instantiate
 
 def open_logged(folder, md):
     # an instance through fmpy whose log messages (formatted as a C host would) go to a list
     log = []
-    def logger(env, name, status, category, message):
-        log.append([status, message.decode()])
-    cb = fmi2CallbackFunctions()
-    cb.logger = fmi2CallbackLoggerTYPE(logger)
-    cb.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
-    cb.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
-    addLoggerProxy(byref(cb))
-    fmu = FMU2Slave(guid=md.guid, unzipDirectory=folder, modelIdentifier=md.coSimulation.modelIdentifier,
-                    instanceName="child")
-    fmu.instantiate(callbacks=cb, loggingOn=True)
+    fmu = instantiate(md, folder, host_callbacks(lambda r: log.append([r[1], r[3]])), "child")
     fmu.setupExperiment(startTime=0.0)
-    fmu._rpic_keep = (cb, logger)  # the callbacks live as long as the instance
     return fmu, log
 
 def closed(fmu, rows, log):

@@ -22,46 +22,29 @@ from pathlib import Path
 import pytest
 from fmpy import read_model_description
 
+from fmpy_hosts import CHILD_PREAMBLE
+
 if not sys.platform.startswith("linux"):
     pytest.skip("the FMUs' binary is Linux only", allow_module_level=True)
 
 FMUS = ["ArmWall", "ImpedanceController", "PassivityLayer"]
 
-HARNESS = r'''
+HARNESS = CHILD_PREAMBLE + r'''
 import ctypes, json, math, os, sys
 from ctypes import byref, c_char_p, c_double, c_int, c_size_t, c_uint, c_void_p, POINTER
 from fmpy import read_model_description
-from fmpy.fmi2 import (FMU2Slave, addLoggerProxy, calloc, free, fmi2CallbackAllocateMemoryTYPE,
-                       fmi2CallbackFreeMemoryTYPE, fmi2CallbackFunctions, fmi2CallbackLoggerTYPE)
+from fmpy_hosts import host_callbacks, instantiate
 
 UNZIPPED = sys.argv[1]
 md = read_model_description(os.path.join(UNZIPPED, "modelDescription.xml"))
 VR = {v.name: v.valueReference for v in md.modelVariables}
 VARS = {v.name: v for v in md.modelVariables}
-LOG = []
-
-def _logger(env, name, status, category, message):
-    LOG.append((status, message.decode("utf-8", "replace")))
-
-CB = fmi2CallbackFunctions()
-CB.logger = fmi2CallbackLoggerTYPE(_logger)
-CB.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
-CB.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
-addLoggerProxy(byref(CB))  # formats the message as printf would, as a C host does
+LOG = []  # (status, message) of each message logged
+CB = host_callbacks(lambda r: LOG.append((r[1], r[3])))
 
 def new(name="misuse", location=None):
     """An instance through fmpy; `location` overrides the resource URI."""
-    fmu = FMU2Slave(guid=md.guid, unzipDirectory=UNZIPPED, modelIdentifier=md.coSimulation.modelIdentifier,
-                    instanceName=name)
-    if location is None:
-        fmu.instantiate(callbacks=CB, loggingOn=True)
-    else:
-        f = fmu.dll.fmi2Instantiate
-        f.restype, f.argtypes = c_void_p, [c_char_p, c_int, c_char_p, c_char_p, c_void_p, c_int, c_int]
-        fmu.component = f(name.encode(), 1, md.guid.encode(), location.encode("utf-8", "surrogateescape"),
-                          ctypes.addressof(CB), 0, 1)
-        fmu.callbacks = CB
-    return fmu
+    return instantiate(md, UNZIPPED, CB, name, location=location)
 
 def raw(fmu, fn, *args):
     """The status of one fmi2 call, and the messages it logged."""

@@ -12,7 +12,6 @@ import sys
 import sysconfig
 import textwrap
 import zipfile
-from ctypes import byref
 from pathlib import Path
 from typing import Callable, Iterator
 
@@ -26,16 +25,7 @@ if not ((_cc and shutil.which(str(_cc).split()[0])) or shutil.which("cc") or shu
 
 from fmpy import extract, read_model_description  # noqa: E402
 from fmpy.fmi1 import FMICallException  # noqa: E402
-from fmpy.fmi2 import (  # noqa: E402
-    FMU2Slave,
-    addLoggerProxy,
-    calloc,
-    fmi2CallbackAllocateMemoryTYPE,
-    fmi2CallbackFreeMemoryTYPE,
-    fmi2CallbackFunctions,
-    fmi2CallbackLoggerTYPE,
-    free,
-)
+from fmpy_hosts import LogRecord, host_callbacks, instantiate  # noqa: E402
 from pythonfmu import FmuBuilder  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
@@ -86,9 +76,6 @@ PROBE_SOURCE = textwrap.dedent(
 
 VR = {"u": 0, "y": 1, "gain": 2, "fail_step": 3}
 
-LogRecord = tuple[str, int, str, str]  # (instance, status, category, message)
-
-
 @pytest.fixture(scope="module")
 def fmus(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
     """Build the probe FMU; return unzip dirs of the stock and the shimmed copy."""
@@ -118,22 +105,7 @@ class Probe:
                  log: list[LogRecord] | None = None) -> None:
         md = read_model_description(str(unzipdir))
         self.log: list[LogRecord] = [] if log is None else log
-
-        def logger(env: object, instance: bytes, status: int, category: bytes,
-                   message: bytes) -> None:
-            self.log.append((instance.decode(), status, category.decode(), message.decode()))
-
-        self._logger_fn = logger  # keep the Python callable alive
-        cb = fmi2CallbackFunctions()
-        cb.logger = fmi2CallbackLoggerTYPE(logger)
-        cb.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
-        cb.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
-        addLoggerProxy(byref(cb))  # formats the printf-style message for us
-        self.callbacks = cb
-        self.fmu = FMU2Slave(guid=md.guid, unzipDirectory=str(unzipdir),
-                             modelIdentifier=md.coSimulation.modelIdentifier,
-                             instanceName=name)
-        self.fmu.instantiate(callbacks=cb, loggingOn=logging_on)
+        self.fmu = instantiate(md, unzipdir, host_callbacks(self.log.append), name, logging_on)
         self.fmu.setupExperiment(startTime=0.0)
 
     def init(self) -> None:
