@@ -41,6 +41,7 @@ from controller.energy import loop_energy
 from controller.impedance import Kinematics
 from controller.params import ControllerParams, Mode
 from plant import arm
+from plant.arm import Mat2
 
 
 class TankOrigin(NamedTuple):
@@ -51,28 +52,25 @@ class TankOrigin(NamedTuple):
     kinetic: float
 
 
-def estimated_kinetic_energy(params: ControllerParams, kin: Kinematics) -> float:
-    """1/2 qd^T M_hat qd with the controller's estimate (the model itself for RPIC, which uses none)."""
+def estimated_kinetic_energy(params: ControllerParams, kin: Kinematics, m_hat: Mat2 | None = None) -> float:
+    """1/2 qd^T M_hat qd with the controller's estimate (the model itself for RPIC, which uses
+    none); ``m_hat`` when the caller has it already (the law needs it too: law.model_estimate)."""
     est = params.model if params.mode == Mode.RPIC else params.estimate
-    return arm.kinetic_energy(est, kin.q[1], kin.qd[0], kin.qd[1])
-
-
-def balance_energy(params: ControllerParams, kin: Kinematics, x_d: tuple[float, float], kinetic: float) -> float:
-    """The E that R is built on, with KE_hat for Eq. (17)'s kinetic energy."""
-    return loop_energy(params, kinetic, kin.x, kin.xdot, x_d)
+    return arm.kinetic_energy(est, kin.q[1], kin.qd[0], kin.qd[1], m_hat)
 
 
 def origin(params: ControllerParams, kin: Kinematics, x_d: tuple[float, float], S: float, work: float) -> TankOrigin:
     """The origin of the balance at t0, from the first inputs and the initial state."""
     ke = estimated_kinetic_energy(params, kin)
-    return TankOrigin(balance_energy(params, kin, x_d, ke) + S, work, ke)
+    return TankOrigin(loop_energy(params, ke, kin.x, kin.xdot, x_d) + S, work, ke)
 
 
 def created_energy(params: ControllerParams, kin: Kinematics, x_d: tuple[float, float], S: float, work: float,
-                   o: TankOrigin) -> float:
-    """R_hat: the energy the loop has created up to this point, as the controller can tell."""
-    ke = estimated_kinetic_energy(params, kin)
-    return balance_energy(params, kin, x_d, ke) + S - o.energy + (work - o.work) - (ke - o.kinetic)
+                   o: TankOrigin, m_hat: Mat2 | None = None) -> float:
+    """R_hat: the energy the loop has created up to this point, as the controller can tell
+    (``m_hat``: M_hat at this motion for IC and PIC, if the caller has it)."""
+    ke = estimated_kinetic_energy(params, kin, m_hat)
+    return loop_energy(params, ke, kin.x, kin.xdot, x_d) + S - o.energy + (work - o.work) - (ke - o.kinetic)
 
 
 def paid(S: float, created: float) -> float:

@@ -129,8 +129,10 @@ class ImpedanceController(Fmi2Slave):
             u = self.u
             try:
                 kin = self._kinematics()
-                s, _ = self.paid = self._paid_state(self.state or self._current_state(), kin)
-                o = law.evaluate_motion(self.params, kin, (u[4], u[5]), s)
+                # the tank's balance needs M_hat, which the law computes next: once for both
+                est = law.model_estimate(self.params, kin) if self.params.coupling_tank else None
+                s, _ = self.paid = self._paid_state(self.state or self._current_state(), kin, est)
+                o = law.evaluate_motion(self.params, kin, (u[4], u[5]), s, est)
                 new = [o.tau[0], o.tau[1], s[0], s[1], s[2], o.alpha, o.z, o.E, *o.fe_gain, u[4], u[5],
                        *o.motion_gain, u[0], u[1], u[2], u[3]]
                 total = sum(new)
@@ -154,15 +156,16 @@ class ImpedanceController(Fmi2Slave):
         """The tank's balance at t0 from the inputs held now (their kinematics ``kin``)."""
         return tank.origin(self.params, kin, (s[0], s[1]), s[2], self.u[6])
 
-    def _paid_state(self, s: centre.CentreState, kin) -> tuple[centre.CentreState, float]:
+    def _paid_state(self, s: centre.CentreState, kin, est=None) -> tuple[centre.CentreState, float]:
         """(state, owed) with the coupling tank's payment or give-back for the current inputs,
-        whose kinematics are ``kin`` ((s, 0) when the tank is off): the state the outputs show and
-        the next step starts from, and what the tank owes after it."""
+        whose kinematics are ``kin`` (and model estimate ``est``, law.model_estimate, if known)
+        ((s, 0) when the tank is off): the state the outputs show and the next step starts
+        from, and what the tank owes after it."""
         if not self.params.coupling_tank:
             return s, 0.0
         u = self.u
         origin = self.tank_origin or self._tank_origin(s, kin)
-        created = tank.created_energy(self.params, kin, (s[0], s[1]), s[2], u[6], origin)
+        created = tank.created_energy(self.params, kin, (s[0], s[1]), s[2], u[6], origin, est and est[0])
         if created != created or abs(created) == float("inf"):
             raise ValueError(f"actuator_work = {u[6]!r} J makes the balance non-finite")
         return tank.pay(self.params, kin.x, s, created, origin, self.owed)

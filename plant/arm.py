@@ -79,9 +79,9 @@ def jacobian_dot(p: ArmParams, q1: float, q2: float, qd1: float, qd2: float) -> 
     )
 
 
-def kinetic_energy(p: ArmParams, q2: float, qd1: float, qd2: float) -> float:
-    """1/2 qd^T M(q) qd."""
-    m11, m12, _, m22 = mass_matrix(p, q2)
+def kinetic_energy(p: ArmParams, q2: float, qd1: float, qd2: float, m: Mat2 | None = None) -> float:
+    """1/2 qd^T M(q) qd (``m``: M(q) itself, when the caller has it already)."""
+    m11, m12, _, m22 = m or mass_matrix(p, q2)
     return 0.5 * (m11 * qd1 * qd1 + 2.0 * m12 * qd1 * qd2 + m22 * qd2 * qd2)
 
 

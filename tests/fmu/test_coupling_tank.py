@@ -97,6 +97,26 @@ def test_tank_off_ignores_actuator_work_bit_for_bit(fmu_dir):
         b.close()
 
 
+@pytest.mark.parametrize("mode,scale", [(0, 1.8), (1, 1.0), (1, 1.8), (2, 1.0)])
+def test_the_estimate_the_slave_shares_gives_the_same_doubles(mode, scale):
+    """The slave computes M_hat once (law.model_estimate) for the tank's KE_hat and the law: the
+    balance and every output are what each computes on its own, bit for bit."""
+    from controller import law
+    rng = np.random.default_rng(5 + mode)
+    cp = ControllerParams(mode=mode, mass_scale=scale, coupling_tank=True)
+    for _ in range(200):
+        u = _random_inputs(rng, float(rng.normal(0, 0.01)))
+        kin = kinematics(cp.model, (u["q[1]"], u["q[2]"]), (u["qd[1]"], u["qd[2]"]))
+        s = (kin.x[0] + rng.normal(0, 0.05), kin.x[1] + rng.normal(0, 0.05), abs(rng.normal(0, 0.01)))
+        o = tank.origin(cp, kin, (s[0], s[1]), s[2], 0.0)
+        est = law.model_estimate(cp, kin)
+        assert (est is None) == (mode == 2)
+        assert (tank.created_energy(cp, kin, (s[0], s[1]), s[2], u["actuator_work"], o, est and est[0])
+                == tank.created_energy(cp, kin, (s[0], s[1]), s[2], u["actuator_work"], o))
+        fe = (u["fe[1]"], u["fe[2]"])
+        assert law.evaluate_motion(cp, kin, fe, s, est) == law.evaluate_motion(cp, kin, fe, s)
+
+
 # coupling_tank = 2 or -1 at initialization: tests/fmu/test_fmus.py, with every bad parameter
 
 
