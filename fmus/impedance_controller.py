@@ -27,6 +27,10 @@ INPUTS = [
 #: The plant's actuator_work, which only the coupling tank reads (controller/tank.py).
 WORK_INPUT = ("actuator_work", "J", "energy the plant's actuators received since t0 (from ArmWall; read "
               "only with coupling_tank = 1)")
+#: What the coupling tank has paid from the controller's storage and not given back, added after
+#: every other variable (their value references stay).
+TANK_DEBT = ("tank_debt", "J", "energy the coupling tank has paid from the impedance's spring and S and not "
+             "given back (0 with coupling_tank = 0)")
 
 
 class ImpedanceController(Fmi2Slave):
@@ -40,7 +44,7 @@ class ImpedanceController(Fmi2Slave):
         super().__init__(**kwargs)
         self.params = None
         self.state = None  # (x_d[1], x_d[2], S) from the first step on
-        self.last_out = [0.0] * 26
+        self.last_out = [0.0] * 27
         self.held = None  # (x, xdot^T Dd xdot) of the inputs the outputs were computed from
         self.tank_origin = None  # the coupling tank's balance at t0, fixed by the first step
         self.paid = None  # the state after the tank paid, for the inputs the outputs are of
@@ -84,8 +88,11 @@ class ImpedanceController(Fmi2Slave):
         for slot, (n, unit, desc, deps) in enumerate(later, start=len(outputs)):
             variables.append(Var(n, "output", unit, desc, slot=slot, depends_on=deps, initial_depends_on=params + deps))
         variables += [v for v in parameters if v.name in LATER_SCALARS]
+        debt = q + qd + w  # paid or given back for these inputs, like S
+        variables.append(Var(TANK_DEBT[0], "output", TANK_DEBT[1], TANK_DEBT[2], slot=len(outputs) + len(later),
+                             depends_on=debt, initial_depends_on=params + debt))
         # u: q qd fe (2 each), actuator_work; out: tau x_d S alpha z E fe_gain(4) fe_ref(2) q_gain(4)
-        # qd_gain(4) q_ref(2) qd_ref(2), computed on demand while valid[0] is 0
+        # qd_gain(4) q_ref(2) qd_ref(2) tank_debt, computed on demand while valid[0] is 0
         self.declare(variables)
         self._configure()
         self.attach_fast_path()
@@ -131,10 +138,10 @@ class ImpedanceController(Fmi2Slave):
                 kin = self._kinematics()
                 # the tank's balance needs M_hat, which the law computes next: once for both
                 est = law.model_estimate(self.params, kin) if self.params.coupling_tank else None
-                s, _ = self.paid = self._paid_state(self.state or self._current_state(), kin, est)
+                s, owed = self.paid = self._paid_state(self.state or self._current_state(), kin, est)
                 o = law.evaluate_motion(self.params, kin, (u[4], u[5]), s, est)
                 new = [o.tau[0], o.tau[1], s[0], s[1], s[2], o.alpha, o.z, o.E, *o.fe_gain, u[4], u[5],
-                       *o.motion_gain, u[0], u[1], u[2], u[3]]
+                       *o.motion_gain, u[0], u[1], u[2], u[3], owed]
                 total = sum(new)
                 if total - total != 0.0:  # some output is NaN or infinite
                     raise ValueError(f"non-finite output {new!r}")

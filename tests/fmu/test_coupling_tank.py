@@ -196,6 +196,23 @@ def test_closed_loop_R_stays_within_the_allowance_with_gauss_seidel(run, case, s
         assert np.nanmax(s.R) == pytest.approx(bound, rel=1e-6)
 
 
+@pytest.mark.parametrize("step,phase", [(7.3e-3, 0.4), (2e-2, 0.85)])
+def test_tank_debt_is_what_the_tank_owes(run, step, phase):
+    """The output tank_debt: 0 with the tank off; with it, never negative, and positive only
+    where the balance sits at the allowance (a tank that owes has paid down to it or given back
+    up to it: with the exact model and Gauss-Seidel R_hat is R, so R is the allowance there);
+    it falls where the tank gives back."""
+    zoh = run(Scenario(case="pic_exact", step=step, phase=phase, stop=3.0))
+    assert not np.any(zoh["tank_debt"])
+    r = run(Scenario(case="pic_exact", coupling="tank", step=step, phase=phase, stop=3.0))
+    s, debt = analysis.series(r), r["tank_debt"]
+    bound = 0.04 * (s.E[0] + r["S"][0])
+    assert r.completed and np.all(debt >= 0.0) and debt.max() > 1e-3
+    owing = debt > 0.0
+    assert np.abs(s.R[owing] - bound).max() < 1e-9
+    assert np.any(np.diff(debt) < 0.0)
+
+
 @pytest.mark.parametrize("case,algorithm,bound", [("pic_exact", "jacobi", 0.05), ("pic_mass1.8", "jacobi", 0.3),
                                                   ("pic_mass1.8", "gauss-seidel", 0.15)])
 def test_no_blow_up_at_20_ms_where_plain_coupling_blows_up(run, case, algorithm, bound):
@@ -222,5 +239,7 @@ def test_at_1_ms_with_jacobi_what_the_tank_paid_at_the_impact_it_gives_back(run,
     assert z.completed and t.completed
     moved = np.max(np.abs(t["x_d[1]"] - z["x_d[1]"]))
     assert moved > 1e-5  # the tank paid: the centre left plain coupling's path
+    # and gave back: all of it in phase 0, two thirds in phase 1/2, where it still owes 0.25 mJ at 8 s
+    assert t["tank_debt"].max() > 1e-5 and t["tank_debt"][-1] < 0.5 * t["tank_debt"].max()
     final = lambda r: float(np.hypot(r["fe[1]"][-1], r["fe[2]"][-1]))  # noqa: E731
     assert final(t) == pytest.approx(final(z), rel=0.01)

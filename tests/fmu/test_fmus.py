@@ -31,7 +31,7 @@ CONTROLLER_INPUTS = ["q[1]", "q[2]", "qd[1]", "qd[2]", "fe[1]", "fe[2]", "actuat
 CONTROLLER_OUTPUTS = ["tau[1]", "tau[2]", "x_d[1]", "x_d[2]", "S", "alpha", "z", "E", "fe_gain[1]", "fe_gain[2]",
                       "fe_gain[3]", "fe_gain[4]", "fe_ref[1]", "fe_ref[2]",
                       *[f"{v}_gain[{i}]" for v in ("q", "qd") for i in (1, 2, 3, 4)],
-                      *[f"{v}_ref[{i}]" for v in ("q", "qd") for i in (1, 2)]]
+                      *[f"{v}_ref[{i}]" for v in ("q", "qd") for i in (1, 2)], "tank_debt"]
 LAYER_INPUTS = ["tau_in[1]", "tau_in[2]", "qd[1]", "qd[2]", "actuator_work"]
 LAYER_OUTPUTS = ["tau[1]", "tau[2]", "generated_energy", "dissipated_energy"]
 PAPER_DEFAULTS = {"m1": 5, "m2": 5, "I1": 0.3125, "I2": 0.3125, "l1": 0.25, "l2": 0.25, "L1": 0.5, "L2": 0.5,
@@ -110,6 +110,9 @@ def test_controller_contract_and_model_structure(fmu_dir):
     assert deps["x_d[1]"] == ""
     # with the coupling tank on, S (and alpha) are the storage after the tank paid at this point
     assert deps["S"] == " ".join(str(vs[n][0]) for n in ("q[1]", "q[2]", "qd[1]", "qd[2]", "actuator_work"))
+    assert deps["tank_debt"] == deps["S"]  # what the tank owes after this point's payment
+    # added last, so every variable of before keeps its index and value reference
+    assert vs["tank_debt"][0] == max(i for i, _ in vs.values())
 
 
 def test_passivity_layer_contract_and_model_structure(fmu_dir):
