@@ -311,7 +311,11 @@ def dask_client(scheduler: Optional[str] = None, workers: Optional[int] = None,
         import logging
 
         # the dashboard on a free port: None means Dask's default :8787, which a second local
-        # cluster (another sweep, a test) finds taken and warns about
+        # cluster (another sweep, a test) finds taken and warns about. Dask's own log lines
+        # silenced up to ERROR: the sweep reports every failed run itself, by kind, and what
+        # else a local cluster logs at ERROR is its shutdown racing a busy worker (Ctrl-C: a
+        # worker still inside a run fails its heartbeat to the closed scheduler and logs a
+        # traceback, seen once in a fresh-clone CI run), which would break the one-line report
         with _local_cluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=":0",
-                          silence_logs=logging.ERROR) as cluster, Client(cluster) as client:
+                          silence_logs=logging.CRITICAL) as cluster, Client(cluster) as client:
             yield client
