@@ -312,7 +312,7 @@ def dask_client(scheduler: Optional[str] = None, workers: Optional[int] = None,
 
         # the dashboard on a free port: None means Dask's default :8787, which a second local
         # cluster (another sweep, a test) finds taken and warns about. Dask's own log lines
-        # silenced up to ERROR: the sweep reports every failed run itself, by kind, and what
+        # silenced below CRITICAL: the sweep reports every failed run itself, by kind, and what
         # else a local cluster logs at ERROR is its shutdown racing a busy worker (Ctrl-C: a
         # worker still inside a run fails its heartbeat to the closed scheduler and logs a
         # traceback, seen once in a fresh-clone CI run), which would break the one-line report
