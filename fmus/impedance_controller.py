@@ -173,7 +173,7 @@ class ImpedanceController(Fmi2Slave):
         u = self.u
         origin = self.tank_origin or self._tank_origin(s, kin)
         created = tank.created_energy(self.params, kin, (s[0], s[1]), s[2], u[6], origin, est and est[0])
-        if created != created or abs(created) == float("inf"):
+        if created - created != 0.0:  # NaN or infinite
             raise ValueError(f"actuator_work = {u[6]!r} J makes the balance non-finite")
         return tank.pay(self.params, kin.x, s, created, origin, self.owed)
 

@@ -9,7 +9,7 @@ import pytest
 from controller import tank
 from controller.impedance import kinematics
 from controller.params import ControllerParams
-from orchestrator.master.simulator import Simulator
+from orchestrator.master.simulator import FmuError, Simulator
 from orchestrator.runs import analysis
 from orchestrator.runs.scenario import Scenario
 from plant import arm
@@ -115,6 +115,23 @@ def test_the_estimate_the_slave_shares_gives_the_same_doubles(mode, scale):
                 == tank.created_energy(cp, kin, (s[0], s[1]), s[2], u["actuator_work"], o))
         fe = (u["fe[1]"], u["fe[2]"])
         assert law.evaluate_motion(cp, kin, fe, s, est) == law.evaluate_motion(cp, kin, fe, s)
+
+
+def test_an_actuator_work_that_overflows_the_balance_is_fmi2error_naming_it(fmu_dir):
+    """Finite inputs whose balance is not (W - W0 overflows): the read is fmi2Error with a message
+    naming actuator_work and its value, and the instance refuses to step on."""
+    sim = open_controller(fmu_dir, coupling_tank=1)
+    try:
+        _set(sim, {"actuator_work": -1.7e308})  # W0, fixed by the first step
+        sim.do_step(0.0, 1e-3)
+        with pytest.raises(FmuError) as e:
+            _set(sim, {"actuator_work": 1.7e308})
+        assert e.value.status == 3 and "actuator_work = 1.7e+308 J makes the balance non-finite" in str(e.value)
+        with pytest.raises(FmuError) as e:
+            sim.do_step(1e-3, 1e-3)
+        assert e.value.status == 3
+    finally:
+        sim.close()
 
 
 # coupling_tank = 2 or -1 at initialization: tests/fmu/test_fmus.py, with every bad parameter
