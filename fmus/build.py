@@ -11,9 +11,9 @@ from typing import NamedTuple
 
 from pythonfmu import FmuBuilder
 
+from controller import layer_kernel
 from fmus.native import CacheUnavailable, cache_key, cached_entry, compile_c_library, platform_key
 from fmus.shim import FMI2_HEADER_FILES, compile_status_shim, install_status_shim
-from controller import layer_kernel
 from plant import compiled
 
 HERE = Path(__file__).resolve().parent
