@@ -24,7 +24,8 @@ LAYER_PARAMETERS: dict[str, Parameter] = table((
     positive("inertia_bound", "kg.m2",
              "bound on beta h (beta: the layer's damping, h: the last step): a damper acting on a held "
              "velocity is stable for beta h below about twice the smallest eigenvalue of the arm's mass "
-             "matrix (0.44 kg.m2 at the default pose, 0.19 near the stretched pose)", 0.2, 1e3),
+             "matrix (0.44 kg.m2 at the default pose, 0.19 near the stretched pose); the default keeps "
+             "that margin down to q2 = 0.1", 0.1, 1e3),
 ))
 _D = defaults(LAYER_PARAMETERS)
 

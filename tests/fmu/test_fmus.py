@@ -118,7 +118,7 @@ def test_controller_contract_and_model_structure(fmu_dir):
 def test_passivity_layer_contract_and_model_structure(fmu_dir):
     root = description(fmu_dir / "PassivityLayer.fmu")
     vs = check_contract(root, ["inertia_bound"], LAYER_INPUTS, LAYER_OUTPUTS)
-    assert float(vs["inertia_bound"][1][0].get("start")) == 0.2
+    assert float(vs["inertia_bound"][1][0].get("start")) == 0.1
     assert all(float(vs[n][1][0].get("start")) == 0.0 for n in LAYER_INPUTS)
     by_index = {i: n for n, (i, _) in vs.items()}
     deps = {by_index[int(u.get("index"))]: u.get("dependencies") for u in root.find("ModelStructure").find("Outputs")}
