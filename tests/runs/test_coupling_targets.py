@@ -12,6 +12,7 @@ from orchestrator.runs.coupling import COUPLINGS
 from orchestrator.runs.runner import run_scenario
 from orchestrator.runs.scenario import Scenario
 
+STEP = 1e-3
 PHASES = tuple(j / 8 for j in range(8))
 METRICS = ("final_fe", "max_E", "first_contact")
 ELEMENTS = [c for c in COUPLINGS if c != "zoh"]
@@ -41,8 +42,8 @@ def worst_change(summary: Callable[[Scenario], Summary], case: str, algorithm: s
     """Per metric, the largest |element - zoh| / |zoh| over the 8 phases at h = 1 ms."""
     worst = dict.fromkeys(METRICS, 0.0)
     for phase in PHASES:
-        base = summary(Scenario(case=case, algorithm=algorithm, phase=phase))
-        s = summary(Scenario(case=case, algorithm=algorithm, phase=phase, coupling=coupling))
+        base = summary(Scenario(case=case, step=STEP, algorithm=algorithm, phase=phase))
+        s = summary(Scenario(case=case, step=STEP, algorithm=algorithm, phase=phase, coupling=coupling))
         assert base.completed and s.completed, (s.error, base.error)
         for m in METRICS:
             worst[m] = max(worst[m], abs(getattr(s, m) - getattr(base, m)) / abs(getattr(base, m)))
