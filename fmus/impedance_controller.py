@@ -44,7 +44,6 @@ class ImpedanceController(Fmi2Slave):
         super().__init__(**kwargs)
         self.params = None
         self.state = None  # (x_d[1], x_d[2], S) from the first step on
-        self.last_out = [0.0] * 27
         self.held = None  # (x, xdot^T Dd xdot) of the inputs the outputs were computed from
         self.tank_origin = None  # the coupling tank's balance at t0, fixed by the first step
         self.paid = None  # the state after the tank paid, for the inputs the outputs are of
@@ -89,8 +88,10 @@ class ImpedanceController(Fmi2Slave):
             variables.append(Var(n, "output", unit, desc, slot=slot, depends_on=deps, initial_depends_on=params + deps))
         variables += [v for v in parameters if v.name in LATER_SCALARS]
         debt = q + qd + w  # paid or given back for these inputs, like S
-        variables.append(Var(TANK_DEBT[0], "output", TANK_DEBT[1], TANK_DEBT[2], slot=len(outputs) + len(later),
+        n_out = len(outputs) + len(later) + 1  # tank_debt last
+        variables.append(Var(TANK_DEBT[0], "output", TANK_DEBT[1], TANK_DEBT[2], slot=n_out - 1,
                              depends_on=debt, initial_depends_on=params + debt))
+        self.last_out = [0.0] * n_out  # the last good outputs, one per output slot
         # u: q qd fe (2 each), actuator_work; out: tau x_d S alpha z E fe_gain(4) fe_ref(2) q_gain(4)
         # qd_gain(4) q_ref(2) qd_ref(2) tank_debt, computed on demand while valid[0] is 0
         self.declare(variables)
