@@ -11,11 +11,16 @@ from plant.params import WallParams
 Vec2 = tuple[float, float]
 
 
+def penetration(w: WallParams, x: Vec2) -> float:
+    """d = (p - x) . n: positive inside the wall. Only arithmetic, so the components of x may as
+    well be arrays of points (then d is their array)."""
+    return (w.point[0] - x[0]) * w.normal[0] + (w.point[1] - x[1]) * w.normal[1]
+
+
 def normal_force(w: WallParams, x: Vec2, xdot: Vec2) -> float:
     """The magnitude ke d + de d_dot of the Kelvin-Voigt law, unclamped (negative means pulling)."""
     nx, ny = w.normal
-    d = (w.point[0] - x[0]) * nx + (w.point[1] - x[1]) * ny
-    return w.ke * d - w.de * (xdot[0] * nx + xdot[1] * ny)
+    return w.ke * penetration(w, x) - w.de * (xdot[0] * nx + xdot[1] * ny)
 
 
 def switching_function(w: WallParams, x: Vec2, xdot: Vec2) -> float:
@@ -25,7 +30,7 @@ def switching_function(w: WallParams, x: Vec2, xdot: Vec2) -> float:
     releases that the integrator locates.
     """
     nx, ny = w.normal
-    d = (w.point[0] - x[0]) * nx + (w.point[1] - x[1]) * ny
+    d = penetration(w, x)
     return min(d, w.ke * d - w.de * (xdot[0] * nx + xdot[1] * ny))
 
 

@@ -25,6 +25,21 @@ points alone:
   plant's own integrator keeps at round-off when resolved.
 
 G + L + C + H + P = R(t_k+1) - R(t_k) to round-off, by construction (a test checks it).
+
+G + L = actuator_work(t_k+1) - actuator_work(t_k) - h_k tau_c,k . qd(t_k) is what the plant
+received beyond the controller's own samples: the excess a passivity observer on the port sees
+(PassivityLayer's X). Part of it no coupling element can avoid, whatever torque the plant holds
+or shapes over the step: the plant cannot give back more than it holds, its kinetic energy KE
+plus the wall's elastic energy V = 1/2 ke max(d, 0)^2 (the most the Kelvin-Voigt wall can return:
+its power f_n d_dot is at least dV/dt in contact, and out of contact with d > 0 it is 0 while
+d_dot < 0), so actuator_work(t_k+1) - actuator_work(t_k) >= -(KE_k + V_k), and
+
+- U, the unavoidable part: max(0, -h_k tau_c,k . qd(t_k) - KE_k - V_k); wherever it is positive,
+  G + L >= U (to the plant's integration error P; a test checks it on runs with and without an
+  element). It
+  is positive where the controller's samples account the plant giving back more than it holds:
+  a torque computed from a deep contact, braking an arm whose velocity the wall then reverses
+  within the step.
 """
 from __future__ import annotations
 
@@ -36,6 +51,8 @@ from controller.energy import loop_energy
 from controller.params import ControllerParams
 from orchestrator.runs.analysis import applied_torque, series
 from orchestrator.runs.runner import RunResult
+from plant import wall
+from plant.params import WallParams
 
 PARTS = ("G", "L", "C", "H", "P")
 PART_NAMES = {
@@ -54,6 +71,14 @@ class Budget:
     time: np.ndarray  # t_k, the start of each step
     parts: dict[str, np.ndarray]  # each part's value over each step
     R: np.ndarray  # at every recorded point (n entries)
+    #: U over each step: the part of G + L that no torque held or shaped over the step avoids
+    unavoidable: np.ndarray
+    #: per step, whether the controller's torque brakes the sampled motion, tau_c,k . qd(t_k) < 0
+    braking: np.ndarray
+
+    def created(self) -> np.ndarray:
+        """G + L over each step: what the plant received beyond the controller's samples."""
+        return self.parts["G"] + self.parts["L"]
 
     def cumulative(self, part: str) -> np.ndarray:
         """The part summed up to each recorded point (n entries, 0 at the first)."""
@@ -78,6 +103,7 @@ def _energy(cp: ControllerParams, kinetic: np.ndarray, x: np.ndarray, xdot: np.n
 def budget(result: RunResult) -> Budget:
     """The budget of a whole recording (see the module's docstring)."""
     cp = ControllerParams.from_values(result.parameters["controller"])
+    w = WallParams.from_values(result.parameters["plant"])
     s = series(result)
     t = result.time
     h = np.diff(t)
@@ -92,6 +118,7 @@ def budget(result: RunResult) -> Budget:
         e_end = _energy(cp, ke[b], x[b], xdot[b], x_d[b])  # plant and centre at t_k+1
         e_moved = _energy(cp, ke[b], x[b], xdot[b], x_d[a])  # plant at t_k+1, centre still at t_k
         e_start = _energy(cp, ke[a], x[a], xdot[a], x_d[a])
+        held = ke[a] + 0.5 * w.ke * np.maximum(wall.penetration(w, (x[a, 0], x[a, 1])), 0.0) ** 2
         parts = {
             "G": np.diff(result["actuator_work"]) - h * power_applied,
             "L": -h * (power_controller - power_applied),
@@ -99,12 +126,15 @@ def budget(result: RunResult) -> Budget:
             "H": (e_moved - e_start) - np.diff(ke) + h * (power_controller + damping),
             "P": np.diff(s.plant_energy_error),
         }
-    return Budget(t[:-1].copy(), parts, s.R)
+        unavoidable = np.maximum(0.0, -h * power_controller - held)
+    return Budget(t[:-1].copy(), parts, s.R, unavoidable, power_controller < 0.0)
 
 
 def budget_row(result: RunResult, b: Budget) -> dict:
-    """One table row: the run, its max R and final R, and per part the sum over the run, the
-    largest single step and the sum up to max R."""
+    """One table row: the run, its max R and final R, per part the sum over the run, the
+    largest single step and the sum up to max R; what the plant received beyond the controller's
+    samples (G + L summed over the steps where it is positive), the share of that created in
+    steps where the controller's torque brakes the sampled motion, and U's sum and largest step."""
     sc = result.scenario
     finite = np.isfinite(b.R)
     row = {"case": sc.case, "algorithm": sc.algorithm, "coupling": sc.coupling, "step": sc.step,
@@ -119,4 +149,10 @@ def budget_row(result: RunResult, b: Budget) -> dict:
         row[f"{p}_max_step"] = float(np.nanmax(v)) if np.isfinite(v).any() else float("nan")
         row[f"{p}_at_max_R"] = peak[p]
     row["residual_max"] = float(np.nanmax(np.abs(b.residual()))) if len(b.R) > 1 else 0.0
+    created = np.maximum(b.created(), 0.0)
+    total = float(np.nansum(created))
+    row["created_sum"] = total
+    row["created_braking_share"] = float(np.nansum(created[b.braking])) / total if total > 0.0 else 0.0
+    row["U_sum"] = float(np.nansum(b.unavoidable))
+    row["U_max_step"] = float(np.nanmax(b.unavoidable)) if np.isfinite(b.unavoidable).any() else float("nan")
     return row

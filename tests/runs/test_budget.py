@@ -2,6 +2,8 @@
 change over every step, and each part is what its definition says."""
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -48,3 +50,52 @@ def test_plant_part_is_its_energy_balance(run):
     b = budget(r)
     np.testing.assert_allclose(b.cumulative("P"), series(r).plant_energy_error - series(r).plant_energy_error[0],
                                atol=1e-14)
+
+
+# Where the loop kicks: PIC with m_hat = 1.8 m at 20 ms, Gauss-Seidel. A torque computed from a
+# deep contact brakes the arm in the samples' account, the wall reverses the velocity within the
+# step and the held torque drives the arm out (design.md, PassivityLayer, "Why no layer").
+KICKS = Scenario(case="pic_mass1.8", step=2e-2, stop=4.0)
+
+
+def _integration_error(b) -> np.ndarray:
+    return np.abs(b.parts["P"]) + 1e-12
+
+
+def test_the_wall_gives_back_at_most_its_elastic_energy(run):
+    """The lemma behind U: over any step the wall receives at least -1/2 ke max(d_k, 0)^2. On a
+    stiff, lightly damped wall, which gives back in many steps (the default wall's damping takes
+    more than its spring returns in every step)."""
+    from plant import wall
+    from plant.params import WallParams
+
+    r = run(Scenario(case="pic_exact", step=1e-2, stop=4.0, plant={"ke": 2e3, "de": 5.0}))
+    w = WallParams.from_values(r.parameters["plant"])
+    x = r.vector("x")
+    V = 0.5 * w.ke * np.maximum(wall.penetration(w, (x[:, 0], x[:, 1])), 0.0) ** 2
+    received = np.diff(r["wall_work"])
+    returning = received < 0.0
+    assert returning.sum() > 100
+    assert np.all(received + V[:-1] >= -_integration_error(budget(r)))
+    assert np.max(-received[returning] / V[:-1][returning]) > 0.5  # and the bound is not loose
+
+
+@pytest.mark.parametrize("coupling", ["zoh", "layer"])
+def test_no_torque_avoids_the_unavoidable_part(run, coupling):
+    """G + L >= U wherever U > 0, whatever the plant held (the controller's torque, or the layer's
+    own), to the plant's integration error; and there U is a large part of what the port creates."""
+    r = run(replace(KICKS, coupling=coupling))
+    b = budget(r)
+    row = budget_row(r, b)
+    assert b.unavoidable.max() > 0.1 and row["U_sum"] > 0.25 * row["created_sum"]
+    some = b.unavoidable > 0.0
+    assert np.all((b.created() - b.unavoidable)[some] >= -_integration_error(b)[some])
+    # what the port creates there, it creates while the controller's torque brakes the samples
+    assert row["created_braking_share"] > 0.9
+
+
+def test_nothing_is_unavoidable_where_the_loop_does_not_kick(run):
+    """At 1 ms the controller's samples never account the plant giving back more than it holds."""
+    r = run(Scenario(case="pic_exact", step=1e-3, stop=2.0))
+    b = budget(r)
+    assert not np.any(b.unavoidable) and budget_row(r, b)["created_sum"] > 0.0
