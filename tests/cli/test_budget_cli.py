@@ -14,11 +14,14 @@ def fmus_here(fmu_dir, monkeypatch):
 
 def test_budget_writes_its_table_and_figures(capsys, tmp_path):
     code = main(["budget", "--cases", "rpic", "--algorithms", "jacobi", "--steps", "5e-3,1e-2",
-                 "--trace-step", "1e-2", "--stop", "1.5", "--out", str(tmp_path), "--workers", "1"])
+                 "--trace-step", "1e-2", "--stop", "1.5", "--phase", "0.25", "--out", str(tmp_path),
+                 "--workers", "1"])
     assert code == 0
     rows = list(csv.DictReader((tmp_path / "budget.csv").open()))
     assert [float(r["step"]) for r in rows] == [5e-3, 1e-2]
     for r in rows:
+        assert float(r["phase"]) == 0.25
+        assert 0.0 <= float(r["U_sum"]) <= float(r["created_sum"]) and 0.0 <= float(r["created_braking_share"]) <= 1.0
         assert float(r["residual_max"]) < 1e-12
         parts = sum(float(r[f"{p}_sum"]) for p in "GLCHP")
         assert parts == pytest.approx(float(r["final_R"]), abs=1e-12)
@@ -27,7 +30,7 @@ def test_budget_writes_its_table_and_figures(capsys, tmp_path):
 
 @pytest.mark.parametrize("argv,word", [
     (["--cases", "pic"], "'pic'"), (["--couplings", "foh"], "'foh'"), (["--algorithms", "rk4"], "'rk4'"),
-    (["--steps", "0"], "step"),
+    (["--steps", "0"], "step"), (["--phase", "1"], "--phase"),
 ])
 def test_budget_refuses_bad_input_in_one_line(capsys, tmp_path, argv, word):
     try:
