@@ -1,6 +1,7 @@
 """Issue 11, item 4, at h = 1 ms: no coupling element changes final |f_e|, max E or the first
 contact by more than 1 % against zoh at the same grid phase, worst over the study's 8 phases
-(docs/design.md, "The elements measured")."""
+(docs/design.md, "The elements measured"); and with -m slow, no element blows up at steps between
+the grid's points."""
 from __future__ import annotations
 
 from typing import Callable
@@ -68,3 +69,33 @@ def _combinations() -> list:
 def test_no_element_moves_the_run_by_1_percent_at_1_ms(summary, coupling, case, algorithm):
     w = worst_change(summary, case, algorithm, coupling)
     assert max(w.values()) < 0.01, w
+
+
+#: issue 11, item 4: no blow-up at any step up to 20 ms. Steps between the study grid's 12.1 and
+#: 20 ms, where the loop kicks (docs/design.md, "Between the grid's points"), and max E's bounds as
+#: documented there: the feeds, the guard and the layer within 0.025 J, the tank within 0.03 J, or
+#: 0.25 J with model error (bounded, 12 times E0 + S0: its R_hat is not R)
+BETWEEN = (1.41e-2, 1.78e-2)
+MAX_E = {"tank": {"pic_mass1.8": 0.25}}
+MAX_E_DEFAULT = {"tank": 0.03}
+#: documented: the layer blows up there (kicks it cannot stop, design.md "PassivityLayer")
+LAYER_BLOWS_UP = {("pic_exact", "jacobi"), ("pic_mass1.8", "gauss-seidel"), ("pic_mass1.8", "jacobi")}
+
+
+def _bound(coupling: str, case: str) -> float:
+    return MAX_E.get(coupling, {}).get(case, MAX_E_DEFAULT.get(coupling, 0.025))
+
+
+def _between() -> list:
+    blows = pytest.mark.xfail(strict=True, reason="documented shortfall of issue 11 (docs/design.md)")
+    return [pytest.param(c, k, a, marks=[blows] if c == "layer" and (k, a) in LAYER_BLOWS_UP else [])
+            for c in ELEMENTS for k in CASES for a in ("gauss-seidel", "jacobi")]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("coupling, case, algorithm", _between())
+def test_no_element_blows_up_between_the_grid_points(summary, coupling, case, algorithm):
+    bound = _bound(coupling, case)
+    worst = max(summary(Scenario(case=case, step=h, algorithm=algorithm, phase=phase, coupling=coupling)).max_E
+                for h in BETWEEN for phase in PHASES)
+    assert worst <= bound, (worst, bound)
