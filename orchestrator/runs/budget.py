@@ -36,10 +36,9 @@ d_dot < 0), so actuator_work(t_k+1) - actuator_work(t_k) >= -(KE_k + V_k), and
 
 - U, the unavoidable part: max(0, -h_k tau_c,k . qd(t_k) - KE_k - V_k); wherever it is positive,
   G + L >= U (to the plant's integration error P; a test checks it on runs with and without an
-  element). It
-  is positive where the controller's samples account the plant giving back more than it holds:
-  a torque computed from a deep contact, braking an arm whose velocity the wall then reverses
-  within the step.
+  element). It is positive where the controller's samples account the plant giving back more
+  than it holds: a torque computed from a deep contact, braking an arm whose velocity the wall
+  then reverses within the step.
 """
 from __future__ import annotations
 

@@ -54,7 +54,7 @@ def test_plant_part_is_its_energy_balance(run):
 
 # Where the loop kicks: PIC with m_hat = 1.8 m at 20 ms, Gauss-Seidel. A torque computed from a
 # deep contact brakes the arm in the samples' account, the wall reverses the velocity within the
-# step and the held torque drives the arm out (design.md, PassivityLayer, "Why no layer").
+# step and the held torque drives the arm out (design.md, "Couplings and the energy budget").
 KICKS = Scenario(case="pic_mass1.8", step=2e-2, stop=4.0)
 
 
