@@ -28,7 +28,7 @@ G + L + C + H + P = R(t_k+1) - R(t_k) to round-off, by construction (a test chec
 
 G + L = actuator_work(t_k+1) - actuator_work(t_k) - h_k tau_c,k . qd(t_k) is what the plant
 received beyond the controller's own samples: the excess a passivity observer on the port sees
-(PassivityLayer's X). Part of it no coupling element can avoid, whatever torque the plant holds
+(with Gauss-Seidel, PassivityLayer's X). Part of it no coupling element can avoid, whatever torque the plant holds
 or shapes over the step: the plant cannot give back more than it holds, its kinetic energy KE
 plus the wall's elastic energy V = 1/2 ke max(d, 0)^2 (the most the Kelvin-Voigt wall can return:
 its power f_n d_dot is at least dV/dt in contact, and out of contact with d > 0 it is 0 while
