@@ -4,7 +4,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from orchestrator.cli.shared import add_scenario_options, fmu_dir, fraction, positive, run_and_report, \
+from orchestrator.cli.shared import add_scenario_options, fmu_dir, positive, run_and_report, \
     scenario_from, whole, writing
 from orchestrator.runs.scenario import CASES
 
@@ -61,19 +61,13 @@ def cmd_budget(args: argparse.Namespace) -> int:
     return 0
 
 
-def _add_phase(q: argparse.ArgumentParser) -> None:
-    q.add_argument("--phase", type=fraction("--phase"), metavar="THETA",
-                   help="grid phase in [0, 1): the first communication step is THETA*h long (default 0)")
-
-
 def register(sub: "argparse._SubParsersAction") -> None:
     b = sub.add_parser("build-fmus", help="write ArmWall.fmu, ImpedanceController.fmu and PassivityLayer.fmu")
     b.add_argument("--out", default="fmus-build", help="folder for the FMUs (default: %(default)s)")
     b.set_defaults(func=cmd_build_fmus)
 
     r = sub.add_parser("run", help="run one case with any FMU parameter set")
-    add_scenario_options(r)
-    _add_phase(r)
+    add_scenario_options(r, phase=True)
     r.add_argument("--out", default="results/run", help="output folder (default: %(default)s)")
     r.add_argument("--ssp", metavar="FILE.ssp",
                    help="run the system of an SSP package (its FMUs, parameters, connections, step and stop)")
@@ -87,8 +81,7 @@ def register(sub: "argparse._SubParsersAction") -> None:
     rep.set_defaults(func=cmd_reproduce)
 
     bud = sub.add_parser("budget", help="the energy budget of the sampled loop: where R comes from, per step")
-    add_scenario_options(bud, case=False, coupling=True)
-    _add_phase(bud)
+    add_scenario_options(bud, case=False, coupling=True, phase=True)
     bud.add_argument("--cases", metavar="A,B", help="cases (default: pic_exact,pic_mass1.8,rpic)")
     bud.add_argument("--algorithms", metavar="A,B", help="coupling orders (default: gauss-seidel,jacobi)")
     bud.add_argument("--couplings", metavar="A,B", help="couplings (default: --coupling, zoh)")

@@ -71,13 +71,18 @@ def whole(name: str, minimum: int) -> Callable[[str], int]:
 
 
 def add_scenario_options(q: argparse.ArgumentParser, *, case: bool = True, coupling: bool = True,
+                         phase: bool = False,
                          algorithm_help: str = "coupling order (default gauss-seidel)") -> None:
-    """--case, --step, --stop, --algorithm, --coupling, --set, --scenario and --fmu-dir."""
+    """--case, --step, --stop, --algorithm, --phase (when asked for), --coupling, --set, --scenario
+    and --fmu-dir."""
     if case:
         q.add_argument("--case", choices=list(CASES), help=CASE_HELP)
     q.add_argument("--step", type=positive("--step"), help="communication step h in s (default 1e-3)")
     q.add_argument("--stop", type=positive("--stop"), help="stop time in s (default 8)")
     q.add_argument("--algorithm", choices=list(ALGORITHMS), help=algorithm_help)
+    if phase:
+        q.add_argument("--phase", type=fraction("--phase"), metavar="THETA",
+                       help="grid phase in [0, 1): the first communication step is THETA*h long (default 0)")
     if coupling:
         q.add_argument("--coupling", choices=list(COUPLINGS), help=COUPLING_HELP)
     q.add_argument("--set", action="append", metavar="WHO.NAME=VALUE", help=SET_HELP)

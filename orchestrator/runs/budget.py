@@ -99,6 +99,11 @@ def _energy(cp: ControllerParams, kinetic: np.ndarray, x: np.ndarray, xdot: np.n
     return loop_energy(cp, kinetic, tuple(x.T), tuple(xdot.T), tuple(x_d.T))
 
 
+def elastic_energy(w: WallParams, x: np.ndarray) -> np.ndarray:
+    """V = 1/2 ke max(d, 0)^2 at (n, 2) end-effector points: the most the wall can give back."""
+    return 0.5 * w.ke * np.maximum(wall.penetration(w, (x[:, 0], x[:, 1])), 0.0) ** 2
+
+
 def budget(result: RunResult) -> Budget:
     """The budget of a whole recording (see the module's docstring)."""
     cp = ControllerParams.from_values(result.parameters["controller"])
@@ -117,7 +122,7 @@ def budget(result: RunResult) -> Budget:
         e_end = _energy(cp, ke[b], x[b], xdot[b], x_d[b])  # plant and centre at t_k+1
         e_moved = _energy(cp, ke[b], x[b], xdot[b], x_d[a])  # plant at t_k+1, centre still at t_k
         e_start = _energy(cp, ke[a], x[a], xdot[a], x_d[a])
-        held = ke[a] + 0.5 * w.ke * np.maximum(wall.penetration(w, (x[a, 0], x[a, 1])), 0.0) ** 2
+        held = ke[a] + elastic_energy(w, x[a])
         parts = {
             "G": np.diff(result["actuator_work"]) - h * power_applied,
             "L": -h * (power_controller - power_applied),

@@ -8,8 +8,9 @@ import numpy as np
 import pytest
 
 from orchestrator.runs.analysis import coupling_energy, series
-from orchestrator.runs.budget import PARTS, budget, budget_row
+from orchestrator.runs.budget import PARTS, budget, budget_row, elastic_energy
 from orchestrator.runs.scenario import Scenario
+from plant.params import WallParams
 
 
 @pytest.mark.parametrize("case", ["pic_exact", "pic_mass1.8", "rpic"])
@@ -66,13 +67,8 @@ def test_the_wall_gives_back_at_most_its_elastic_energy(run):
     """The lemma behind U: over any step the wall receives at least -1/2 ke max(d_k, 0)^2. On a
     stiff, lightly damped wall, which gives back in many steps (the default wall's damping takes
     more than its spring returns in every step)."""
-    from plant import wall
-    from plant.params import WallParams
-
     r = run(Scenario(case="pic_exact", step=1e-2, stop=4.0, plant={"ke": 2e3, "de": 5.0}))
-    w = WallParams.from_values(r.parameters["plant"])
-    x = r.vector("x")
-    V = 0.5 * w.ke * np.maximum(wall.penetration(w, (x[:, 0], x[:, 1])), 0.0) ** 2
+    V = elastic_energy(WallParams.from_values(r.parameters["plant"]), r.vector("x"))
     received = np.diff(r["wall_work"])
     returning = received < 0.0
     assert returning.sum() > 100

@@ -18,6 +18,7 @@ PHASES = tuple(j / 8 for j in range(8))
 METRICS = ("final_fe", "max_E", "first_contact")
 ELEMENTS = [c for c in COUPLINGS if c != "zoh"]
 CASES = ("pic_exact", "pic_mass1.8", "rpic")  # IC runs away to the singular pose under every coupling
+ALGORITHMS = ("gauss-seidel", "jacobi")
 #: measured and documented: with model error the loop keeps what it created, so the tank has no room
 #: to give the spring back what it paid (docs/design.md: 2.4 % in the worst phase)
 KNOWN_ABOVE = {("tank", "pic_mass1.8", "jacobi")}
@@ -58,14 +59,15 @@ def test_the_layer_moves_nothing_by_1_percent_with_model_error_under_jacobi(summ
     assert max(w.values()) < 0.01, w
 
 
-def _combinations() -> list:
+def _combinations(shortfalls: set) -> list:
+    """Every element, case and algorithm; the documented shortfalls of issue 11 as strict xfails."""
     shortfall = pytest.mark.xfail(strict=True, reason="documented shortfall of issue 11 (docs/design.md)")
-    return [pytest.param(c, k, a, marks=[shortfall] if (c, k, a) in KNOWN_ABOVE else [])
-            for c in ELEMENTS for k in CASES for a in ("gauss-seidel", "jacobi")]
+    return [pytest.param(c, k, a, marks=[shortfall] if (c, k, a) in shortfalls else [])
+            for c in ELEMENTS for k in CASES for a in ALGORITHMS]
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("coupling, case, algorithm", _combinations())
+@pytest.mark.parametrize("coupling, case, algorithm", _combinations(KNOWN_ABOVE))
 def test_no_element_moves_the_run_by_1_percent_at_1_ms(summary, coupling, case, algorithm):
     w = worst_change(summary, case, algorithm, coupling)
     assert max(w.values()) < 0.01, w
@@ -76,24 +78,19 @@ def test_no_element_moves_the_run_by_1_percent_at_1_ms(summary, coupling, case, 
 #: documented there: the feeds, the guard and the layer within 0.025 J, the tank within 0.03 J, or
 #: 0.25 J with model error (bounded, 12 times E0 + S0: its R_hat is not R)
 BETWEEN = (1.41e-2, 1.78e-2)
-MAX_E = {"tank": {"pic_mass1.8": 0.25}}
-MAX_E_DEFAULT = {"tank": 0.03}
 #: documented: the layer blows up there (kicks it cannot stop, design.md "PassivityLayer")
-LAYER_BLOWS_UP = {("pic_exact", "jacobi"), ("pic_mass1.8", "gauss-seidel"), ("pic_mass1.8", "jacobi")}
+LAYER_BLOWS_UP = {("layer", "pic_exact", "jacobi"), ("layer", "pic_mass1.8", "gauss-seidel"),
+                  ("layer", "pic_mass1.8", "jacobi")}
 
 
 def _bound(coupling: str, case: str) -> float:
-    return MAX_E.get(coupling, {}).get(case, MAX_E_DEFAULT.get(coupling, 0.025))
-
-
-def _between() -> list:
-    blows = pytest.mark.xfail(strict=True, reason="documented shortfall of issue 11 (docs/design.md)")
-    return [pytest.param(c, k, a, marks=[blows] if c == "layer" and (k, a) in LAYER_BLOWS_UP else [])
-            for c in ELEMENTS for k in CASES for a in ("gauss-seidel", "jacobi")]
+    if coupling == "tank":
+        return 0.25 if case == "pic_mass1.8" else 0.03
+    return 0.025
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("coupling, case, algorithm", _between())
+@pytest.mark.parametrize("coupling, case, algorithm", _combinations(LAYER_BLOWS_UP))
 def test_no_element_blows_up_between_the_grid_points(summary, coupling, case, algorithm):
     bound = _bound(coupling, case)
     worst = max(summary(Scenario(case=case, step=h, algorithm=algorithm, phase=phase, coupling=coupling)).max_E
