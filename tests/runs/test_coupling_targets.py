@@ -17,7 +17,7 @@ STEP = 1e-3
 PHASES = tuple(j / 8 for j in range(8))
 METRICS = ("final_fe", "max_E", "first_contact")
 ELEMENTS = [c for c in COUPLINGS if c != "zoh"]
-CASES = ("pic_exact", "pic_mass1.8", "rpic")  # IC runs away to the singular pose under every coupling
+CASES = ("pic_exact", "pic_mass1.8", "rpic")  # IC: its centre runs away under every coupling
 ALGORITHMS = ("gauss-seidel", "jacobi")
 #: measured and documented: with model error the loop keeps what it created, so the tank has no room
 #: to give the spring back what it paid (docs/design.md: 2.4 % in the worst phase)
