@@ -134,6 +134,11 @@ def budget(result: RunResult) -> Budget:
     return Budget(t[:-1].copy(), parts, s.R, unavoidable, power_controller < 0.0)
 
 
+def _largest(v: np.ndarray) -> float:
+    """The largest finite value of ``v``; NaN when it has none (a run that blew up at once)."""
+    return float(np.nanmax(v)) if np.isfinite(v).any() else float("nan")
+
+
 def budget_row(result: RunResult, b: Budget) -> dict:
     """One table row: the run, its max R and final R, per part the sum over the run, the
     largest single step and the sum up to max R; what the plant received beyond the controller's
@@ -143,14 +148,14 @@ def budget_row(result: RunResult, b: Budget) -> dict:
     finite = np.isfinite(b.R)
     row = {"case": sc.case, "algorithm": sc.algorithm, "coupling": sc.coupling, "step": sc.step,
            "phase": sc.phase, "completed": result.completed,
-           "max_R": float(np.nanmax(b.R)) if finite.any() else float("nan"),
+           "max_R": _largest(b.R),
            "final_R": float(b.R[-1]) if len(b.R) else float("nan"),
            "t_max_R": float(result.time[int(np.nanargmax(b.R))]) if finite.any() else float("nan")}
     peak = b.at_max_R()
     for p in PARTS:
         v = b.parts[p]
         row[f"{p}_sum"] = float(np.nansum(v))
-        row[f"{p}_max_step"] = float(np.nanmax(v)) if np.isfinite(v).any() else float("nan")
+        row[f"{p}_max_step"] = _largest(v)
         row[f"{p}_at_max_R"] = peak[p]
     row["residual_max"] = float(np.nanmax(np.abs(b.residual()))) if len(b.R) > 1 else 0.0
     created = np.maximum(b.created(), 0.0)
@@ -158,5 +163,5 @@ def budget_row(result: RunResult, b: Budget) -> dict:
     row["created_sum"] = total
     row["created_braking_share"] = float(np.nansum(created[b.braking])) / total if total > 0.0 else 0.0
     row["U_sum"] = float(np.nansum(b.unavoidable))
-    row["U_max_step"] = float(np.nanmax(b.unavoidable)) if np.isfinite(b.unavoidable).any() else float("nan")
+    row["U_max_step"] = _largest(b.unavoidable)
     return row
