@@ -7,6 +7,8 @@
   of consecutive grid steps (at least half of them) whose local slopes all agree with it (the
   asymptotic range); the range is reported, and a fit with no such range is flagged as not
   asymptotic.
+- The reference's own error is estimated from the runs (Richardson): it is what the smallest
+  steps' errors against it lack, and what makes the fit of those errors overstate the order.
 - A step is passive when its run is passive at every phase tried (the worst case over where the
   impact falls within a step). The largest passive step is the largest step tried such that
   every step tried up to it is passive; bisection (in log h) between it and the first step that
@@ -22,7 +24,7 @@ from typing import Mapping, Sequence
 
 import numpy as np
 
-from orchestrator.study.grid import round_sig
+from orchestrator.study.grid import ROLE_GRID, round_sig
 from orchestrator.study.task import STATUS_OK, STATUS_STOPPED
 
 ERROR_METRICS = ("x_err_max", "x_err_rms", "fe_err_max", "fe_err_rms")
@@ -123,6 +125,78 @@ def fit_order(steps: Sequence[float], errors: Sequence[float], min_points: int =
             if np.all(np.abs(local[i:j - 1] - p) <= tolerance):
                 return OrderFit(p, pts[i][0], pts[j - 1][0], width, True)
     return OrderFit(_slope(lh, le), pts[0][0], pts[-1][0], n, False)
+
+
+#: The error measures whose reference error is estimated: x's, which converge with the coupling's
+#: order; f_e's do not follow a power of h (its jump at impact: max |f_e - f_e_ref| does not shrink).
+REFERENCE_ERROR_METRICS = ("x_err_max", "x_err_rms")
+#: Fixed-point iterations of reference_estimate (it settles in about 20 on the default scenario).
+_ESTIMATE_ITERATIONS = 200
+
+
+@dataclass(frozen=True)
+class ReferenceEstimate:
+    """The reference run's own error in one measure, and the order of the errors with it added."""
+
+    error: float
+    order: float
+
+
+NO_ESTIMATE = ReferenceEstimate(float("nan"), float("nan"))
+
+
+def reference_error(error: float, step: float, ref_step: float, order: float) -> float:
+    """Richardson's estimate of the reference run's own error, from a run's error against it.
+
+    If the run (at ``step``) and the reference (at ``ref_step``) both err by C h^p in the same
+    direction, as runs of one coupling, algorithm and phase do in the asymptotic range, the run's
+    error against the reference is C (step^p - ref_step^p), and the reference's own is
+    C ref_step^p = error / ((step / ref_step)^p - 1). NaN when any input is not finite and
+    positive or the reference is not the finer run."""
+    if not all(math.isfinite(v) and v > 0.0 for v in (error, step, ref_step, order)) or not step > ref_step:
+        return float("nan")
+    return error / ((step / ref_step) ** order - 1.0)
+
+
+def reference_estimate(steps: Sequence[float], errors: Sequence[float], ref_step: float) -> ReferenceEstimate:
+    """The reference's own error E and the order p that explain ``errors`` (against the reference,
+    at ``steps``, ascending) as C h^p - E: the fixed point of p = the least-squares slope of
+    log(e + E) against log h, E = reference_error(e at the smallest step, p). Fitting the
+    measured errors alone overstates p (the smallest steps' errors lack the most) and so
+    understates E. NO_ESTIMATE with fewer than two usable points or without a fixed point."""
+    pts = sorted((h, e) for h, e in zip(steps, errors) if math.isfinite(e) and e > 0.0 and h > ref_step)
+    if len(pts) < 2:
+        return NO_ESTIMATE
+    lh, e = np.log([h for h, _ in pts]), np.array([v for _, v in pts])
+    E = 0.0
+    for _ in range(_ESTIMATE_ITERATIONS):
+        p = _slope(lh, np.log(e + E))
+        new = reference_error(float(e[0]), pts[0][0], ref_step, p)
+        if not math.isfinite(new):
+            return NO_ESTIMATE
+        if abs(new - E) <= 1e-9 * new:
+            return ReferenceEstimate(new, _slope(lh, np.log(e + new)))
+        E = new
+    return NO_ESTIMATE
+
+
+def reference_estimates(rows: Sequence[Mapping], ref_step: float,
+                        fits: Mapping[str, "OrderFit"]) -> dict[str, ReferenceEstimate]:
+    """Per x error measure, the reference's own error (reference_estimate) from the group's grid
+    runs at phase 0, the reference's own phase, over the asymptotic range of the order fitted to
+    the worst phase; NO_ESTIMATE where that fit is not asymptotic. Only meaningful for a group of
+    the reference's own coupling (zoh)."""
+    out = {}
+    for m in REFERENCE_ERROR_METRICS:
+        fit = fits.get(m, NO_FIT)
+        if not fit.asymptotic:
+            out[m] = NO_ESTIMATE
+            continue
+        at = {float(r["step"]): float(r.get(m, float("nan"))) for r in rows
+              if r.get("role") == ROLE_GRID and float(r.get("phase", 0.0)) == 0.0 and r.get("status") in COMPARED
+              and fit.h_min <= float(r["step"]) <= fit.h_max}
+        out[m] = reference_estimate(list(at), list(at.values()), ref_step)
+    return out
 
 
 @dataclass(frozen=True)

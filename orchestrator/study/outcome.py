@@ -21,6 +21,9 @@ class GroupResult:
     passive: cv.PassiveStep
     median_fits: dict[str, cv.OrderFit] = field(default_factory=dict)  # from the median over phases
     steps: list[cv.StepStats] = field(default_factory=list)  # per step, over its phases
+    #: the reference run's own error per x error measure, estimated (cv.reference_estimates) from
+    #: the group of the reference's coupling that shares this reference
+    reference_errors: dict[str, cv.ReferenceEstimate] = field(default_factory=dict)
 
     @property
     def case(self) -> str:

@@ -213,6 +213,16 @@ def run_study(study: Study, fmu_dir: Path, out_dir: Path, executor: Executor, pr
                                  cv.grid_resolution(study.steps, b.largest), tuple(passes[group]), group in verified,
                                  kind)
         groups.append(GroupResult(group, members, ref_row, fits, passive, median_fits, per_step))
+    # the reference's own error, from the group that runs its coupling, for every group sharing it
+    # (the order with it added back is that group's own: the others get the error alone)
+    estimating = {g.group for g in groups
+                  if all(s.scenario.coupling == study.reference(g.group).scenario.coupling for _, s in tried[g.group])}
+    estimates = {g.reference["key"]: cv.reference_estimates(g.rows, g.reference["step"], g.fits)
+                 for g in groups if g.group in estimating}
+    for g in groups:
+        est = estimates.get(g.reference["key"], dict.fromkeys(cv.REFERENCE_ERROR_METRICS, cv.NO_ESTIMATE))
+        g.reference_errors = est if g.group in estimating else {
+            m: cv.ReferenceEstimate(e.error, float("nan")) for m, e in est.items()}
     # one row per run: the groups of a coupling study share their reference run
     rows = list({r["key"]: r for g in groups for r in [g.reference] + g.rows}.values())
     outcome = StudyOutcome(study, rows, groups, runner.computed, runner.failed)

@@ -10,6 +10,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Sequence
 
 from orchestrator.runs.analysis import R_TOLERANCE_FRACTION
+from orchestrator.study import convergence as cv
 from orchestrator.study.convergence import ERROR_METRICS, ERROR_SPAN, VERIFY_MARGIN
 from orchestrator.runs.scenario import CASE_LABELS
 from orchestrator.study.grid import axis_text
@@ -76,6 +77,8 @@ def convergence_rows(groups: Sequence["GroupResult"]) -> list[dict]:
                "first_failure": p.failure, "grid_resolution": p.resolution, "refined": p.refined, "verified": p.verified,
                "lowered_by_verification": p.lowered, "verification_passes": len(p.passes),
                "verification_steps": sum(v.steps for v in p.passes), "verification": p.verification()}
+        for m, est in g.reference_errors.items():
+            row.update({f"reference_error_{m}": est.error, f"reference_order_{m}": est.order})
         for kind, fits in (("worst", g.fits), ("median", g.median_fits)):
             for m, fit in fits.items():
                 row.update({f"order_{kind}_{m}": fit.order, f"order_{kind}_{m}_h_min": fit.h_min,
@@ -120,6 +123,21 @@ def step_table(g: "GroupResult") -> list[str]:
     return lines
 
 
+def reference_text(g: "GroupResult", smallest: float) -> str:
+    """One line on the reference run's own error in max |x - x_ref|: the estimate, the order with
+    it added back, and the share of the smallest step's true error it is, (h_ref / h)^p."""
+    est = g.reference_errors.get("x_err_max", cv.NO_ESTIMATE)
+    if not math.isfinite(est.error):
+        return "no estimate (no asymptotic order, or no group of the reference's coupling)"
+    if not math.isfinite(est.order):  # another coupling: its errors are not the reference's kind
+        return (f"reference step {g.reference['step']:.3g} s: max |x - x_ref| off by about {est.error:.2g} m "
+                f"(estimated from the group of the reference's coupling)")
+    share = (g.reference["step"] / smallest) ** est.order
+    return (f"reference step {g.reference['step']:.3g} s: max |x - x_ref| off by about {est.error:.2g} m, "
+            f"{share:.0%} of the true error at {smallest:.3g} s, which the table understates by that much; with it "
+            f"added back the order is {est.order:.2f} (the table's {g.fits['x_err_max'].order:.2f} is fitted to errors that lack it)")
+
+
 def summary_text(outcome: "StudyOutcome") -> str:
     """Markdown: per case, Gauss-Seidel and Jacobi side by side; then every group's steps."""
     st = outcome.study
@@ -155,6 +173,10 @@ def summary_text(outcome: "StudyOutcome") -> str:
         res = g.passive.resolution
         grid = f"grid resolution {res:.3g}x between steps; " if math.isfinite(res) else ""
         lines.append(f"- {_label(g)}, {g.algorithm}: {grid}{g.passive.verification()}")
+    lines += ["", "The reference's own error, estimated from the phase-0 runs' errors against it over the asymptotic "
+                  "range (Richardson, with the order refitted to the errors plus the estimate); a finer "
+                  "`--reference-step` lowers it:", ""]
+    lines += [f"- {_label(g)}, {g.algorithm}: {reference_text(g, st.steps[0])}" for g in outcome.groups]
     for g in outcome.groups:
         lines += ["", f"### {_label(g)}, {g.algorithm}", ""] + step_table(g)
     failed = [r for r in outcome.rows if r.get("status") != "ok"]

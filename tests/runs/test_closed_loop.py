@@ -1,6 +1,5 @@
 """The closed loop through the master: the paper's claims, the energy ledger, Eq. (3) in free
 space, convergence to the continuous-time reference, and the semantics of both algorithms."""
-import csv
 import math
 
 import numpy as np
@@ -11,7 +10,7 @@ from controller.params import ControllerParams
 from orchestrator.runs import analysis
 from orchestrator.runs.scenario import PAPER_CASES, Scenario
 
-from conftest import REFERENCE_DIR
+from conftest import REFERENCE_DIR, read_reference
 
 BOUND = 0.02  # E0 + S0 of the default scenario
 MARGIN = 1e-4  # J: what each energy claim must clear
@@ -145,13 +144,6 @@ def test_converges_to_a_fine_step_result_as_h_shrinks(run, algorithm):
     assert all(b < a for a, b in zip(errs, errs[1:]))
     order = np.polyfit(np.log([4e-3, 2e-3, 1e-3, 5e-4]), np.log(errs), 1)[0]
     assert 0.7 < order < 1.5  # first order in h, as zero-order hold coupling is
-
-
-def read_reference(case):
-    with open(REFERENCE_DIR / f"{case}.csv") as fh:
-        rows = list(csv.reader(fh))
-    head, data = rows[0], np.array(rows[1:], dtype=float)
-    return {n: data[:, i] for i, n in enumerate(head)}
 
 
 @pytest.mark.parametrize("case", PAPER_CASES)

@@ -13,6 +13,8 @@ from orchestrator.runs.scenario import Scenario
 from orchestrator.study.grid import Study
 from orchestrator.study.executors import InProcessExecutor
 from orchestrator.study.pipeline import run_study
+from orchestrator.study.store import RunStore
+from conftest import read_reference
 
 # the wall 5 m away is out of the 1 m reach: free space, a smooth trajectory
 FREE = Scenario(stop=0.5, plant={"wall_point[1]": 5.0})
@@ -110,6 +112,48 @@ def test_coupling_energy_is_the_zoh_residual_and_vanishes_with_h(run):
     by_hand = r["actuator_work"][-1] - sum(tau[k] @ qd[k] * (r.time[k + 1] - r.time[k]) for k in range(len(r.time) - 1))
     assert e[2e-3][0] == 0.0 and e[2e-3][-1] == pytest.approx(by_hand, rel=1e-9, abs=1e-15)
     assert 1.6 < e[4e-3][-1] / e[2e-3][-1] < 2.4  # first order in h
+
+
+@pytest.mark.parametrize("order", [1.0, 2.0])
+def test_the_reference_estimate_recovers_the_error_a_reference_hides(order):
+    """Errors measured against a reference that errs like the runs, C (h^p - h_ref^p): the
+    estimate finds C h_ref^p and p, where a fit of the measured errors alone overstates p."""
+    steps, ref = [1e-4, 2e-4, 4e-4, 8e-4], 2.5e-5
+    measured = [3.0 * (h ** order - ref ** order) for h in steps]
+    est = cv.reference_estimate(steps, measured, ref)
+    assert est.error == pytest.approx(3.0 * ref ** order, rel=1e-7)
+    assert est.order == pytest.approx(order, rel=1e-7)
+    assert cv.fit_order(steps, measured).order > order + 0.02  # what the table's fit says
+    assert cv.reference_error(measured[0], steps[0], ref, order) == pytest.approx(3.0 * ref ** order, rel=1e-12)
+    # nothing to estimate from
+    assert math.isnan(cv.reference_estimate(steps[:1], measured[:1], ref).error)
+    assert math.isnan(cv.reference_estimate(steps, [float("nan")] * 4, ref).error)
+    assert math.isnan(cv.reference_error(measured[0], ref, steps[0], order))  # the reference is the coarser
+
+
+@pytest.fixture(scope="module")
+def to_the_impact(fmu_dir, tmp_path_factory):
+    """The default scenario through the first impact, four steps, the default reference step."""
+    study = Study(steps=(1e-4, 2e-4, 4e-4, 8e-4), cases=("pic_exact",), base=Scenario(stop=1.0), phases=1,
+                  verify=0)
+    out = tmp_path_factory.mktemp("impact")
+    return run_study(study, fmu_dir, out, InProcessExecutor(), progress=False, write_outputs=False), RunStore(out / "runs")
+
+
+@pytest.mark.parametrize("algorithm", ["gauss-seidel", "jacobi"])
+def test_the_reference_estimate_is_the_reference_runs_distance_from_the_continuous_time_one(
+        to_the_impact, algorithm):
+    """The estimate, made from the study's own runs, against what the reference run really is off
+    the independent continuous-time reference (tests/reference), at that reference's samples."""
+    outcome, store = to_the_impact
+    g = find_group(outcome, "pic_exact", algorithm)
+    est = g.reference_errors["x_err_max"]
+    ct = read_reference("pic_exact")
+    keep = ct["t"] <= 1.0 + 1e-9
+    true = cv.trajectory_errors({n: v[keep] for n, v in ct.items()}, store.trajectory(g.reference["key"]))
+    assert est.error == pytest.approx(true["x_err_max"], rel=0.1), (est, true)
+    assert abs(est.order - 1.0) < 0.05  # a zero-order hold's, once the reference's error is added back
+    assert g.fits["x_err_max"].order > 1.08  # the fit of the measured errors alone
 
 
 def find_group(outcome, case: str, algorithm: str, axes: tuple = ()):

@@ -2,7 +2,7 @@
 from __future__ import annotations
 
 import importlib.util
-
+import math
 import socket
 
 import pytest
@@ -179,10 +179,18 @@ def test_the_shared_reference_of_a_coupling_study_is_one_row_recorded_as_the_zoh
     import csv
 
     args = ["--stop", "0.05", "--cases", "rpic", "--algorithms", "jacobi", "--phases", "1", "--verify", "0",
-            "--steps", "1e-2", "--couplings", "zoh,guard"]
+            "--steps", "2.5e-3,5e-3,1e-2", "--couplings", "zoh,guard"]
     assert main(_sweep(tmp_path, fmu_dir, *args)) == 0
     rows = list(csv.DictReader((tmp_path / "out" / "runs.csv").open()))
     refs = [r for r in rows if r["role"] == "reference"]
     assert len(refs) == 1 and refs[0]["coupling"] == "zoh" and refs[0]["plant.port_guard"] == "0.0"  # one row a run
     assert len({r["key"] for r in rows}) == len(rows)
     assert {r["coupling"] for r in rows if r["role"] == "grid"} == {"zoh", "guard"}
+    # the reference's own error is estimated from the zoh group, and given to every group sharing it
+    conv = list(csv.DictReader((tmp_path / "out" / "convergence.csv").open()))
+    estimates = {r["coupling"]: float(r["reference_error_x_err_max"]) for r in conv}
+    assert estimates["zoh"] > 0.0 and estimates["guard"] == estimates["zoh"]
+    orders = {r["coupling"]: float(r["reference_order_x_err_max"]) for r in conv}
+    assert 0.9 < orders["zoh"] < 1.2 and math.isnan(orders["guard"])  # the order is the zoh group's own
+    summary = (tmp_path / "out" / "summary.md").read_text()
+    assert summary.count(f"off by about {estimates['zoh']:.2g} m") == 2
