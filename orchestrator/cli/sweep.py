@@ -9,7 +9,7 @@ from pathlib import Path
 from orchestrator.cli.shared import FMU_DIR_HELP, SET_HELP, fmu_dir, positive, whole, writing
 from orchestrator.runs.coupling import COUPLINGS, LAYER
 from orchestrator.runs.scenario import Scenario, parse_assignments
-from orchestrator.study.grid import DEFAULT_PHASES, DEFAULT_REFINE_ROUNDS, DEFAULT_VERIFY_STEPS, Study, \
+from orchestrator.study.grid import DEFAULT_PHASES, DEFAULT_REFINE_ROUNDS, DEFAULT_VERIFY_STEPS, REFERENCE_DIVISOR, Study, \
     check_parameters, load_study, parse_axis, parse_list, parse_steps
 
 
@@ -132,7 +132,8 @@ def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
     s.add_argument("--set", action="append", metavar="WHO.NAME=VALUE", help=SET_HELP + " (in every run)")
     s.add_argument("--stop", type=positive("--stop"), help="stop time in s (default 8)")
     s.add_argument("--reference-step", type=positive("--reference-step"),
-                   help="step of each group's reference run (default: the smallest step / 4)")
+                   help=f"step of each group's reference run (default: the smallest step / {REFERENCE_DIVISOR}; "
+                        f"summary.md estimates the reference's own error)")
     s.add_argument("--refine", type=whole("--refine", 0), nargs="?", const=DEFAULT_REFINE_ROUNDS, default=None, metavar="ROUNDS",
                    help=f"bisect the largest passive step between the grid steps that bracket it "
                         f"(default {DEFAULT_REFINE_ROUNDS} rounds)")
