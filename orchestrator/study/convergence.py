@@ -155,7 +155,8 @@ def reference_error(error: float, step: float, ref_step: float, order: float) ->
     positive or the reference is not the finer run."""
     if not all(math.isfinite(v) and v > 0.0 for v in (error, step, ref_step, order)) or not step > ref_step:
         return float("nan")
-    return error / ((step / ref_step) ** order - 1.0)
+    gain = (step / ref_step) ** order - 1.0
+    return error / gain if gain > 0.0 else float("nan")  # 0 for an order that rounds (h / h_ref)^p to 1
 
 
 def reference_estimate(steps: Sequence[float], errors: Sequence[float], ref_step: float) -> ReferenceEstimate:

@@ -128,7 +128,9 @@ def test_the_reference_estimate_recovers_the_error_a_reference_hides(order):
     # nothing to estimate from
     assert math.isnan(cv.reference_estimate(steps[:1], measured[:1], ref).error)
     assert math.isnan(cv.reference_estimate(steps, [float("nan")] * 4, ref).error)
+    assert math.isnan(cv.reference_estimate(steps, measured[::-1], ref).error)  # errors that grow as h shrinks
     assert math.isnan(cv.reference_error(measured[0], ref, steps[0], order))  # the reference is the coarser
+    assert math.isnan(cv.reference_error(measured[0], steps[0], ref, 1e-18))  # (h / h_ref)^p rounds to 1
 
 
 @pytest.fixture(scope="module")
