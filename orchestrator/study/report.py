@@ -129,13 +129,13 @@ def reference_text(g: "GroupResult", smallest: float) -> str:
     est = g.reference_errors.get("x_err_max", cv.NO_ESTIMATE)
     if not math.isfinite(est.error):
         return "no estimate (no asymptotic order, or no group of the reference's coupling)"
+    head = f"reference step {g.reference['step']:.3g} s: max |x - x_ref| off by about {est.error:.2g} m"
     if not math.isfinite(est.order):  # another coupling: its errors are not the reference's kind
-        return (f"reference step {g.reference['step']:.3g} s: max |x - x_ref| off by about {est.error:.2g} m "
-                f"(estimated from the group of the reference's coupling)")
+        return f"{head} (estimated from the group of the reference's coupling)"
     share = (g.reference["step"] / smallest) ** est.order
-    return (f"reference step {g.reference['step']:.3g} s: max |x - x_ref| off by about {est.error:.2g} m, "
-            f"{share:.0%} of the true error at {smallest:.3g} s, which the table understates by that much; with it "
-            f"added back the order is {est.order:.2f} (the table's {g.fits['x_err_max'].order:.2f} is fitted to errors that lack it)")
+    return (f"{head}, {share:.0%} of the true error at {smallest:.3g} s, which the table understates by that much; "
+            f"with it added back the order is {est.order:.2f} (the table's {g.fits['x_err_max'].order:.2f} is "
+            f"fitted to errors that lack it)")
 
 
 def summary_text(outcome: "StudyOutcome") -> str:
