@@ -133,6 +133,28 @@ def test_the_reference_estimate_recovers_the_error_a_reference_hides(order):
     assert math.isnan(cv.reference_error(measured[0], steps[0], ref, 1e-18))  # (h / h_ref)^p rounds to 1
 
 
+@pytest.mark.parametrize("order", [1.0, 2.0])
+def test_the_reference_estimate_does_not_amplify_the_errors_noise_near_the_smallest_step(order):
+    """E = e / ((h / h_ref)^p - 1) divides by a small number when h_ref is just below h, but e
+    shrinks with it: errors off by 1 % (every sign pattern over four steps) move E by a few %,
+    least for a reference close to the smallest step, most for a far one (the slope's error
+    counts ln(h / h_ref) times)."""
+    steps = np.array([1e-4, 2e-4, 4e-4, 8e-4])
+
+    def worst(ratio: float) -> float:
+        ref = steps[0] / ratio
+        out = 0.0
+        for signs in np.array(np.meshgrid(*[[-1.0, 1.0]] * 4)).T.reshape(-1, 4):
+            measured = 3.0 * (steps ** order - ref ** order) * (1.0 + 0.01 * signs)
+            est = cv.reference_estimate(list(steps), list(measured), ref)
+            out = max(out, abs(est.error / (3.0 * ref ** order) - 1.0))
+        return out
+
+    near = [worst(r) for r in (1.001, 1.01, 1.1)]
+    assert max(near) < 0.03
+    assert max(near) < worst(4.0) < worst(100.0) < 0.07
+
+
 @pytest.fixture(scope="module")
 def to_the_impact(fmu_dir, tmp_path_factory):
     """The default scenario through the first impact, four steps, the default reference step."""
