@@ -48,13 +48,13 @@ def cmd_budget(args: argparse.Namespace) -> int:
     from orchestrator.study.grid import check_members, parse_list, parse_steps
 
     out, base, fmus = Path(args.out), scenario_from(args), fmu_dir(args)
-    cases = parse_list(args.cases, "--cases") if args.cases else DEFAULT_CASES
-    algorithms = parse_list(args.algorithms, "--algorithms") if args.algorithms else tuple(ALGORITHMS)
-    couplings = parse_list(args.couplings, "--couplings") if args.couplings else (base.coupling,)
+    cases = parse_list(args.cases, "--cases") if args.cases is not None else DEFAULT_CASES
+    algorithms = parse_list(args.algorithms, "--algorithms") if args.algorithms is not None else tuple(ALGORITHMS)
+    couplings = parse_list(args.couplings, "--couplings") if args.couplings is not None else (base.coupling,)
     for name, given, known in (("case", cases, CASES), ("algorithm", algorithms, ALGORITHMS),
                                ("coupling", couplings, COUPLINGS)):
         check_members(given, known, name)
-    steps = parse_steps(args.steps) if args.steps else DEFAULT_STEPS
+    steps = parse_steps(args.steps) if args.steps is not None else DEFAULT_STEPS
     with writing(out):
         rows = run_budget(out, fmus, base, cases, algorithms, couplings, steps, args.trace_step, args.workers)
     print(f"wrote budget.csv ({len(rows)} runs), budget.png and trace.png to {out}")

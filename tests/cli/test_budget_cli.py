@@ -31,6 +31,9 @@ def test_budget_writes_its_table_and_figures(capsys, tmp_path):
 @pytest.mark.parametrize("argv,word", [
     (["--cases", "pic"], "'pic'"), (["--couplings", "foh"], "'foh'"), (["--algorithms", "rk4"], "'rk4'"),
     (["--steps", "0"], "step"), (["--phase", "1"], "--phase"),
+    # an empty list is no list, not the default
+    (["--steps", ""], "--steps is empty"), (["--cases", ""], "--cases is empty"),
+    (["--couplings", ""], "--couplings is empty"), (["--algorithms", ""], "--algorithms is empty"),
 ])
 def test_budget_refuses_bad_input_in_one_line(capsys, tmp_path, argv, word):
     try:
