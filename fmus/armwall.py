@@ -24,7 +24,7 @@ from rpic_fmi import ContractSlave as Fmi2Slave  # the name pythonfmu's binary l
 from rpic_fmi import Var, vector
 
 from plant import arm, compiled, integrator, wall
-from plant.params import PLANT_PARAMETERS, ArmParams, WallParams
+from plant.params import PLANT_PARAMETERS, plant_settings
 
 OUTPUTS = [
     ("q", "rad", "joint angle"),
@@ -113,7 +113,7 @@ class ArmWall(Fmi2Slave):
         """Build the model from the parameters and put the arm at (q0, qd0); False on bad values."""
         try:
             p = self.built_from = {n: self.parameters[n].check(v) for n, v in self.par.items()}
-            a, w = ArmParams.from_values(p), WallParams.from_values(p)
+            a, w = plant_settings(p)
         except ValueError as e:
             self.fail(f"ArmWall: {e}")
             return False

@@ -186,3 +186,9 @@ class WallParams:
     def from_values(cls, values: Mapping[str, float]) -> "WallParams":
         return cls(values["ke"], values["de"], (values["wall_point[1]"], values["wall_point[2]"]),
                    (values["wall_normal[1]"], values["wall_normal[2]"]))
+
+
+def plant_settings(values: Mapping[str, float]) -> tuple[ArmParams, WallParams]:
+    """The arm and the wall of ArmWall's parameters (every name of PLANT_PARAMETERS); ValueError
+    naming a value out of range or a zero wall normal."""
+    return ArmParams.from_values(values), WallParams.from_values(values)

@@ -7,6 +7,7 @@ from dataclasses import replace
 from pathlib import Path
 
 from orchestrator.cli.shared import FMU_DIR_HELP, SET_HELP, fmu_dir, positive, whole, writing
+from orchestrator.errors import BadInput
 from orchestrator.runs.coupling import COUPLINGS, LAYER
 from orchestrator.runs.scenario import Scenario, parse_assignments
 from orchestrator.study.grid import DEFAULT_PHASES, DEFAULT_REFINE_ROUNDS, DEFAULT_VERIFY_STEPS, REFERENCE_DIVISOR, Study, \
@@ -93,6 +94,9 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     from orchestrator.study.pipeline import run_study
     from orchestrator.study.report import summary_text
 
+    given = [o for o, v in (("--scheduler", args.scheduler), ("--workers", args.workers)) if v is not None]
+    if args.in_process and given:
+        raise BadInput(f"--in-process runs without Dask; it cannot be combined with {' or '.join(given)}")
     study = study_from(args)  # every bad value is refused here, before any run
     fmus = fmu_dir(args)
     check_parameters(study)

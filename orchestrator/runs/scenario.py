@@ -13,19 +13,22 @@ from pathlib import Path
 from typing import Iterable, Mapping, Sequence
 
 from controller.centre import MAX_SUBSTEP as CONTROLLER_SUBSTEP
-from controller.params import CONTROLLER_PARAMETERS
-from controller.passivity_layer import LAYER_PARAMETERS
+from controller.params import CONTROLLER_PARAMETERS, ControllerParams
+from controller.passivity_layer import LAYER_PARAMETERS, LayerParams
 from orchestrator.errors import BadInput
 from orchestrator.master.algorithms import ALGORITHMS
 from orchestrator.master.limits import environment_limit
 from orchestrator.runs.coupling import (COUPLING_PARAMETERS, COUPLINGS, CONTROLLER, FMU_OF, LAYER, LOOP,  # noqa: F401
                                         PLANT)
-from plant.params import PLANT_PARAMETERS, Parameter, defaults
+from plant.params import PLANT_PARAMETERS, Parameter, defaults, plant_settings
 
 #: Each FMU's parameter table (plant/params.py, controller/params.py, controller/passivity_layer.py),
 #: by simulator.
 PARAMETERS_OF: dict[str, Mapping[str, Parameter]] = {PLANT: PLANT_PARAMETERS, CONTROLLER: CONTROLLER_PARAMETERS,
                                                      LAYER: LAYER_PARAMETERS}
+#: What each FMU builds from its parameters at initialization, by simulator: the checks of values
+#: together (ValueError), the same code the FMUs run.
+SETTINGS_OF = {PLANT: plant_settings, CONTROLLER: ControllerParams.from_values, LAYER: LayerParams.from_values}
 #: Every parameter's default, by simulator.
 DEFAULTS_OF: dict[str, dict[str, float]] = {who: defaults(table) for who, table in PARAMETERS_OF.items()}
 
@@ -93,7 +96,7 @@ class Scenario:
             raise ScenarioError(f"unknown case {self.case!r}; choose one of {', '.join(CASES)}")
         for name in ("step", "stop", "start", "phase"):
             v = getattr(self, name)
-            if not isinstance(v, (int, float)) or not math.isfinite(v):
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):  # TOML's true is no step
                 raise ScenarioError(f"{name} must be a finite number, got {v!r}")
         if not self.step > 0.0:
             raise ScenarioError(f"step must be positive, got {self.step!r}")
@@ -168,7 +171,8 @@ class Scenario:
 
     def effective_parameters(self) -> dict[str, dict[str, float]]:
         """Every parameter's value for the run, by simulator: the defaults, then the case's and
-        the overrides. Raises ScenarioError naming an unknown parameter or a value out of its range."""
+        the overrides. Raises ScenarioError naming an unknown parameter, a value out of its range
+        or values the FMU refuses together (its own settings' checks: a zero wall normal)."""
         out = {}
         for who, values in self.parameters().items():
             check_names(who, values)
@@ -176,9 +180,10 @@ class Scenario:
             try:
                 for name, v in values.items():
                     table[name].check(v)
+                out[who] = {n: float(v) for n, v in {**DEFAULTS_OF[who], **values}.items()}
+                SETTINGS_OF[who](out[who])
             except ValueError as e:
                 raise ScenarioError(f"{who}.{e}") from None
-            out[who] = {n: float(v) for n, v in {**DEFAULTS_OF[who], **values}.items()}
         self.check_work(out[PLANT]["max_substep"])
         return out
 
@@ -246,6 +251,10 @@ def read_toml(path: Path, what: str, known: set[str], error: type[ScenarioError]
         data = tomllib.loads(path.read_text())
     except FileNotFoundError:
         raise error(f"{what} {str(path)!r} does not exist") from None
+    except OSError as e:  # a folder, a file this user may not read: the path given is to fix
+        raise error(f"{what} {str(path)!r} cannot be read: {e.strerror or e}") from None
+    except UnicodeDecodeError as e:
+        raise error(f"{what} {str(path)!r} is not a text (UTF-8) file: {e.reason} at byte {e.start}") from None
     except tomllib.TOMLDecodeError as e:
         raise error(f"{what} {str(path)!r} is not valid TOML: {e}") from None
     extra = set(data) - known

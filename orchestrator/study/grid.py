@@ -31,7 +31,6 @@ from orchestrator.runs.scenario import (
     PLANT,
     Scenario,
     ScenarioError,
-    check_names,
     parse_assignment,
     read_toml,
 )
@@ -257,15 +256,6 @@ class Study:
                 out += self.at_step(group, h, ROLE_GRID)
         return out
 
-    def parameter_names(self) -> dict[str, set[str]]:
-        """Every FMU parameter name the study sets, by simulator (for checking against the FMUs)."""
-        names = {PLANT: set(self.base.plant), CONTROLLER: set(self.base.controller) | set(CASES[self.cases[0]]),
-                 LAYER: set(self.base.layer)}
-        for name, _ in self.grid:
-            who, _, pname = name.partition(".")
-            names[who].add(pname)
-        return names
-
 
 def validate_steps(steps: Sequence[float], span: float) -> None:
     """Steps must be finite, positive, strictly increasing and shorter than the run."""
@@ -293,12 +283,14 @@ def check_members(items: Sequence[str], known: Iterable[str], what: str) -> None
 
 
 def check_parameters(study: Study) -> None:
-    """Raise StudyError naming any parameter that the FMUs do not have (costs no run)."""
-    for who, names in study.parameter_names().items():
-        try:
-            check_names(who, sorted(names))
-        except ScenarioError as e:
-            raise StudyError(str(e)) from None
+    """Raise StudyError naming a parameter the FMUs do not have or a value they would refuse, in
+    any group's runs (its grid runs and its reference differ only in step and phase): costs no run."""
+    for group in study.groups():
+        for spec in (study.reference(group), *study.at_step(group, study.steps[0], ROLE_GRID, (0.0,))):
+            try:
+                spec.scenario.effective_parameters()
+            except ScenarioError as e:
+                raise StudyError(str(e)) from None
 
 
 # -- the study file -----------------------------------------------------------------------------

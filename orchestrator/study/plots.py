@@ -216,6 +216,9 @@ def _passivity_row(ax_r, ax_e, groups: list, palette: Palette, beside: bool) -> 
         # the passivity question lives near the bound; runs that blow up leave the chart
         ax_r.set_ylim(R_FLOOR / 2, 1e3 * bound)
         ax_e.set_ylim(0.8 * bound, 1e3 * bound)
+    else:  # no run gave a value (every one failed): log axes need limits of their own; x marks the steps
+        ax_r.set_ylim(R_FLOOR / 2, 1.0)
+        ax_e.set_ylim(1e-3, 1.0)
     ax_r.set_ylabel(f"max R (J): energy the loop generated (<= {R_FLOOR:g} drawn at {R_FLOOR:g})",
                     fontsize=7 if beside else None)
     ax_e.set_ylabel("max E (J), the mode's energy", fontsize=8 if beside else None)

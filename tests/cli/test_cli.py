@@ -58,6 +58,16 @@ def test_malformed_and_missing_scenario_files(capsys, tmp_path):
     backwards = tmp_path / "backwards.toml"
     backwards.write_text("start = 2.0\nstop = 1.0\n")
     one_line_error(capsys, main(["run", "--scenario", str(backwards)]), EXIT_BAD_INPUT, "after start")
+    # TOML's true is a bool, which Python counts as 1: no step of 1 s
+    truth = tmp_path / "truth.toml"
+    truth.write_text("stop = 3.0\nstep = true\n")
+    one_line_error(capsys, main(["run", "--scenario", str(truth), "--out", str(tmp_path)]), EXIT_BAD_INPUT,
+                   "step must be a finite number, got True")
+    one_line_error(capsys, main(["run", "--scenario", str(tmp_path)]), EXIT_BAD_INPUT, "cannot be read: Is a directory", str(tmp_path))
+    binary = tmp_path / "binary.toml"
+    binary.write_bytes(b"\xff\xfe\x00")
+    one_line_error(capsys, main(["run", "--scenario", str(binary)]), EXIT_BAD_INPUT, "not a text (UTF-8) file")
+    assert not list(tmp_path.glob("*.csv"))
 
 
 def test_scenario_file_and_set_run_the_case_asked_for(capsys, tmp_path):

@@ -14,6 +14,7 @@ import cloudpickle
 import pytest
 
 from orchestrator.runs.scenario import Scenario
+from plant.params import PLANT_PARAMETERS
 from orchestrator.study.grid import Study
 from orchestrator.study.executors import DaskExecutor, InProcessExecutor, dask_client
 from orchestrator.study.store import RunStore
@@ -82,18 +83,24 @@ def test_dask_gives_exactly_the_in_process_numbers_and_a_rerun_computes_nothing(
 
 
 def test_a_run_that_raises_is_recorded_and_the_others_are_intact(client, fmu_dir, tmp_path):
-    # c = 0.3 1/W is below 0.5569: the controller FMU refuses it when the run initializes
+    # q0[2] = 0 is the stretched arm, where J(q) is singular: a valid parameter, but the
+    # controller FMU refuses the pose when the run initializes (values out of range are refused
+    # before any run: tests/study/test_sweep_inputs.py)
+    upright = PLANT_PARAMETERS["q0[2]"].default
     study = Study(steps=(4e-3, 8e-3), cases=("pic_exact",), algorithms=("jacobi",), phases=1, verify=0,
-                  grid=(("controller.c", (1.0, 0.3)),), base=Scenario(stop=0.2, plant={"wall_point[1]": 0.52}))
+                  grid=(("plant.q0[2]", (upright, 0.0)),), base=Scenario(stop=0.2, plant={"wall_point[1]": 0.52}))
     out = run_study(study, fmu_dir, tmp_path, DaskExecutor(client), progress=False)
-    bad = [r for r in out.rows if r["controller.c"] == 0.3]
-    good = [r for r in out.rows if r["controller.c"] == 1.0]
+    bad = [r for r in out.rows if r["plant.q0[2]"] == 0.0]
+    good = [r for r in out.rows if r["plant.q0[2]"] == upright]
     assert len(bad) == len(good) == 3
-    assert all(r["status"] == "error" and "c must be at least 0.5569" in r["error"] for r in bad)
+    assert all(r["status"] == "error" and "near-singular" in r["error"] for r in bad)
     assert all(r["status"] == "ok" and r["completed"] and math.isfinite(r["max_R"]) for r in good)
+    # every output is written, the figures with the failed group's steps marked
+    for name in ("runs.csv", "convergence.csv", "summary.md", "errors.png", "passivity.png", "phase.png"):
+        assert (tmp_path / name).is_file(), name
     # the good runs are the very runs a study without the bad axis value gives
     alone = run_study(Study(steps=study.steps, cases=study.cases, algorithms=study.algorithms, phases=1, verify=0,
-                            grid=(("controller.c", (1.0,)),), base=study.base),
+                            grid=(("plant.q0[2]", (upright,)),), base=study.base),
                       fmu_dir, tmp_path / "alone", InProcessExecutor(), progress=False)
     assert [r["max_R"] for r in alone.rows] == [r["max_R"] for r in good]
     assert [r["x_err_max"] for r in alone.rows] == [r["x_err_max"] for r in good]

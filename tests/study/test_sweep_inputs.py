@@ -1,6 +1,7 @@
 """Bad input to ``rpic sweep`` gets one clear line and a non-zero exit before any run starts."""
 from __future__ import annotations
 
+import csv
 import importlib.util
 import math
 import socket
@@ -40,6 +41,11 @@ def _sweep(tmp_path, fmu_dir, *args: str) -> list[str]:
     (["--cases", "pic"], ["unknown case 'pic'"]),
     (["--algorithms", "euler"], ["unknown algorithm 'euler'"]),
     (["--reference-step", "1e-2", "--steps", "1e-3,2e-3"], ["reference step", "0.01"]),
+    # values the FMUs would refuse, in the base, on an axis, together, or only in some groups
+    (["--set", "plant.m1=0"], ["plant.m1", "got 0.0"]),
+    (["--grid", "controller.c=1,0.1"], ["controller.c", "0.5569", "0.1"]),
+    (["--set", "plant.wall_normal[1]=0", "--set", "plant.wall_normal[2]=0"], ["plant.wall_normal", "non-zero"]),
+    (["--couplings", "zoh,layer", "--set", "layer.inertia_bound=-1"], ["layer.inertia_bound", "-1.0"]),
 ])
 def test_bad_input_is_refused_before_any_run(tmp_path, fmu_dir, capsys, args, words):
     defaults = ["--stop", "0.1"] + ([] if "--cases" in args else ["--cases", "pic_exact"]) + \
@@ -51,6 +57,20 @@ def test_bad_input_is_refused_before_any_run(tmp_path, fmu_dir, capsys, args, wo
     for w in words:
         assert w in err, (w, err)
     assert not (tmp_path / "out" / "runs").exists()  # nothing ran
+
+
+def test_a_study_whose_every_run_fails_writes_its_tables_and_figures(tmp_path, fmu_dir, capsys):
+    """The stretched arm (q0[2] = 0) is a valid pose the controller refuses at initialization:
+    every run fails, each is recorded with its reason, and the figures have no value to scale
+    their log axes by (they mark the steps instead)."""
+    code = main(_sweep(tmp_path, fmu_dir, "--stop", "0.05", "--cases", "pic_exact", "--algorithms", "jacobi",
+                       "--phases", "1", "--verify", "0", "--steps", "4e-3,8e-3", "--set", "plant.q0[2]=0"))
+    out = capsys.readouterr().out
+    assert code == 0 and "3 run(s) did not end well" in out, out
+    rows = list(csv.DictReader(open(tmp_path / "out" / "runs.csv")))
+    assert len(rows) == 3 and all(r["status"] == "error" and "near-singular" in r["error"] for r in rows)
+    for name in ("convergence.csv", "summary.md", "errors.png", "passivity.png", "phase.png", "wall_time.png"):
+        assert (tmp_path / "out" / name).stat().st_size > 0, name
 
 
 def test_argparse_level_errors_exit_non_zero(tmp_path, fmu_dir, capsys):
@@ -83,6 +103,11 @@ def test_a_scheduler_that_does_not_answer_is_an_error_before_any_run(tmp_path, f
     code = main(["sweep", "--scheduler", address, "--workers", "2", "--out", str(tmp_path / "out"),
                  "--fmu-dir", str(fmu_dir), *TINY])
     assert code == 2 and "--workers" in capsys.readouterr().err
+    for extra in (["--scheduler", address], ["--workers", "2"]):
+        code = main(["sweep", "--in-process", *extra, "--out", str(tmp_path / "out"), "--fmu-dir", str(fmu_dir), *TINY])
+        err = capsys.readouterr().err
+        assert code == 2 and "--in-process" in err and extra[0] in err, err
+    assert not (tmp_path / "out" / "runs").exists()
 
 
 def test_study_file(tmp_path, fmu_dir, capsys):
