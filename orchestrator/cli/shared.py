@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import math
+import re
 import sys
 from dataclasses import replace
 from pathlib import Path
@@ -25,6 +26,13 @@ FMU_DIR_HELP = "use or build the FMUs in this folder (default: a cache per sourc
 
 class OneLineParser(argparse.ArgumentParser):
     """argparse that reports a usage error in one line (what to fix), not the whole usage."""
+
+    def __init__(self, *args, **kwargs) -> None:
+        super().__init__(*args, **kwargs)
+        # Python 3.11's argparse takes -1e-3 for an option (its pattern knows no exponent), so
+        # `--step -1e-3` said "expected one argument" instead of naming the value; this is the
+        # pattern argparse itself uses from Python 3.13 on (no option of rpic starts with a digit)
+        self._negative_number_matcher = re.compile(r"-\.?\d")
 
     def error(self, message: str):
         self.exit(EXIT_BAD_INPUT, f"{self.prog}: error: {message} (see {self.prog} --help)\n")

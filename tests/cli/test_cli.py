@@ -24,7 +24,8 @@ def one_line_error(capsys, code, expected_code, *words):
 
 @pytest.mark.parametrize("argv,words", [
     (["--step", "0"], ["--step", "'0'"]),
-    (["--step", "-1e-3"], ["--step"]),
+    (["--step", "-1e-3"], ["--step", "'-1e-3'"]),  # a negative number with an exponent is a value, not an option
+    (["--stop", "-2e0"], ["--stop", "'-2e0'"]),
     (["--stop", "0"], ["--stop"]),
     (["--stop", "nan"], ["--stop"]),
     (["--set", "controller.gama=50"], ["'gama'", "controller"]),
