@@ -58,15 +58,17 @@ class ImpedanceController(Fmi2Slave):
                 slot += 1
         q, qd, fe, w = vector("q"), vector("qd"), vector("fe"), [WORK_INPUT[0]]
         params = list(self.parameters)
+        # with coupling_tank = 1 the centre and S are the state after the tank paid for the current
+        # inputs (q, qd and actuator_work), and every output of the centre follows them
         outputs = [
-            ("tau[1]", "N.m", "joint torque 1, Eq. (14)", q + qd + fe),
-            ("tau[2]", "N.m", "joint torque 2, Eq. (14)", q + qd + fe),
-            ("x_d[1]", "m", "impedance centre, x", ()),
-            ("x_d[2]", "m", "impedance centre, y", ()),
+            ("tau[1]", "N.m", "joint torque 1, Eq. (14)", q + qd + fe + w),
+            ("tau[2]", "N.m", "joint torque 2, Eq. (14)", q + qd + fe + w),
+            ("x_d[1]", "m", "impedance centre, x (with coupling_tank, after the tank paid)", q + qd + w),
+            ("x_d[2]", "m", "impedance centre, y (with coupling_tank, after the tank paid)", q + qd + w),
             ("S", "J", "storage of the valve, Eq. (10) (with coupling_tank, after the tank paid)", q + qd + w),
             ("alpha", "1", "scaling of the centre velocity, Eqs. (8), (11), (12)", q + qd + w),
-            ("z", "W", "z = V^T Kd (x - x_d), Eq. (9)", q),
-            ("E", "J", "mechanic energy, Eq. (4)", q + qd),
+            ("z", "W", "z = V^T Kd (x - x_d), Eq. (9)", q + qd + w),
+            ("E", "J", "mechanic energy, Eq. (4)", q + qd + w),
         ]
         # added after the first release, declared after its variables (their value references stay)
         later = [(f"fe_gain[{i}]", "N.m/N", f"d tau[{(i + 1) // 2}] / d fe[{2 - i % 2}] of Eq. (14) with "

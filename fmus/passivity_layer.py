@@ -43,9 +43,11 @@ class PassivityLayer(Fmi2Slave):
             ("tau[1]", "N.m", "joint torque 1 to the plant: tau_in[1] - beta qd[1], beta >= 0", inputs, params + inputs),
             ("tau[2]", "N.m", "joint torque 2 to the plant: tau_in[2] - beta qd[2], beta >= 0", inputs, params + inputs),
             ("generated_energy", "J", "energy the sampled port has generated as the observer sees it: "
-             "actuator_work - actuator_work(t0) - sum tau . qd h", ["actuator_work"], ["actuator_work"]),
-            ("dissipated_energy", "J", "energy the layer has removed: sum (tau_in - tau) . qd h", (), ()),
+             "actuator_work - actuator_work(t0) - sum tau . qd h", inputs, ["actuator_work"]),
+            ("dissipated_energy", "J", "energy the layer has removed: sum (tau_in - tau) . qd h", inputs, ()),
         ]
+        # the energies depend on every input as well: inputs still those of the last step's start
+        # (a Jacobi master's read) pair the work with the sums of before that step (A_prev, D_prev)
         for slot, (n, unit, desc, deps, init_deps) in enumerate(outputs):
             variables.append(Var(n, "output", unit, desc, slot=slot, depends_on=deps, initial_depends_on=init_deps))
         # u: tau_in qd actuator_work; out: tau generated_energy dissipated_energy, computed on demand
@@ -61,7 +63,7 @@ class PassivityLayer(Fmi2Slave):
         self.attach_fast_path(self.kernel.native())
 
     def inputs_changed(self) -> None:
-        self.valid[0] = 0  # every output but dissipated_energy depends directly on the inputs
+        self.valid[0] = 0  # every output depends directly on the inputs
 
     def outputs_now(self):
         """The outputs for the current inputs and state, computed on first demand."""

@@ -105,11 +105,13 @@ def test_controller_contract_and_model_structure(fmu_dir):
     assert float(vs["q[2]"][1][0].get("start")) == pytest.approx(math.pi / 2)
     deps = {vs_name: u.get("dependencies") for u in root.find("ModelStructure").find("Outputs")
             for vs_name, (i, _) in vs.items() if i == int(u.get("index"))}
-    feed = " ".join(str(vs[n][0]) for n in CONTROLLER_INPUTS[:6])
-    assert deps["tau[1]"] == feed and deps["tau[2]"] == feed
-    assert deps["x_d[1]"] == ""
-    # with the coupling tank on, S (and alpha) are the storage after the tank paid at this point
-    assert deps["S"] == " ".join(str(vs[n][0]) for n in ("q[1]", "q[2]", "qd[1]", "qd[2]", "actuator_work"))
+    index = {n: str(vs[n][0]) for n in vs}
+    law = " ".join(index[n] for n in CONTROLLER_INPUTS[:6] + ["actuator_work"])
+    assert deps["tau[1]"] == law and deps["tau[2]"] == law
+    # with the coupling tank on, the centre, S (and alpha) are the state after the tank paid at this
+    # point (tests/fmu/test_declared_dependencies.py measures it)
+    assert deps["S"] == " ".join(index[n] for n in ("q[1]", "q[2]", "qd[1]", "qd[2]", "actuator_work"))
+    assert deps["x_d[1]"] == deps["x_d[2]"] == deps["z"] == deps["E"] == deps["S"]
     assert deps["tank_debt"] == deps["S"]  # what the tank owes after this point's payment
     # added last, so every variable of before keeps its index and value reference
     assert vs["tank_debt"][0] == max(i for i, _ in vs.values())
@@ -124,7 +126,8 @@ def test_passivity_layer_contract_and_model_structure(fmu_dir):
     deps = {by_index[int(u.get("index"))]: u.get("dependencies") for u in root.find("ModelStructure").find("Outputs")}
     feed = " ".join(str(vs[n][0]) for n in LAYER_INPUTS)
     assert deps["tau[1]"] == feed and deps["tau[2]"] == feed  # direct feedthrough from all five inputs
-    assert deps["generated_energy"] == str(vs["actuator_work"][0]) and deps["dissipated_energy"] == ""
+    # the energies too: a read with the inputs of the last step's start pairs them with the sums before it
+    assert deps["generated_energy"] == feed and deps["dissipated_energy"] == feed
 
 
 @pytest.mark.parametrize("model", reference.MODELS)
