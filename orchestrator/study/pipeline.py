@@ -215,8 +215,9 @@ def run_study(study: Study, fmu_dir: Path, out_dir: Path, executor: Executor, pr
         groups.append(GroupResult(group, members, ref_row, fits, passive, median_fits, per_step))
     # the reference's own error, from the group that runs its coupling, for every group sharing it
     # (the order with it added back is that group's own: the others get the error alone)
+    ref_coupling = {g.group: study.reference(g.group).scenario.coupling for g in groups}
     estimating = {g.group for g in groups
-                  if all(s.scenario.coupling == study.reference(g.group).scenario.coupling for _, s in tried[g.group])}
+                  if all(s.scenario.coupling == ref_coupling[g.group] for _, s in tried[g.group])}
     estimates = {g.reference["key"]: cv.reference_estimates(g.rows, g.reference["step"], g.fits)
                  for g in groups if g.group in estimating}
     for g in groups:

@@ -14,12 +14,12 @@ import cloudpickle
 import pytest
 
 from orchestrator.runs.scenario import Scenario
-from plant.params import PLANT_PARAMETERS
 from orchestrator.study.grid import Study
 from orchestrator.study.executors import DaskExecutor, InProcessExecutor, dask_client
 from orchestrator.study.store import RunStore
 from orchestrator.study.task import execute_run
 from orchestrator.study.pipeline import run_study
+from plant.params import PLANT_PARAMETERS
 
 HAVE_PYARROW = importlib.util.find_spec("pyarrow") is not None
 

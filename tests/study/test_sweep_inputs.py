@@ -201,8 +201,6 @@ def test_a_study_with_many_groups_draws_a_row_per_case(tmp_path, fmu_dir):
 
 
 def test_the_shared_reference_of_a_coupling_study_is_one_row_recorded_as_the_zoh_run_it_is(tmp_path, fmu_dir):
-    import csv
-
     args = ["--stop", "0.05", "--cases", "rpic", "--algorithms", "jacobi", "--phases", "1", "--verify", "0",
             "--steps", "2.5e-3,5e-3,1e-2", "--couplings", "zoh,guard"]
     assert main(_sweep(tmp_path, fmu_dir, *args)) == 0
