@@ -104,9 +104,12 @@ def model_description(slave, root: Element) -> Element:
     for i, sv in enumerate(root.find("ModelVariables"), start=1):
         name = sv.get("name")
         index[name] = i
-        unit = by_name[name].unit
-        if unit != "1" and sv.find("Real") is not None:
-            sv.find("Real").set("unit", unit)
+        unit, real = by_name[name].unit, sv.find("Real")
+        if real is not None and unit != "1":
+            real.set("unit", unit)
+        if real is not None and by_name[name].start is not None:
+            # pythonfmu writes 16 digits; a double needs up to 17 to read back as itself (pi/2)
+            real.set("start", repr(float(by_name[name].start)))
     used = sorted({v.unit for v in slave._rpic_vars if not v.integer and v.unit != "1"})
     defs = Element("UnitDefinitions")
     for u in used:

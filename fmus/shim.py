@@ -68,6 +68,10 @@ _VARIABILITY = {"constant": "V_CONSTANT", "fixed": "V_FIXED", "tunable": "V_TUNA
                 "continuous": "V_CONTINUOUS"}
 _INITIAL = {"exact": "I_EXACT", "approx": "I_APPROX", "calculated": "I_CALCULATED", None: "I_NONE"}
 MAX_TABLE_VR = 1 << 16
+#: pythonfmu's log categories, in status_shim.c's order (k_categories)
+BASE_CATEGORIES = ("logStatusWarning", "logStatusDiscard", "logStatusError", "logStatusFatal", "logAll")
+#: the shim selects categories with the bits of an unsigned int
+MAX_CATEGORIES = 32
 
 
 def python_header(info: dict[str, str] | None = None) -> str:
@@ -105,6 +109,11 @@ def table_header(model_description: bytes, info: dict[str, str] | None = None, s
         index[(vr, kind)] = len(rows)
         rows.append(f"    {{{vr}u, {_TYPES[kind]}, {_CAUSALITY[causality]}, {_VARIABILITY[variability]}, "
                     f"{_INITIAL[sv.get('initial')]}, {_c_string(sv.get('name'))}}},")
+    # the categories the model declares beyond pythonfmu's five, which the shim knows already
+    extra = [c.get("name", "") for c in (root.find("LogCategories") or []) if c.get("name") not in BASE_CATEGORIES]
+    if len(BASE_CATEGORIES) + len(extra) > MAX_CATEGORIES:
+        raise ValueError(f"{len(extra)} log categories beyond pythonfmu's are more than the shim's "
+                         f"{MAX_CATEGORIES - len(BASE_CATEGORIES)}")
     vrs = [vr for vr, _ in index]
     if len(set(vrs)) != len(vrs):
         raise ValueError("value references shared between types are not supported by the shim's table")
@@ -126,6 +135,8 @@ def table_header(model_description: bytes, info: dict[str, str] | None = None, s
         f"#define RPIC_MAX_OUTPUT_DERIVATIVE_ORDER {int(cs.get('maxOutputDerivativeOrder', '0'))}",
         python_header(info).rstrip("\n"),
         *([f"#define RPIC_SLAVE_MODULE {_c_string(slave_module)}"] if slave_module else []),
+        *([f"#define RPIC_EXTRA_CATEGORIES {', '.join(map(_c_string, extra))}",
+           f"#define RPIC_N_EXTRA_CATEGORIES {len(extra)}"] if extra else []),
         "#define RPIC_TABLE_ROWS \\",
     ]
     out += [r + " \\" for r in rows] + [""]

@@ -218,10 +218,16 @@ enum {
 #define S_SETTABLE (S_INSTANTIATED | S_INIT | S_STEP_COMPLETE)
 #define SHIM_MAGIC 0x52504943u /* "RPIC" while the instance lives */
 
-/* log categories (pythonfmu's five), as bits of the host's selection */
+/* log categories (pythonfmu's five, then the model's own from the table header), as bits of the
+   host's selection; logAll is bit 4 */
+#ifndef RPIC_N_EXTRA_CATEGORIES
+#define RPIC_N_EXTRA_CATEGORIES 0
+#define RPIC_EXTRA_CATEGORIES
+#endif
 static const char *const k_categories[] = {"logStatusWarning", "logStatusDiscard", "logStatusError",
-                                           "logStatusFatal", "logAll"};
-#define N_CATEGORIES 5
+                                           "logStatusFatal", "logAll", RPIC_EXTRA_CATEGORIES};
+#define N_CATEGORIES (5 + RPIC_N_EXTRA_CATEGORIES)
+#define LOG_ALL_BIT 4
 
 typedef struct {
     unsigned magic;
@@ -310,7 +316,7 @@ static void host_emit(fmi2CallbackLogger logger, fmi2ComponentEnvironment env, c
 static int category_selected(const ShimInstance *s, const char *category)
 {
     int k;
-    if (s->categories == 0 || (s->categories & (1u << 4))) {
+    if (s->categories == 0 || (s->categories & (1u << LOG_ALL_BIT))) {
         return 1;
     }
     for (k = 0; k < N_CATEGORIES; ++k) {

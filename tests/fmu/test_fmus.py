@@ -10,6 +10,7 @@ import zipfile
 
 import numpy as np
 import pytest
+from fmpy.fmi1 import FMICallException
 from fmpy.util import read_csv
 from fmpy.validation import validate_fmu
 
@@ -141,6 +142,60 @@ def test_fresh_standalone_run_matches_the_shipped_reference(fmu_dir, model):
     if model == "ArmWall":  # the reference exercises contact onset and release
         fe = np.hypot(ref["fe[1]"], ref["fe[2]"])
         assert (fe > 0).any() and fe[-1] == 0.0
+
+
+@pytest.mark.parametrize("name", ["ArmWall", "ImpedanceController", "PassivityLayer"])
+def test_every_start_value_reads_back_as_the_fmus_own(fmu_dir, name, tmp_path):
+    """A master that sets every start value of the XML, as FMI 2.0's master pseudocode does, sets
+    the FMU's own defaults bit for bit (16 digits, pythonfmu's, made pi / 2 one unit off)."""
+    from fmpy import extract, read_model_description
+    from fmpy.fmi2 import FMU2Slave
+    path = str(fmu_dir / f"{name}.fmu")
+    md = read_model_description(path)
+    starts = [(v.valueReference, v.name, float(v.start)) for v in md.modelVariables
+              if v.type == "Real" and v.start is not None]
+    assert any(n == "q0[2]" or n == "q[2]" for _, n, _ in starts) or name == "PassivityLayer"
+    fmu = FMU2Slave(guid=md.guid, unzipDirectory=extract(path, unzipdir=str(tmp_path)),
+                    modelIdentifier=md.coSimulation.modelIdentifier, instanceName="starts")
+    fmu.instantiate()
+    try:
+        fmu.setupExperiment(startTime=0.0)
+        fmu.enterInitializationMode()
+        got = fmu.getReal([vr for vr, _, _ in starts])
+        assert [(n, g.hex()) for (_, n, _), g in zip(starts, got)] == [(n, x.hex()) for _, n, x in starts]
+    finally:
+        fmu.freeInstance()
+
+
+def test_every_declared_log_category_is_accepted_and_selects_its_messages(fmu_dir, tmp_path):
+    """fmi2SetDebugLogging takes each category the model declares (the controller's own
+    logSingularPose too), and a host that selects only that one gets the singular pose's message."""
+    from fmpy import extract, read_model_description
+    from fmpy_hosts import host_callbacks, instantiate
+    for name in ("ArmWall", "ImpedanceController", "PassivityLayer"):
+        path = str(fmu_dir / f"{name}.fmu")
+        md = read_model_description(path)
+        declared = [c.name for c in md.logCategories]
+        assert "logAll" in declared and ("logSingularPose" in declared) == (name == "ImpedanceController")
+        log = []
+        fmu = instantiate(md, extract(path, unzipdir=str(tmp_path / name)), host_callbacks(log.append), name)
+        try:
+            for category in declared:
+                fmu.setDebugLogging(True, [category])  # raises unless fmi2OK
+            if name == "ImpedanceController":
+                vr = {v.name: v.valueReference for v in md.modelVariables}
+                fmu.setupExperiment(startTime=0.0)
+                fmu.enterInitializationMode()
+                fmu.exitInitializationMode()
+                fmu.setReal([vr["q[2]"]], [0.0])  # the stretched pose: J(q) singular
+                del log[:]
+                with pytest.raises(FMICallException) as e:
+                    fmu.getReal([vr["tau[1]"]])
+                assert e.value.status == 3
+                assert log and all(r[2] == "logSingularPose" for r in log), log
+                assert any("near-singular" in r[3] for r in log), log
+        finally:
+            fmu.freeInstance()
 
 
 def open_sim(fmu_dir, name, params=None):
