@@ -38,7 +38,10 @@ S_SERVED_FROM = 15  # 2 doubles: the tau_in of the outputs last computed (what a
 S_LAST_OUT = 17  # 4 doubles: the last good outputs
 S_CANDIDATE = 21  # 4 doubles: the outputs of a refresh that were not all finite
 S_CONFIGURED = 25  # 1.0 while the parameters are valid (what the compiled fast path checks)
-S_SIZE = 26
+S_SERVED_TORQUE = 26  # LayerParams.served_torque: which output the plant holds over a step
+S_SIZE = 27
+#: served_torque's values
+LAST_READ, INPUTS_NOW, INPUTS_BEFORE = 0, 1, 2
 
 
 def new_state() -> ctypes.Array:
@@ -64,6 +67,7 @@ class Kernel:
         if params is not None:
             self.params = params
             self.s[S_INERTIA_BOUND] = params.inertia_bound
+            self.s[S_SERVED_TORQUE] = params.served_torque
         self.s[S_CONFIGURED] = 0.0 if params is None else 1.0
 
     def native(self) -> Optional[tuple[int, int, int]]:
@@ -79,6 +83,8 @@ class Kernel:
         s = self.s
         s[S_W0:S_D_PREV + 1] = list(LayerState(W0=self.u[4]))
         s[S_STARTED] = 1.0
+        # what a Jacobi master reads at t0 (served_torque = 2): the outputs of the inputs held now
+        s[S_U_AT_STEP:S_U_AT_STEP + 5] = self.u[:]
 
     def state(self) -> LayerState:
         """The state; during initialization that of the actuator_work held now (generated_energy
@@ -92,7 +98,11 @@ class PythonKernel(Kernel):
     def refresh(self) -> int:
         """The outputs for the current inputs and state into ``out`` (and valid[0] = 1); 1, the
         last good outputs served and the bad ones in S_CANDIDATE, when one is not finite."""
-        v, s = self.u[:], self.s  # the five inputs at once (iterating the C array costs five times more)
+        return self._refresh(self.u[:])  # the five inputs at once (iterating the C array costs five times more)
+
+    def _refresh(self, v: list) -> int:
+        """``refresh`` for the inputs ``v`` (passivity_layer.c's rpic_layer_refresh(u, ...))."""
+        s = self.s
         # the inputs a step started from are there only once the state started
         stale = s[S_HAVE_STEP_INPUTS] != 0.0 and v == s[S_U_AT_STEP:S_U_AT_STEP + 5]
         (t1, t2), g, d, _ = layer.outputs(self.params, self.state(), (v[0], v[1]), (v[2], v[3]), v[4], stale)
@@ -109,14 +119,20 @@ class PythonKernel(Kernel):
         return int(bad)
 
     def step(self, h: float) -> int:
-        """A step of h with the torque the plant holds: the outputs a master read last (after a
-        Gauss-Seidel read those of these inputs; after a Jacobi read, outputs first, those of the
-        inputs before), or, never read since the last step, those of these inputs. 1 (and no
-        step) when those could not be computed."""
+        """A step of h with the torque the plant holds, as served_torque says: the outputs a
+        master read last (after a Gauss-Seidel read those of these inputs; after a Jacobi read,
+        outputs first, those of the inputs before), or, never read since the last step, those of
+        these inputs (LAST_READ); those of these inputs (INPUTS_NOW); those of the inputs held at
+        the step before, with the state of now (INPUTS_BEFORE). 1 (and no step) when those could
+        not be computed."""
         s = self.s
-        if s[S_COMPUTED] == 0.0 and not self.valid[0] and self.refresh():
-            return 1
         v = self.u[:]
+        mode = s[S_SERVED_TORQUE]
+        if mode == INPUTS_BEFORE:  # the read a Jacobi master made, before it set these inputs
+            if self._refresh(s[S_U_AT_STEP:S_U_AT_STEP + 5]):
+                return 1
+        elif (mode == INPUTS_NOW or s[S_COMPUTED] == 0.0 and not self.valid[0]) and self._refresh(v):
+            return 1
         tau = (s[S_LAST_OUT], s[S_LAST_OUT + 1])
         after = layer.advance(self.state(), (s[S_SERVED_FROM], s[S_SERVED_FROM + 1]), tau, (v[2], v[3]), h)
         s[S_W0:S_D_PREV + 1] = list(after)

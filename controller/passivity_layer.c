@@ -24,8 +24,10 @@ enum {
     S_LAST_OUT = S_SERVED_FROM + 2,           /* 4 doubles: the last good outputs */
     S_CANDIDATE = S_LAST_OUT + 4,             /* 4 doubles: outputs that were not finite */
     S_CONFIGURED = S_CANDIDATE + 4,           /* 1 while the parameters are valid */
+    S_SERVED_TORQUE,                          /* LayerParams.served_torque */
     S_SIZE
 };
+enum { LAST_READ, INPUTS_NOW, INPUTS_BEFORE }; /* served_torque's values */
 
 int rpic_layer_size(void) { return S_SIZE; }
 
@@ -95,13 +97,21 @@ int rpic_layer_refresh(const double *u, double *s, double *out, int *valid)
     return bad;
 }
 
-/* PythonKernel.step: the outputs computed if no master read them since the last step, then
-   passivity_layer.advance with the torque served; returns 1 (and does not step) when those
-   outputs are not finite. */
+/* PythonKernel.step: the outputs served_torque says the plant holds (computed here unless a
+   master read them: LAST_READ), then passivity_layer.advance with that torque; returns 1 (and
+   does not step) when those outputs are not finite. */
 int rpic_layer_step(const double *u, double *s, double *out, int *valid, double h)
 {
-    if (s[S_COMPUTED] == 0.0 && !valid[0] && rpic_layer_refresh(u, s, out, valid))
+    double mode = s[S_SERVED_TORQUE];
+    if (mode == INPUTS_BEFORE) {
+        double before[5]; /* the read a Jacobi master made, before it set these inputs */
+        for (int i = 0; i < 5; i++)
+            before[i] = s[S_U_AT_STEP + i];
+        if (rpic_layer_refresh(before, s, out, valid))
+            return 1;
+    } else if ((mode == INPUTS_NOW || (s[S_COMPUTED] == 0.0 && !valid[0])) && rpic_layer_refresh(u, s, out, valid)) {
         return 1;
+    }
     if (s[S_STARTED] == 0.0) { /* the state of initialization: W0 the actuator_work held now */
         s[S_W0] = u[4];
         s[S_A] = s[S_D] = s[S_H_LAST] = s[S_A_PREV] = s[S_D_PREV] = 0.0;

@@ -26,7 +26,15 @@ LAYER_PARAMETERS: dict[str, Parameter] = table((
              "velocity is stable for beta h below about twice the smallest eigenvalue of the arm's mass "
              "matrix (0.44 kg.m2 at the default pose, 0.19 near the stretched pose); the default keeps "
              "that margin down to q2 = 0.1", 0.1, 1e3),
+    Parameter("served_torque", "1", "which output the plant holds over a step, for the observer's account: 0 = the "
+              "one a master read last (right for every master that forwards what it reads last before it steps); "
+              "1 = the one of the inputs held at fmi2DoStep (a master that sets inputs, then reads: Gauss-Seidel); "
+              "2 = the one of the inputs held at the step before (a master that reads every output before it sets "
+              "any input: Jacobi). With 1 or 2 no read changes the simulation", 0,
+              choices={0: "last read", 1: "inputs now", 2: "inputs before"}),
 ))
+#: added after the first release: declared after every other variable (their value references stay)
+LATER_PARAMETERS = ("served_torque",)
 _D = defaults(LAYER_PARAMETERS)
 
 
@@ -35,13 +43,15 @@ class LayerParams:
     """The layer's settings, each value checked against LAYER_PARAMETERS."""
 
     inertia_bound: float = _D["inertia_bound"]
+    served_torque: int = int(_D["served_torque"])
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "inertia_bound", LAYER_PARAMETERS["inertia_bound"].check(self.inertia_bound))
+        for name in LAYER_PARAMETERS:
+            object.__setattr__(self, name, LAYER_PARAMETERS[name].check(getattr(self, name)))
 
     @classmethod
     def from_values(cls, values: Mapping[str, float]) -> "LayerParams":
-        return cls(inertia_bound=values["inertia_bound"])
+        return cls(**{name: values[name] for name in LAYER_PARAMETERS})
 
 
 class LayerState(NamedTuple):

@@ -3,7 +3,8 @@ between the controller's torque and the plant (NOTES 5; controller/passivity_lay
 
 Connections: tau_in <- ImpedanceController.tau, qd and actuator_work <- ArmWall, tau -> ArmWall.tau.
 tau is direct feedthrough from all five inputs, computed lazily when it is read; the state (W0,
-A, D, h_last) advances in fmi2DoStep with the inputs held. Getters never raise (NOTES 7): a bad
+A, D, h_last) advances in fmi2DoStep with the inputs held and the torque the plant holds, which
+served_torque says. Getters never raise (NOTES 7): a bad
 input or parameter is logged naming it and reported as fmi2Error by the call that found it and
 by every fmi2DoStep after it.
 """
@@ -13,7 +14,7 @@ from rpic_fmi import ContractSlave as Fmi2Slave  # the name pythonfmu's binary l
 from rpic_fmi import Var
 
 from controller import layer_kernel
-from controller.passivity_layer import LAYER_PARAMETERS, LayerParams
+from controller.passivity_layer import LATER_PARAMETERS, LAYER_PARAMETERS, LayerParams
 
 INPUTS = [
     ("tau_in[1]", "N.m", "the controller's joint torque 1 (connect ImpedanceController.tau[1])"),
@@ -34,7 +35,8 @@ class PassivityLayer(Fmi2Slave):
         super().__init__(**kwargs)
         self.params = None
 
-        variables = self.parameter_variables()
+        parameters = self.parameter_variables()
+        variables = [v for v in parameters if v.name not in LATER_PARAMETERS]
         for slot, (n, unit, desc) in enumerate(INPUTS):
             variables.append(Var(n, "input", unit, desc, start=0.0, slot=slot))
         inputs = [n for n, _, _ in INPUTS]
@@ -50,6 +52,8 @@ class PassivityLayer(Fmi2Slave):
         # (a Jacobi master's read) pair the work with the sums of before that step (A_prev, D_prev)
         for slot, (n, unit, desc, deps, init_deps) in enumerate(outputs):
             variables.append(Var(n, "output", unit, desc, slot=slot, depends_on=deps, initial_depends_on=init_deps))
+        # added after the first release, declared after its variables (their value references stay)
+        variables += [v for v in parameters if v.name in LATER_PARAMETERS]
         # u: tau_in qd actuator_work; out: tau generated_energy dissipated_energy, computed on demand
         self.declare(variables)
         # the state (layer_kernel's layout) and the kernel that reads and steps on these buffers

@@ -61,23 +61,34 @@ def run(folder):
     return closed(fmu, rows, log)
 
 def run_layer(folder, md):
-    # random inputs at random steps, read as Gauss-Seidel reads (inputs, then outputs), as Jacobi
-    # reads (outputs, then inputs) or not at all before the step
+    # each served_torque in turn: random inputs at random steps, read as Gauss-Seidel reads
+    # (inputs, then outputs), as Jacobi reads (outputs, then inputs) or not at all before the step
+    calls = []  # the slave's Python refresh and do_step, as the status shim calls them
+    def count(frame, event, arg):
+        code = frame.f_code
+        if event == "call" and code.co_name in ("refresh", "do_step") and code.co_filename.endswith("passivity_layer.py"):
+            calls.append(code.co_name)
+    out = {"rows": [], "log": []}
+    sys.setprofile(count)
+    for served in (0, 1, 2):
+        one = run_layer_with(folder, md, served)
+        out["rows"] += one["rows"]
+        out["log"] += one["log"]
+    sys.setprofile(None)
+    out["python_calls"] = len(calls)
+    return out
+
+def run_layer_with(folder, md, served):
     vr = {v.name: v.valueReference for v in md.modelVariables}
     fmu, log = open_logged(folder, md)
+    fmu.setInteger([vr["served_torque"]], [served])
     fmu.enterInitializationMode()
     fmu.exitInitializationMode()
     ins = [vr[n] for n in ("tau_in[1]", "tau_in[2]", "qd[1]", "qd[2]", "actuator_work")]
     outs = [vr[n] for n in ("tau[1]", "tau[2]", "generated_energy", "dissipated_energy")]
     rng = random.Random(5)
     t, work, rows = 0.0, 0.0, []
-    calls = []  # the slave's Python refresh and do_step, as the status shim calls them
-    def count(frame, event, arg):
-        code = frame.f_code
-        if event == "call" and code.co_name in ("refresh", "do_step") and code.co_filename.endswith("passivity_layer.py"):
-            calls.append(code.co_name)
-    sys.setprofile(count)
-    for k in range(3000):
+    for k in range(1500):
         h = rng.choice([1e-3, 2e-2, rng.uniform(1e-4, 2e-2)])
         qd = [rng.choice([0.0, rng.gauss(0, 1)]), rng.gauss(0, 1)]
         tau = [rng.gauss(0, 5), rng.gauss(0, 5)]
@@ -91,10 +102,7 @@ def run_layer(folder, md):
         fmu.doStep(t, h)
         t += h
     rows.append([v.hex() for v in fmu.getReal(outs)])
-    sys.setprofile(None)
-    out = closed(fmu, rows, log)
-    out["python_calls"] = len(calls)
-    return out
+    return closed(fmu, rows, log)
 
 results = []
 for folder in sys.argv[1:]:  # one after the other in this process, each folder removed after its run
@@ -161,4 +169,4 @@ def test_an_fmu_without_its_compiled_library_gives_the_same_outputs(name, fmu_di
     assert runs["altered"]["rows"] != base
     if name == "PassivityLayer":  # the compiled kernel reads and steps without entering Python at all
         assert [runs[v]["python_calls"] for v in ("as built", "first", "altered", "second")] == [0] * 4
-        assert min(runs[v]["python_calls"] for v in ("none", "foreign")) > 3000  # the Python kernel
+        assert min(runs[v]["python_calls"] for v in ("none", "foreign")) > 4500  # the Python kernel

@@ -120,8 +120,11 @@ def test_controller_contract_and_model_structure(fmu_dir):
 
 def test_passivity_layer_contract_and_model_structure(fmu_dir):
     root = description(fmu_dir / "PassivityLayer.fmu")
-    vs = check_contract(root, ["inertia_bound"], LAYER_INPUTS, LAYER_OUTPUTS)
+    vs = check_contract(root, ["inertia_bound", "served_torque"], LAYER_INPUTS, LAYER_OUTPUTS)
     assert float(vs["inertia_bound"][1][0].get("start")) == 0.1
+    assert vs["served_torque"][1][0].tag == "Integer" and vs["served_torque"][1][0].get("start") == "0"
+    # added last, so every variable of before keeps its index and value reference
+    assert vs["served_torque"][0] == max(i for i, _ in vs.values())
     assert all(float(vs[n][1][0].get("start")) == 0.0 for n in LAYER_INPUTS)
     by_index = {i: n for n, (i, _) in vs.items()}
     deps = {by_index[int(u.get("index"))]: u.get("dependencies") for u in root.find("ModelStructure").find("Outputs")}
@@ -244,6 +247,8 @@ def test_non_finite_input_is_fmi2error_naming_it(fmu_dir, name, inp, value):
     ("ImpedanceController", {"I2": 0.0}, "I2"),
     ("PassivityLayer", {"inertia_bound": 0.0}, "inertia_bound"),
     ("PassivityLayer", {"inertia_bound": -0.2}, "inertia_bound"),
+    ("PassivityLayer", {"served_torque": 3}, "served_torque"),
+    ("PassivityLayer", {"served_torque": -1}, "served_torque"),
 ])
 def test_bad_parameter_is_fmi2error_at_initialization(fmu_dir, name, params, word):
     sim = open_sim(fmu_dir, name, params)

@@ -132,8 +132,13 @@ def hand_run(rng: random.Random, steps: int, ib: float):
     return inputs0, seq
 
 
-@pytest.mark.parametrize("fast", [True, False], ids=["fast", "no-fast-path"])
-def test_bookkeeping_is_exact_on_a_random_sequence(layer_fmu, monkeypatch, fast):
+@pytest.mark.parametrize("fast, served", [(True, 0), (False, 0), (True, 1), (False, 1)],
+                         ids=["fast", "no-fast-path", "fast-inputs-now", "no-fast-path-inputs-now"])
+def test_bookkeeping_is_exact_on_a_random_sequence(layer_fmu, monkeypatch, fast, served):
+    """The Gauss-Seidel order (inputs, then outputs); with served_torque = 1 the layer accounts
+    the outputs of the inputs held at the step whatever was read: here a recorder also reads
+    before each point's inputs are set, which served_torque = 0 would take for what the plant
+    holds."""
     if not fast:
         monkeypatch.setenv("RPIC_FMU_FAST_PATH", "0")
     md, folder = layer_fmu
@@ -147,6 +152,7 @@ def test_bookkeeping_is_exact_on_a_random_sequence(layer_fmu, monkeypatch, fast)
     fmu.instantiate()
     try:
         fmu.setReal([vr["inertia_bound"]], [ib])
+        fmu.setInteger([vr["served_torque"]], [served])
         fmu.setupExperiment(startTime=0.0)
         fmu.enterInitializationMode()
         fmu.setReal(ins, inputs0)
@@ -154,6 +160,8 @@ def test_bookkeeping_is_exact_on_a_random_sequence(layer_fmu, monkeypatch, fast)
         assert fmu.getReal(outs) == inputs0[:2] + [0.0, 0.0]  # W0 is the actuator_work held now
         t, regimes = 0.0, set()
         for u, h, expected, X in seq:
+            if served:
+                fmu.getReal(outs)  # a recorder's read of what the last step left
             fmu.setReal(ins, u)
             got = fmu.getReal(outs)
             assert got == expected, (t, got, expected)
@@ -256,11 +264,14 @@ def test_the_three_fmus_close_the_loop_self_contained(fmu_dir, tmp_path):
     assert abs(excess) < 1e-5 and D > 1e-4 and 0.5 < x1 < 0.56
 
 
-def test_bookkeeping_under_the_jacobi_order_pairs_work_and_samples_of_the_same_steps(layer_fmu):
+@pytest.mark.parametrize("served_torque", [0, 2], ids=["last-read", "inputs-before"])
+def test_bookkeeping_under_the_jacobi_order_pairs_work_and_samples_of_the_same_steps(layer_fmu, served_torque):
     """A Jacobi master reads every output before it sets any input: the layer then sees the
     actuator_work of the last step's start, and the plant holds the torque read before the new
     inputs came. The observer pairs that work with the sums of that start, and a step accounts
-    the torque served with the velocity the step starts from (hand computation)."""
+    the torque served with the velocity the step starts from (hand computation). With
+    served_torque = 2 it accounts that torque whatever was read: here a recorder also reads after
+    the inputs are set, which served_torque = 0 would take for what the plant holds."""
     md, folder = layer_fmu
     vr = {v.name: v.valueReference for v in md.modelVariables}
     ins, outs = [vr[n] for n in INPUTS], [vr[n] for n in OUTPUTS]
@@ -271,6 +282,7 @@ def test_bookkeeping_under_the_jacobi_order_pairs_work_and_samples_of_the_same_s
     fmu.instantiate()
     try:
         fmu.setReal([vr["inertia_bound"]], [ib])
+        fmu.setInteger([vr["served_torque"]], [served_torque])
         fmu.setupExperiment(startTime=0.0)
         fmu.enterInitializationMode()
         u = [rng.uniform(-2, 2), rng.uniform(-2, 2), rng.uniform(-1, 1), rng.uniform(-1, 1), 0.3]
@@ -295,6 +307,8 @@ def test_bookkeeping_under_the_jacobi_order_pairs_work_and_samples_of_the_same_s
             W = u[4] + dot(served, u[2:4]) * (h_last or 0.0) + rng.gauss(0.0, 1e-3)
             u = [rng.uniform(-2, 2), rng.uniform(-2, 2), rng.uniform(-1, 1), rng.uniform(-1, 1), W]
             fmu.setReal(ins, u)
+            if served_torque:
+                fmu.getReal(outs)  # a recorder's read of the outputs for the new inputs
             fmu.doStep(currentCommunicationPoint=t, communicationStepSize=h)
             A_prev, D_prev = A, D
             A += (served[0] * u[2] + served[1] * u[3]) * h
@@ -304,3 +318,53 @@ def test_bookkeeping_under_the_jacobi_order_pairs_work_and_samples_of_the_same_s
         fmu.terminate()
     finally:
         fmu.freeInstance()
+
+
+def _layer_trajectory(layer_fmu, served: int, order: str, recorder: bool) -> list:
+    """What a master forwards from the layer over 200 random points read in ``order``, with or
+    without a recorder that also reads the outputs after the step and after the inputs are set."""
+    md, folder = layer_fmu
+    vr = {v.name: v.valueReference for v in md.modelVariables}
+    ins, outs = [vr[n] for n in INPUTS], [vr[n] for n in OUTPUTS]
+    fmu = FMU2Slave(guid=md.guid, unzipDirectory=folder, modelIdentifier=md.coSimulation.modelIdentifier,
+                    instanceName="layer-reads")
+    fmu.instantiate()
+    try:
+        fmu.setInteger([vr["served_torque"]], [served])
+        fmu.setupExperiment(startTime=0.0)
+        fmu.enterInitializationMode()
+        fmu.setReal(ins, [1.0, 0.5, 0.2, -0.1, 0.0])
+        fmu.exitInitializationMode()
+        rng, t, W, forwarded = random.Random(7), 0.0, 0.0, []
+        for k in range(200):
+            W += rng.uniform(-1e-3, 1e-2)  # the plant received more than the samples account, or less
+            u = [rng.uniform(-5, 5), rng.uniform(-5, 5), rng.uniform(-2, 2), rng.uniform(-2, 2), W]
+            if order == "jacobi":
+                forwarded.append(fmu.getReal(outs))
+            fmu.setReal(ins, u)
+            if order == "gauss-seidel":
+                forwarded.append(fmu.getReal(outs))
+            if recorder:
+                fmu.getReal(outs)
+            h = rng.choice([1e-3, 5e-3, 2e-2])
+            fmu.doStep(currentCommunicationPoint=t, communicationStepSize=h)
+            t += h
+            if recorder:
+                fmu.getReal(outs)
+        fmu.terminate()
+        return forwarded
+    finally:
+        fmu.freeInstance()
+
+
+def test_served_torque_says_which_output_the_plant_holds_and_then_no_read_matters(layer_fmu):
+    """served_torque = 0 follows the master's reads: right for a master that forwards what it read
+    last, but a Jacobi master's recorder that reads again after the inputs are set changes the
+    account. 1 (Gauss-Seidel) and 2 (Jacobi) give what 0 gives under that order, bit for bit,
+    and no read changes them."""
+    for order, served in (("gauss-seidel", 1), ("jacobi", 2)):
+        plain = _layer_trajectory(layer_fmu, 0, order, recorder=False)
+        assert len({tuple(r[:2]) for r in plain}) > 100 and any(r[3] > 0 for r in plain)  # the damper acted
+        assert _layer_trajectory(layer_fmu, served, order, recorder=False) == plain, order
+        assert _layer_trajectory(layer_fmu, served, order, recorder=True) == plain, order
+    assert _layer_trajectory(layer_fmu, 0, "jacobi", recorder=True) != _layer_trajectory(layer_fmu, 0, "jacobi", False)

@@ -38,3 +38,19 @@ def test_unknown_coupling_and_hand_set_coupling_parameters_are_refused():
         Scenario(controller={"coupling_tank": 1})
     with pytest.raises(ScenarioError, match="layer.inertia_bound .* add --coupling layer"):
         Scenario().with_overrides(parse_assignments(["layer.inertia_bound=0.1"]))
+
+
+@pytest.mark.parametrize("algorithm, served", [("gauss-seidel", 1), ("jacobi", 2)])
+def test_our_master_forwards_what_it_reads_last_so_the_layers_served_torque_agrees(run, algorithm, served):
+    """The layer's served_torque = 0 accounts the output a master read last; ours forwards exactly
+    that, so naming the order outright (1: Gauss-Seidel, 2: Jacobi) gives the same run bit for bit,
+    and naming the other order does not."""
+    base = Scenario(stop=1.0, step=1e-2, coupling="layer", algorithm=algorithm)
+    plain = run(base)
+    named = run(base.with_overrides(parse_assignments([f"layer.served_torque={served}"])))
+    other = run(base.with_overrides(parse_assignments([f"layer.served_torque={3 - served}"])))
+    assert plain.completed and named.completed and other.completed
+    assert np.abs(plain["layer.generated_energy"]).max() > 0  # the observer saw something to account
+    for n in plain.columns:
+        np.testing.assert_array_equal(plain[n], named[n], err_msg=n)
+    assert not np.array_equal(plain["layer.generated_energy"], other["layer.generated_energy"])
