@@ -42,6 +42,10 @@ RPIC_ANNOTATION = "org.rpic-cosim.scenario"
 FMU_TYPE = "application/x-fmu-sharedlibrary"
 
 
+def _article(word: str) -> str:
+    return "an" if word[:1] in "aeiou" else "a"
+
+
 class SspError(ScenarioError):
     """An SSP package that cannot be run, with a message naming the element at fault."""
 
@@ -374,7 +378,8 @@ def read_ssp(path: Path) -> SspSystem:
                 raise SspError(f"{label}: {comp.fmu.model_identifier}.fmu (component {element!r}) "
                                f"has no variable {connector!r}")
             if causality != want:
-                raise SspError(f"{label}: {element}.{connector} is an {causality}, not an {want}")
+                raise SspError(f"{label}: {element}.{connector} is {_article(causality)} {causality}, not "
+                               f"{_article(want)} {want}")
             resolved += [comp.role, connector]
         connections.append(tuple(resolved))
     coupling = _coupling_of(roles, path)

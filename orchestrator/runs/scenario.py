@@ -138,9 +138,12 @@ class Scenario:
         mode, want = self.controller["mode"], CASES[self.case]["mode"]
         if mode != want:
             same = [c for c, v in CASES.items() if v["mode"] == mode]
-            hint = f"use --case {' or --case '.join(same)}" if same else "mode must be 0 (IC), 1 (PIC) or 2 (RPIC)"
+            if not same:  # not a mode at all: say what the modes are
+                raise ScenarioError(f"controller.mode={mode:g} is not a mode: the modes are 0 (IC), 1 (PIC) and 2 "
+                                    f"(RPIC), and the case sets it (--case)")
             raise ScenarioError(f"controller.mode={mode:g} contradicts case {self.case!r} (mode {want:g}); "
-                                f"the case sets the mode: {hint} instead of setting controller.mode")
+                                f"the case sets the mode: use --case {' or --case '.join(same)} instead of setting "
+                                f"controller.mode")
 
     @property
     def label(self) -> str:

@@ -96,6 +96,11 @@ def test_a_set_that_contradicts_the_case_is_refused(capsys, tmp_path, argv):
              "contradicts case", "--case")
 
 
+def test_a_mode_that_is_none_is_said_to_be_none(capsys, tmp_path):
+    one_line(capsys, main(["run", "--out", str(tmp_path), "--stop", "0.01", "--set", "controller.mode=7"]),
+             EXIT_BAD_INPUT, "controller.mode=7 is not a mode: the modes are 0 (IC), 1 (PIC) and 2 (RPIC)")
+
+
 def test_a_consistent_mode_and_a_model_error_run_and_say_what_they_are(capsys, tmp_path):
     assert main(["run", "--out", str(tmp_path), "--stop", "0.01", "--case", "rpic", "--set",
                  "controller.mode=2"]) == 0
