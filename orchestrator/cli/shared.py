@@ -11,7 +11,7 @@ from dataclasses import replace
 from pathlib import Path
 from typing import Callable, Iterator
 
-from orchestrator.errors import EXIT_BAD_INPUT, EnvironmentProblem
+from orchestrator.errors import EXIT_BAD_INPUT, BadInput, EnvironmentProblem
 from orchestrator.master.algorithms import ALGORITHMS
 from orchestrator.runs.coupling import COUPLINGS
 from orchestrator.runs.scenario import CASES, Scenario, load_toml, parse_assignments
@@ -103,12 +103,19 @@ def fmu_dir(args: argparse.Namespace) -> Path:
     """The folder of the FMUs, built there (or in the cache) when missing."""
     from fmus.build import ensure_fmus
 
+    from orchestrator.master.simulator import read_fmu_description
+
     folder = Path(args.fmu_dir) if getattr(args, "fmu_dir", None) else None
     try:
         paths = ensure_fmus(folder)
     except OSError as e:
         raise EnvironmentProblem(f"cannot build the FMUs ({e}); give --fmu-dir or RPIC_FMU_DIR a writable "
                                  f"folder") from None
+    for name, path in paths.items():  # before any run: a broken FMU is refused, never run into errors
+        try:
+            read_fmu_description(path, str(path), name)
+        except BadInput as e:
+            raise BadInput(f"{e}; rebuild it: rpic build-fmus --out {str(path.parent)!r}") from None
     return next(iter(paths.values())).parent
 
 

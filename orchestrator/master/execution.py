@@ -11,6 +11,7 @@ from ctypes import addressof
 from dataclasses import dataclass, replace
 from typing import Mapping, NamedTuple, Optional
 
+from orchestrator.errors import BadInput
 from orchestrator.master.algorithms import Algorithm, GaussSeidel
 from orchestrator.master.observers import Observer
 from orchestrator.master.program import Program
@@ -74,10 +75,10 @@ class Execution:
         src, dst = self.by_name.get(source), self.by_name.get(target)
         if src is None or dst is None:
             raise KeyError(f"no simulator named {source if src is None else target!r}")
-        if output not in src.output_index:
-            raise KeyError(f"{source} has no output {output!r}")
+        if output not in src.output_index:  # an FMU that is not the one the loop was made for
+            raise MissingVariable(f"{source} ({src.fmu_path}) has no output {output!r}")
         if input not in dst.input_index:
-            raise KeyError(f"{target} has no input {input!r}")
+            raise MissingVariable(f"{target} ({dst.fmu_path}) has no input {input!r}")
         conn = Connection(source, output, target, input)
         self.sources[target].add(source)
         self._transfers[target].append((src.outputs, src.output_index[output], dst.input_index[input]))
@@ -172,6 +173,14 @@ class Execution:
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+
+class MissingVariable(BadInput, KeyError):
+    """A connection names a variable its FMU does not have: the FMU given is not the one the
+    loop was made for (bad input, and a KeyError of the execution's names)."""
+
+    def __str__(self) -> str:  # KeyError's would quote the message
+        return str(self.args[0])
 
 
 class Copy(NamedTuple):

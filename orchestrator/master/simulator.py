@@ -134,6 +134,24 @@ def _make_callbacks(sink: list[LogEntry]) -> fmi2CallbackFunctions:
     return callbacks
 
 
+def read_fmu_description(path: Path, what: str, model_identifier: Optional[str] = None):
+    """The model description of the FMU at ``path`` (fmpy's ModelDescription), checked: a safe zip
+    archive with a readable modelDescription.xml for co-simulation and, when given, this
+    ``model_identifier`` (an FMU copied under another FMU's name is not that FMU). BadInput
+    naming ``what`` otherwise."""
+    check_fmu_archive(path, what)
+    try:
+        md = read_model_description(str(path))
+    except Exception as e:  # noqa: BLE001 - fmpy raises many kinds for one unreadable file
+        raise BadInput(f"{what} is not a readable FMU ({type(e).__name__}: {e})") from None
+    if md.coSimulation is None:
+        raise BadInput(f"{what} is not a co-simulation FMU")
+    found = md.coSimulation.modelIdentifier
+    if model_identifier is not None and found != model_identifier:
+        raise BadInput(f"{what} is the FMU {found!r}, not {model_identifier!r}")
+    return md
+
+
 class Simulator:
     """An instantiated FMU. ``outputs`` holds the values of every output as last read."""
 
@@ -142,12 +160,7 @@ class Simulator:
         self.fmu_path = Path(fmu_path)
         if not self.fmu_path.is_file():
             raise FileNotFoundError(f"{instance_name}: no FMU at {self.fmu_path}")
-        what = f"{instance_name}: {self.fmu_path}"
-        check_fmu_archive(self.fmu_path, what)
-        try:
-            self.model_description = read_model_description(str(self.fmu_path))
-        except Exception as e:  # noqa: BLE001 - fmpy raises many kinds for one unreadable file
-            raise BadInput(f"{what} is not a readable FMU ({type(e).__name__}: {e})") from None
+        self.model_description = read_fmu_description(self.fmu_path, f"{instance_name}: {self.fmu_path}")
         self.variables = {
             v.name: VariableInfo(v.name, v.valueReference, v.causality, v.type, v.start)
             for v in self.model_description.modelVariables
