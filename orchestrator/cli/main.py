@@ -3,6 +3,8 @@
 Every failure that is not a bug ends with one line on stderr that says what to fix and an exit
 code by its kind (orchestrator.errors): 2 bad input, 3 a run that failed or stopped early,
 4 an environment problem. A bug is not disguised as any of these: its traceback is shown.
+Ctrl-C or SIGTERM stops a command where it is: one line says what it kept, and the exit code is
+128 + the signal's number (orchestrator.interrupt).
 """
 from __future__ import annotations
 
@@ -13,6 +15,7 @@ from typing import Optional, Sequence
 from orchestrator.cli import runs, ssp, sweep
 from orchestrator.cli.shared import OneLineParser
 from orchestrator.errors import RpicError, show_warning_in_one_line
+from orchestrator.interrupt import Interrupted, interrupted, stopping_on_signals
 
 
 def build_parser() -> OneLineParser:
@@ -26,13 +29,17 @@ def build_parser() -> OneLineParser:
 
 def main(argv: Optional[Sequence[str]] = None) -> int:
     args = build_parser().parse_args(argv)
-    with warnings.catch_warnings():
+    with warnings.catch_warnings(), stopping_on_signals():
         warnings.showwarning = show_warning_in_one_line
         try:
             return args.func(args)
         except RpicError as e:
             print(f"rpic: error: {e}", file=sys.stderr)
             return e.exit_code
+        except KeyboardInterrupt as e:  # the command said what it kept, or it had nothing to keep
+            stop = e if isinstance(e, Interrupted) else interrupted()
+            print(f"rpic: {stop.line()}", file=sys.stderr)
+            return stop.exit_code
 
 
 if __name__ == "__main__":

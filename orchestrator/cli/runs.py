@@ -4,7 +4,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from orchestrator.cli.shared import add_scenario_options, fmu_dir, positive, run_and_report, \
+from orchestrator.cli.shared import add_scenario_options, claimed, fmu_dir, positive, run_and_report, \
     scenario_from, whole, writing
 from orchestrator.runs.scenario import CASES
 
@@ -24,8 +24,9 @@ def cmd_run(args: argparse.Namespace) -> int:
         from orchestrator.cli.ssp import cmd_run_ssp
 
         return cmd_run_ssp(args)
-    scenario = scenario_from(args)
-    return run_and_report(scenario, fmu_dir(args), Path(args.out))
+    scenario, fmus = scenario_from(args), fmu_dir(args)
+    with claimed(Path(args.out), "run"):
+        return run_and_report(scenario, fmus, Path(args.out))
 
 
 def cmd_reproduce(args: argparse.Namespace) -> int:
@@ -34,7 +35,7 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
 
     out = Path(args.out)
     base, fmus = scenario_from(args), fmu_dir(args)
-    with writing(out):
+    with writing(out), claimed(out, "reproduce"):
         outcomes = reproduce(out, fmus, base=base, workers=args.workers)
     print(table([o.summary for o in outcomes]))
     print(f"wrote {len(outcomes)} CSVs, {len(outcomes) + 1} figures and summary.csv/summary.md to {out}")
@@ -55,7 +56,7 @@ def cmd_budget(args: argparse.Namespace) -> int:
                                ("coupling", couplings, COUPLINGS)):
         check_members(given, known, name)
     steps = parse_steps(args.steps) if args.steps is not None else DEFAULT_STEPS
-    with writing(out):
+    with writing(out), claimed(out, "budget"):
         rows = run_budget(out, fmus, base, cases, algorithms, couplings, steps, args.trace_step, args.workers)
     print(f"wrote budget.csv ({len(rows)} runs), budget.png and trace.png to {out}")
     return 0

@@ -128,6 +128,55 @@ def scenario_from(args: argparse.Namespace) -> Scenario:
     return scenario.with_overrides(parse_assignments(getattr(args, "set", None) or []))
 
 
+#: the file in an output folder that says which command's results it holds (and locks it)
+MARKER = ".rpic"
+
+
+@contextlib.contextmanager
+def claimed(out: Path, command: str) -> Iterator[None]:
+    """Context: the output folder ``out`` is ``rpic command``'s while it runs. A second command
+    writing there at the same time would interleave its rows with this one's, and another
+    command's results there would sit beside this one's as if of one run: both are refused in
+    one line. The folder keeps a marker (MARKER: the command, and its process while it runs,
+    locked with flock); a command that wrote nothing (a run refused at initialization) leaves the
+    folder as it found it, or none."""
+    import fcntl
+    import os
+
+    out = Path(out)
+    created = not out.exists()
+    before = set() if created else {p.name for p in out.iterdir()}
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        fh = (out / MARKER).open("a+")
+    except OSError as e:
+        raise EnvironmentProblem(f"cannot write the results to {str(out)!r} ({e.strerror or e}); choose a "
+                                 f"writable --out") from None
+    try:
+        fh.seek(0)
+        said = fh.read().split()
+        try:
+            fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            holder = f"rpic {said[0]}, process {said[1]}" if len(said) > 1 else "another rpic command"
+            raise EnvironmentProblem(f"{str(out)!r} is being written by {holder}; wait until it ends or choose "
+                                     f"another --out") from None
+        if said and said[0] != command:
+            raise BadInput(f"{str(out)!r} holds the results of rpic {said[0]}; choose another --out for rpic "
+                           f"{command} (or remove that folder)")
+        fh.seek(0)
+        fh.truncate()
+        fh.write(f"{command} {os.getpid()}\n")
+        fh.flush()
+        yield
+    finally:
+        fh.close()  # and the lock with it
+        if {p.name for p in out.iterdir()} - before == {MARKER}:  # it wrote nothing: the folder as it was
+            (out / MARKER).unlink(missing_ok=True)
+            if created:
+                out.rmdir()
+
+
 @contextlib.contextmanager
 def writing(out: Path) -> Iterator[None]:
     """Context: an OSError while writing under ``out`` is the environment's, said as such."""

@@ -9,7 +9,7 @@ import argparse
 import tempfile
 from pathlib import Path
 
-from orchestrator.cli.shared import add_scenario_options, fmu_dir, run_and_report, scenario_from, writing
+from orchestrator.cli.shared import add_scenario_options, claimed, fmu_dir, run_and_report, scenario_from, writing
 from orchestrator.runs.scenario import ScenarioError, parse_assignments
 
 
@@ -34,7 +34,8 @@ def cmd_run_ssp(args: argparse.Namespace) -> int:
     system = read_ssp(Path(args.ssp))
     scenario = system.scenario(case=args.case, step=args.step, stop=args.stop, algorithm=args.algorithm)
     scenario = scenario.with_overrides(parse_assignments(args.set or []))
-    with tempfile.TemporaryDirectory(prefix="rpic_ssp_") as tmp:  # private (0700), removed on every path
+    with tempfile.TemporaryDirectory(prefix="rpic_ssp_") as tmp, claimed(Path(args.out), "run"):
+        # the FMUs in a private folder (0700), removed on every path
         return run_and_report(scenario, system.extract_fmus(Path(tmp)), Path(args.out), f" from {args.ssp}")
 
 

@@ -6,8 +6,9 @@ import sys
 from dataclasses import replace
 from pathlib import Path
 
-from orchestrator.cli.shared import FMU_DIR_HELP, SET_HELP, fmu_dir, positive, whole, writing
+from orchestrator.cli.shared import FMU_DIR_HELP, SET_HELP, claimed, fmu_dir, positive, whole, writing
 from orchestrator.errors import BadInput
+from orchestrator.interrupt import interrupted
 from orchestrator.runs.coupling import COUPLINGS, LAYER
 from orchestrator.runs.scenario import Scenario, parse_assignments
 from orchestrator.study.grid import DEFAULT_PHASES, DEFAULT_REFINE_ROUNDS, DEFAULT_VERIFY_STEPS, REFERENCE_DIVISOR, Study, \
@@ -48,42 +49,21 @@ def study_from(args: argparse.Namespace) -> Study:
     return Study(base=base, **kw)
 
 
-EXIT_INTERRUPTED = 130  # 128 + SIGINT, as a shell reports it
-
-
 def interruptible(command):
-    """Ctrl-C during a sweep: what is running is cancelled and the cluster closed (on the way
-    out of its context; further Ctrl-C are ignored meanwhile so the cleanup cannot be cut short),
-    then one line says how many runs are stored, and the exit code is 130. Every stored run is
-    whole (each is renamed into place), so a rerun continues where this one stopped."""
+    """Ctrl-C or SIGTERM during a sweep (orchestrator.interrupt): what is running is cancelled and
+    the cluster closed on the way out of its context (further signals are ignored meanwhile, so
+    the cleanup cannot be cut short); then one line says how many runs are stored. Every stored
+    run is whole (each is renamed into place), so a rerun continues where this one stopped."""
     import functools
-    import signal
-    import threading
-
-    def first_interrupt(signum, frame):
-        from orchestrator.study.executors import INTERRUPTED
-
-        signal.signal(signal.SIGINT, signal.SIG_IGN)
-        INTERRUPTED.set()  # even if the FMU running now swallows the KeyboardInterrupt
-        raise KeyboardInterrupt
 
     @functools.wraps(command)
     def run(args: argparse.Namespace) -> int:
-        from orchestrator.study.executors import INTERRUPTED
-
-        INTERRUPTED.clear()
-        main_thread = threading.current_thread() is threading.main_thread()
-        previous = signal.signal(signal.SIGINT, first_interrupt) if main_thread else None
         try:
             return command(args)
         except KeyboardInterrupt:
             runs = Path(args.out) / "runs"
             stored = len(list(runs.glob("[!.]*.npz"))) if runs.is_dir() else 0
-            print(f"interrupted: {stored} runs stored; rerun to continue", file=sys.stderr)
-            return EXIT_INTERRUPTED
-        finally:
-            if main_thread:
-                signal.signal(signal.SIGINT, previous)
+            raise interrupted(f"{stored} runs stored; rerun to continue") from None
 
     return run
 
@@ -101,7 +81,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     fmus = fmu_dir(args)
     check_parameters(study)
     out = Path(args.out)
-    with writing(out):
+    with writing(out), claimed(out, "sweep"):
         if args.in_process:
             outcome = run_study(study, fmus, out, InProcessExecutor())
         else:

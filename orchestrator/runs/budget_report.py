@@ -7,15 +7,15 @@ import csv
 import itertools
 import os
 import sys
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import replace
 from pathlib import Path
 from typing import Sequence
 
 import numpy as np
 
-from orchestrator.errors import warnings_in_one_line
+from orchestrator.interrupt import interrupted, signals_deferred
 from orchestrator.runs.budget import PART_NAMES, PARTS, budget, budget_row
+from orchestrator.runs.pool import as_they_end, process_pool
 from orchestrator.runs.runner import run_scenario
 from orchestrator.runs.scenario import CASE_LABELS, Scenario
 
@@ -43,18 +43,32 @@ def run_budget(out_dir: Path, fmu_dir: Path, base: Scenario = Scenario(), cases:
                  for c, a, k, h in itertools.product(cases, algorithms, couplings, steps)]
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
+    for name in ("budget.csv", "budget.png", "trace.png"):  # an earlier budget's: the folder holds one
+        (out_dir / name).unlink(missing_ok=True)
     workers = workers or min(len(scenarios), os.cpu_count() or 1)
-    rows, traces = [], {}
-    with ProcessPoolExecutor(max_workers=workers, initializer=warnings_in_one_line) as pool:
-        for sc, (row, trace) in zip(scenarios, pool.map(_one, scenarios, itertools.repeat(fmu_dir))):
-            rows.append(row)
-            if sc.step == trace_step:
-                traces[(sc.case, sc.algorithm, sc.coupling)] = trace
-            print(f"[{len(rows)}/{len(scenarios)}] {sc.case} {sc.algorithm} {sc.coupling} h = {sc.step:g} s: "
-                  f"max R = {row['max_R']:.3g} J", file=sys.stderr, flush=True)
-    write_rows(rows, out_dir / "budget.csv")
-    budget_figure(rows, out_dir / "budget.png")
-    trace_figure(traces, trace_step, out_dir / "trace.png")
+    ended: dict[int, dict] = {}  # the rows by the scenario's index, as the runs end
+    traces = {}
+    try:
+        with process_pool(workers) as pool:
+            index = {pool.submit(_one, sc, fmu_dir): i for i, sc in enumerate(scenarios)}
+            for f in as_they_end(index):
+                sc, (row, trace) = scenarios[index[f]], f.result()
+                ended[index[f]] = row
+                if sc.step == trace_step:
+                    traces[(sc.case, sc.algorithm, sc.coupling)] = trace
+                print(f"[{len(ended)}/{len(scenarios)}] {sc.case} {sc.algorithm} {sc.coupling} h = {sc.step:g} s: "
+                      f"max R = {row['max_R']:.3g} J", file=sys.stderr, flush=True)
+    except KeyboardInterrupt:
+        rows = [ended[i] for i in sorted(ended)]
+        if rows:
+            write_rows(rows, out_dir / "budget.csv")
+        raise interrupted(f"budget.csv holds the {len(rows)} of {len(scenarios)} runs that ended, the "
+                          f"figures are not drawn" if rows else "no run had ended, nothing written") from None
+    rows = [ended[i] for i in sorted(ended)]  # in the order of the scenarios, as before
+    with signals_deferred():  # written whole: an interruption now is heard once they are
+        write_rows(rows, out_dir / "budget.csv")
+        budget_figure(rows, out_dir / "budget.png")
+        trace_figure(traces, trace_step, out_dir / "trace.png")
     return rows
 
 

@@ -4,15 +4,18 @@ from __future__ import annotations
 
 import os
 import sys
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Sequence
 
-from orchestrator.errors import warnings_in_one_line
+from orchestrator.interrupt import interrupted, signals_deferred
 from orchestrator.runs import analysis, figures, report
+from orchestrator.runs.pool import as_they_end, process_pool
 from orchestrator.runs.runner import RunResult, run_scenario
 from orchestrator.runs.scenario import CASES, Scenario
+
+#: what reproduce writes besides each case's CSV and figure
+SET_FILES = ("overlay.png", "summary.csv", "summary.md")
 
 
 @dataclass
@@ -25,13 +28,28 @@ class CaseOutcome:
 
 
 def run_case(scenario: Scenario, fmu_dir: Path, out_dir: Path, progress: bool = False) -> CaseOutcome:
-    """Run one case, analyse it, write its CSV and its figure."""
+    """Run one case, analyse it, write its CSV and its figure: each under a name of its own
+    first, renamed into place when whole, so that a worker stopped on the way leaves no half
+    file under a case's name (``remove_parts`` clears what it leaves)."""
     result = run_scenario(scenario, fmu_dir, progress=progress)
     s = analysis.series(result)
     summary = analysis.summarize(result, s)
-    csv_path = result.write_csv(out_dir / f"{scenario.case}.csv", extra=s.columns())
-    fig = figures.case_figure(result, s, summary, out_dir / f"{scenario.case}.png")
+    csv_path, fig = out_dir / f"{scenario.case}.csv", out_dir / f"{scenario.case}.png"
+    csv_part, fig_part = out_dir / f"{PART}{scenario.case}.csv", out_dir / f"{PART}{scenario.case}.png"
+    result.write_csv(csv_part, extra=s.columns())
+    figures.case_figure(result, s, summary, fig_part)
+    os.replace(csv_part, csv_path)
+    os.replace(fig_part, fig)
     return CaseOutcome(result, s, summary, csv_path, fig)
+
+
+#: the prefix of a case's files while they are written
+PART = ".part-"
+
+
+def remove_parts(out_dir: Path) -> None:
+    for p in Path(out_dir).glob(f"{PART}*"):
+        p.unlink(missing_ok=True)
 
 
 def reproduce(out_dir: Path, fmu_dir: Path, base: Scenario = Scenario(),
@@ -39,6 +57,9 @@ def reproduce(out_dir: Path, fmu_dir: Path, base: Scenario = Scenario(),
     """Run ``cases`` of ``base`` (default: all four) and write everything under out_dir."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
+    # the set of an earlier reproduce here goes first: what the folder holds is of one run
+    for name in [f"{c}.{ext}" for c in CASES for ext in ("csv", "png")] + list(SET_FILES):
+        (out_dir / name).unlink(missing_ok=True)
     scenarios = [replace(base, case=c) for c in cases]
     workers = workers or min(len(scenarios), os.cpu_count() or 1)
     outcomes: list[CaseOutcome] = []
@@ -49,16 +70,39 @@ def reproduce(out_dir: Path, fmu_dir: Path, base: Scenario = Scenario(),
         print(f"[{len(outcomes)}/{len(scenarios)}] {o.summary.case}: {end} "
               f"({o.result.steps} steps, {o.result.wall_time:.2f} s)", file=sys.stderr, flush=True)
 
-    if workers > 1:
-        with ProcessPoolExecutor(max_workers=workers, initializer=warnings_in_one_line) as pool:
-            for f in as_completed([pool.submit(run_case, s, fmu_dir, out_dir) for s in scenarios]):
+    futures, heard = [], set()
+    try:
+        if workers > 1:
+            with process_pool(workers) as pool:
+                futures = [pool.submit(run_case, s, fmu_dir, out_dir) for s in scenarios]
+                for f in as_they_end(futures):
+                    heard.add(f)
+                    done(f.result())
+        else:
+            for s in scenarios:
+                done(run_case(s, fmu_dir, out_dir, progress=True))
+    except KeyboardInterrupt:
+        remove_parts(out_dir)
+        for f in futures:  # cases that ended before the interruption was heard count all the same
+            if f not in heard and f.done() and not f.cancelled() and f.exception() is None:
                 done(f.result())
-    else:
-        for s in scenarios:
-            done(run_case(s, fmu_dir, out_dir, progress=True))
+        finished = [o.summary.case for o in outcomes]
+        if outcomes:
+            with signals_deferred():
+                write_summary(outcomes, cases, out_dir)
+        rest = [c for c in cases if c not in finished]
+        raise interrupted(f"{len(outcomes)} of {len(cases)} cases written to {str(out_dir)!r}"
+                          + (f" ({', '.join(finished)}) with their summary" if finished else "")
+                          + f"; not run to the end: {', '.join(rest)}") from None
+    with signals_deferred():  # drawn whole: an interruption now is heard once the set is written
+        write_summary(outcomes, cases, out_dir)
+    return outcomes
+
+
+def write_summary(outcomes: list[CaseOutcome], cases: Sequence[str], out_dir: Path) -> None:
+    """The overlay figure and the summary table of the cases that ran, in the order of ``cases``."""
     outcomes.sort(key=lambda o: list(cases).index(o.summary.case))
     figures.overlay_figure([(o.result, o.series, o.summary) for o in outcomes], out_dir / "overlay.png")
     summaries = [o.summary for o in outcomes]
     report.write_summary_csv(summaries, out_dir / "summary.csv")
     (out_dir / "summary.md").write_text(report.markdown_table(summaries) + "\n")
-    return outcomes

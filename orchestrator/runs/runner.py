@@ -8,6 +8,7 @@ from typing import Callable, Mapping, Optional, Sequence, TextIO
 
 import numpy as np
 
+from orchestrator.interrupt import STOP, interrupted
 from orchestrator.master.algorithms import algorithm_named
 from orchestrator.master.execution import Execution
 from orchestrator.master.observers import Observer, ProgressBar, TimeSeriesRecorder
@@ -133,10 +134,14 @@ def run_scenario(scenario: Scenario, fmu_dir: Path, progress: bool = False,
         try:
             ex.initialize(scenario.parameters(), stop_time=scenario.stop)
         except FmuError as e:
+            if STOP.is_set():  # the FMU turned the user's interruption into its error
+                raise interrupted() from None
             raise ScenarioError(f"initialization failed: {e}") from None
         try:
             ex.run()
         except FmuError as e:
+            if STOP.is_set():
+                raise interrupted() from None
             error = f"stopped at t = {ex.time:.6g} s: {e}"
             last = e.entries[-1] if e.entries else LogEntry(e.status, "", f"{e.function} returned {e.status}")
     wall = time.perf_counter() - t0

@@ -11,11 +11,11 @@ import contextlib
 import os
 import re
 import sys
-import threading
 import time
 from typing import Callable, Iterator, Optional, Sequence
 
 from orchestrator.errors import BadInput, EnvironmentProblem
+from orchestrator.interrupt import STOP, interrupted
 from orchestrator.runs.scenario import Scenario
 from orchestrator.study.task import STATUS_ERROR, STATUS_LOST, FmuBundle, RunOutcome, Task, execute_run, \
     failed_outcome, warm_up
@@ -54,10 +54,6 @@ class Progress:
 
 # -- executors ------------------------------------------------------------------------------------
 OnDone = Callable[[str, RunOutcome], None]
-#: Set by the command line when the user interrupts (Ctrl-C). A run going on in this process is
-#: then not a result even when it ended "normally": the FMUs turn every exception raised inside
-#: them, KeyboardInterrupt included, into an FMU error, so the run would look merely stopped.
-INTERRUPTED = threading.Event()
 
 
 class InProcessExecutor:
@@ -72,8 +68,8 @@ class InProcessExecutor:
                 outcome = self.task(scenario, bundle)
             except Exception as e:
                 outcome = failed_outcome(STATUS_ERROR, f"{type(e).__name__}: {e}")
-            if INTERRUPTED.is_set():
-                raise KeyboardInterrupt
+            if STOP.is_set():  # the user interrupted: what the run returned is not a result
+                raise interrupted()
             on_done(key, outcome)
 
 

@@ -2,7 +2,8 @@
 
 Read from the source with ast (every import, also those inside functions, since a lazy import
 is a dependency all the same): plant <- controller <- fmus <- orchestrator, and inside
-orchestrator errors <- master <- runs <- {study, interop} <- cli. The master uses nothing of
+orchestrator {errors, interrupt} <- master <- runs <- {study, interop} <- cli (the master uses
+no interrupt: a run's interruption is the runner's business). The master uses nothing of
 fmus but fmus.native (to compile its optional C step loop), never the FMU builder.
 """
 from __future__ import annotations
@@ -22,14 +23,16 @@ LAYERS = {
     "fmus": {"controller", "plant", "rpic_fmi", "fmus.native"},
     "orchestrator": set(),  # the package's __init__: only a docstring
     "orchestrator.errors": set(),
+    "orchestrator.interrupt": set(),  # the signals of the command line: what the runner and the pools ask
     "orchestrator.master": {"orchestrator.errors", "fmus.native"},
-    "orchestrator.runs": {"orchestrator.errors", "orchestrator.master", "controller", "plant", "fmus"},
-    "orchestrator.study": {"orchestrator.errors", "orchestrator.master", "orchestrator.runs", "controller", "plant",
-                           "fmus", "fmus.native"},  # the cache, for the FMU bundle a worker writes
+    "orchestrator.runs": {"orchestrator.errors", "orchestrator.interrupt", "orchestrator.master", "controller", "plant",
+                          "fmus"},
+    "orchestrator.study": {"orchestrator.errors", "orchestrator.interrupt", "orchestrator.master", "orchestrator.runs",
+                           "controller", "plant", "fmus", "fmus.native"},  # the cache, for the FMU bundle a worker writes
     "orchestrator.interop": {"orchestrator.errors", "orchestrator.master", "orchestrator.runs", "controller", "plant",
                              "fmus"},
-    "orchestrator.cli": {"orchestrator.errors", "orchestrator.master", "orchestrator.runs", "orchestrator.study",
-                         "orchestrator.interop", "controller", "plant", "fmus"},
+    "orchestrator.cli": {"orchestrator.errors", "orchestrator.interrupt", "orchestrator.master", "orchestrator.runs",
+                         "orchestrator.study", "orchestrator.interop", "controller", "plant", "fmus"},
 }
 PROJECT = ("plant", "controller", "fmus", "orchestrator", "rpic_fmi")
 

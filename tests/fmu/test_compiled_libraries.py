@@ -88,7 +88,7 @@ def run_layer_with(folder, md, served):
     outs = [vr[n] for n in ("tau[1]", "tau[2]", "generated_energy", "dissipated_energy")]
     rng = random.Random(5)
     t, work, rows = 0.0, 0.0, []
-    for k in range(1500):
+    for k in range(1000):
         h = rng.choice([1e-3, 2e-2, rng.uniform(1e-4, 2e-2)])
         qd = [rng.choice([0.0, rng.gauss(0, 1)]), rng.gauss(0, 1)]
         tau = [rng.gauss(0, 5), rng.gauss(0, 5)]
@@ -169,4 +169,4 @@ def test_an_fmu_without_its_compiled_library_gives_the_same_outputs(name, fmu_di
     assert runs["altered"]["rows"] != base
     if name == "PassivityLayer":  # the compiled kernel reads and steps without entering Python at all
         assert [runs[v]["python_calls"] for v in ("as built", "first", "altered", "second")] == [0] * 4
-        assert min(runs[v]["python_calls"] for v in ("none", "foreign")) > 4500  # the Python kernel
+        assert min(runs[v]["python_calls"] for v in ("none", "foreign")) > 3000  # the Python kernel

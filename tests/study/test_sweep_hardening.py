@@ -235,7 +235,7 @@ def test_ctrl_c_during_a_sweep_stops_it_in_one_line_and_keeps_the_store(tmp_path
     assert "Traceback" not in stderr, stderr
     stored = list((out / "runs").glob("[!.]*.npz"))
     assert stored == list((out / "runs").glob("*.npz"))  # and nothing half-written
-    assert f"interrupted: {len(stored)} runs stored; rerun to continue" in stderr, stderr
+    assert f"rpic: interrupted (SIGINT): {len(stored)} runs stored; rerun to continue" in stderr, stderr
     assert 1 <= len(stored) < 4
     store = RunStore(out / "runs")
     records = [store.record(p.stem) for p in stored]

@@ -1,0 +1,117 @@
+"""Ctrl-C (SIGINT) and SIGTERM: a command stops where it is, keeps what it recorded, says so in
+one line and exits with 128 + the signal's number (130, 143), as a shell reports a signal.
+
+The command line installs the handler around a command (``stopping_on_signals``). The first
+signal raises ``Interrupted``, a KeyboardInterrupt, wherever the main thread is; later ones are
+ignored, so that the cleanup (the rows recorded written, worker processes stopped, a Dask
+cluster closed) cannot be cut short. An FMU turns every exception raised inside it into an FMU
+error, the interruption included, so code that sees an FMU error asks ``STOP`` whether the
+interruption is what it is. Writes that must not be cut in half (a block of a CSV) run inside
+``signals_deferred``.
+
+``STOP`` is process-wide because a signal is: it is set only by the handler, in the process the
+user signalled.
+"""
+from __future__ import annotations
+
+import contextlib
+import signal
+import threading
+from typing import Iterator
+
+SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+
+class Interrupted(KeyboardInterrupt):
+    """The command was stopped by the signal ``signum``; ``kept`` says what it leaves behind."""
+
+    def __init__(self, signum: int = signal.SIGINT, kept: str = ""):
+        super().__init__(signum, kept)
+        self.signum, self.kept = int(signum), kept
+
+    @property
+    def exit_code(self) -> int:
+        return 128 + self.signum
+
+    def line(self) -> str:
+        """The one line the command line prints."""
+        name = signal.Signals(self.signum).name
+        return f"interrupted ({name})" + (f": {self.kept}" if self.kept else "")
+
+
+class Stop:
+    """Whether, and by which signal, the user stopped this process."""
+
+    def __init__(self) -> None:
+        self._event = threading.Event()
+        self.signum = int(signal.SIGINT)
+
+    def request(self, signum: int) -> None:
+        self.signum = int(signum)
+        self._event.set()
+
+    def is_set(self) -> bool:
+        return self._event.is_set()
+
+    def clear(self) -> None:
+        self._event.clear()
+        self.signum = int(signal.SIGINT)
+
+
+STOP = Stop()
+
+
+def interrupted(kept: str = "") -> Interrupted:
+    """The Interrupted of the signal received (SIGINT when none was: a KeyboardInterrupt raised
+    by other means)."""
+    return Interrupted(STOP.signum, kept)
+
+
+def _in_main_thread() -> bool:
+    return threading.current_thread() is threading.main_thread()
+
+
+@contextlib.contextmanager
+def stopping_on_signals() -> Iterator[None]:
+    """Context: the first SIGINT or SIGTERM raises Interrupted and sets STOP; the handlers of
+    before come back on the way out. Outside the main thread (where Python runs no signal
+    handler) it does nothing."""
+    if not _in_main_thread():
+        yield
+        return
+
+    def first(signum, frame):
+        for s in SIGNALS:
+            signal.signal(s, signal.SIG_IGN)
+        STOP.request(signum)
+        raise Interrupted(signum)
+
+    STOP.clear()
+    previous = {s: signal.signal(s, first) for s in SIGNALS}
+    try:
+        yield
+    finally:
+        for s, handler in previous.items():
+            signal.signal(s, handler)
+
+
+@contextlib.contextmanager
+def signals_deferred() -> Iterator[None]:
+    """Context: a SIGINT or SIGTERM that arrives inside is handled as it ends, so that what is
+    written inside is written whole."""
+    if not _in_main_thread():
+        yield
+        return
+    before = signal.pthread_sigmask(signal.SIG_BLOCK, SIGNALS)
+    try:
+        yield
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, before)
+
+
+def ignore_interrupts() -> None:
+    """For worker processes: Ctrl-C in a terminal reaches the whole process group, and the
+    command, not each worker with a traceback of its own, decides what stops; SIGTERM, which the
+    command sends to stop a worker, stops it (a forked worker inherits the command's handler)."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)

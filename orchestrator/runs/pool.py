@@ -1,0 +1,51 @@
+"""The worker processes of ``rpic reproduce`` and ``rpic budget``: a process pool that, when the
+command is interrupted or fails, stops at once (runs not started are cancelled, the workers
+running one are terminated) instead of waiting for every queued run, and leaves no process
+behind. The workers ignore Ctrl-C, which a terminal sends to the whole process group: the
+command decides what stops."""
+from __future__ import annotations
+
+import contextlib
+from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from typing import Iterable, Iterator
+
+from orchestrator.errors import warnings_in_one_line
+from orchestrator.interrupt import ignore_interrupts
+
+
+def _worker_setup() -> None:
+    warnings_in_one_line()
+    ignore_interrupts()
+
+
+@contextlib.contextmanager
+def process_pool(workers: int) -> Iterator[ProcessPoolExecutor]:
+    """Context: a pool of ``workers`` processes, shut down on the way out; at once on an error
+    or an interruption."""
+    pool = ProcessPoolExecutor(max_workers=workers, initializer=_worker_setup)
+    try:
+        yield pool
+    except BaseException:
+        # the processes as the pool knows them (a private attribute since Python 3.2, still in
+        # 3.13): shutdown(wait=False) alone leaves the running ones to finish their run
+        processes = list(getattr(pool, "_processes", {}).values())
+        pool.shutdown(wait=False, cancel_futures=True)
+        for p in processes:
+            p.terminate()
+        for p in processes:
+            p.join(timeout=5)
+            if p.is_alive():  # a worker that does not stop on SIGTERM
+                p.kill()
+                p.join(timeout=5)
+        raise
+    pool.shutdown(wait=True)
+
+
+def as_they_end(futures: Iterable[Future], poll: float = 0.25) -> Iterator[Future]:
+    """The futures as they end, like concurrent.futures.as_completed, but waking every ``poll``
+    seconds: a signal may be delivered to one of the pool's threads, and a main thread blocked
+    in a wait without a timeout would hear of it only when the next run ends."""
+    pending = set(futures)
+    while pending:
+        done, pending = wait(pending, timeout=poll, return_when=FIRST_COMPLETED)
+        yield from done

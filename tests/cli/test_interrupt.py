@@ -1,0 +1,159 @@
+"""Ctrl-C and SIGTERM (orchestrator/interrupt.py): a command stops where it is, keeps what it
+recorded, says what in one line and exits with 128 + the signal (130, 143); no traceback, no
+process left behind, no half-written file. Each command runs as the user runs it, in a process
+(and a session) of its own, and is signalled while it works."""
+from __future__ import annotations
+
+import csv
+import errno
+import os
+import re
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from orchestrator.cli.shared import MARKER
+from orchestrator.errors import EnvironmentProblem
+from orchestrator.runs import stream as stream_module
+from orchestrator.runs.runner import RunResult
+from orchestrator.runs.scenario import Scenario
+
+ROOT = Path(__file__).resolve().parents[2]
+
+pytestmark = pytest.mark.skipif(not sys.platform.startswith("linux"), reason="signals as on Linux")
+
+
+def signalled(argv: list[str], cwd: Path, sig: int, after: float, group: bool) -> tuple[int, str]:
+    """Run ``rpic argv``, send ``sig`` after ``after`` s (to the whole process group, as a
+    terminal's Ctrl-C does, or to the command alone, as kill does); its exit code and stderr,
+    once no process of its session is left."""
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(filter(None, [str(ROOT), os.environ.get("PYTHONPATH")]))}
+    proc = subprocess.Popen([sys.executable, "-m", "orchestrator.cli", *argv], env=env, cwd=cwd, text=True,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True)
+    time.sleep(after)
+    assert proc.poll() is None, proc.communicate()
+    (os.killpg if group else os.kill)(proc.pid, sig)
+    try:
+        _, err = proc.communicate(timeout=60)
+    except subprocess.TimeoutExpired:
+        os.killpg(proc.pid, signal.SIGKILL)
+        raise
+    deadline = time.monotonic() + 10
+    while time.monotonic() < deadline and _session_alive(proc.pid):
+        time.sleep(0.1)
+    assert not _session_alive(proc.pid), "a process of the command is left behind"
+    return proc.returncode, err
+
+
+def _session_alive(sid: int) -> bool:
+    out = subprocess.run(["ps", "-e", "-o", "sid=,stat="], capture_output=True, text=True).stdout
+    return any(int(s) == sid and not st.startswith("Z") for s, st in (line.split() for line in out.splitlines()))
+
+
+def last_line(err: str) -> str:
+    assert "Traceback" not in err, err
+    return err.strip().splitlines()[-1]
+
+
+def whole_rows(path: Path) -> int:
+    """The CSV's rows, each as wide as its header, the file ending with a newline."""
+    text = path.read_text()
+    assert text.endswith("\n")
+    rows = list(csv.reader(text.splitlines()))
+    assert all(len(r) == len(rows[0]) for r in rows)
+    return len(rows) - 1
+
+
+@pytest.mark.parametrize("sig, group", [(signal.SIGINT, True), (signal.SIGTERM, False)], ids=["ctrl-c", "sigterm"])
+def test_an_interrupted_run_keeps_every_row_it_recorded(tmp_path, fmu_dir, sig, group):
+    out = tmp_path / "out"
+    code, err = signalled(["run", "--fmu-dir", str(fmu_dir), "--stop", "8", "--step", "2e-5", "--out", str(out)],
+                          tmp_path, sig, 3.0, group)
+    line = last_line(err)
+    assert code == 128 + sig, err
+    m = re.fullmatch(rf"rpic: interrupted \({signal.Signals(sig).name}\): '(.+)' keeps the (\d+) rows recorded, "
+                     rf"to t = ([0-9.e+-]+) s", line)
+    assert m, line
+    path = Path(m.group(1))
+    assert path == out / "pic_exact.csv" and whole_rows(path) == int(m.group(2)) > 0
+    with path.open() as fh:
+        t_last = float(fh.readlines()[-1].split(",")[0])
+    assert f"{t_last:.6g}" == m.group(3)
+
+
+def test_an_interrupted_reproduce_stops_its_workers_and_writes_what_ended(tmp_path, fmu_dir):
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "ic.csv").write_text("an earlier reproduce's\n")  # a set is of one run: it goes
+    code, err = signalled(["reproduce", "--fmu-dir", str(fmu_dir), "--stop", "8", "--step", "1e-4", "--workers", "2",
+                           "--out", str(out)], tmp_path, signal.SIGTERM, 4.5, group=False)
+    line = last_line(err)
+    assert code == 143, err
+    m = re.fullmatch(r"rpic: interrupted \(SIGTERM\): (\d) of 4 cases written to '(.+)'(?: \((.+)\) with their "
+                     r"summary)?; not run to the end: (.+)", line)
+    assert m, line
+    written = m.group(3).split(", ") if m.group(3) else []
+    assert int(m.group(1)) == len(written) < 4
+    names = {p.name for p in out.iterdir()}
+    assert not [n for n in names if n.startswith(".") and n != MARKER], names  # no half-written file
+    assert {n for n in names if n.endswith(".csv") and not n.startswith("summary")} == {f"{c}.csv" for c in written}
+    if written:
+        with (out / "summary.csv").open() as fh:
+            assert len(list(csv.DictReader(fh))) == len(written)
+
+
+def test_an_interrupted_budget_writes_the_runs_that_ended(tmp_path, fmu_dir):
+    out = tmp_path / "out"
+    code, err = signalled(["budget", "--fmu-dir", str(fmu_dir), "--cases", "pic_exact,rpic", "--algorithms",
+                           "gauss-seidel", "--steps", "1e-4,2e-4", "--trace-step", "2e-4", "--stop", "4", "--workers",
+                           "2", "--out", str(out)], tmp_path, signal.SIGINT, 4.0, group=True)
+    line = last_line(err)
+    assert code == 130, err
+    m = re.fullmatch(r"rpic: interrupted \(SIGINT\): (?:budget\.csv holds the (\d) of 4 runs that ended, the figures "
+                     r"are not drawn|no run had ended, nothing written)", line)
+    assert m, line
+    if m.group(1):
+        assert whole_rows(out / "budget.csv") == int(m.group(1)) and not (out / "budget.png").exists()
+    else:
+        assert not (out / "budget.csv").exists()
+
+
+def test_a_full_disk_leaves_the_csv_at_its_last_whole_row_and_says_how_far(tmp_path, monkeypatch):
+    """The write that fails cuts a row in half: the CSV goes back to its last whole row."""
+    path = tmp_path / "pic_exact.csv"
+    sink = stream_module.CsvStream(path)
+    real = stream_module.write_csv_rows
+
+    def chunk(t0: float) -> RunResult:
+        t = t0 + np.arange(5) * 1e-3
+        cols = {"plant.q[1]": np.sin(t), "plant.q[2]": np.cos(t)}
+        return RunResult(Scenario(), t, cols, {}, True, None, 0.0, 4, "", "")
+
+    def fill_up(fh, cols):  # the second block runs out of room in the middle of its third row
+        text = "\n".join(",".join(f"{v:.12g}" for v in row) for row in zip(*cols.values()))
+        fh.write(text[: len(text) // 2])
+        fh.flush()
+        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+
+    monkeypatch.setattr(stream_module.analysis.Accumulator, "series", lambda self, c: _NoColumns())
+    monkeypatch.setattr(stream_module.analysis.Accumulator, "add", lambda self, c, s: None)
+    sink(chunk(0.0))
+    monkeypatch.setattr(stream_module, "write_csv_rows", fill_up)
+    with pytest.raises(EnvironmentProblem) as e:
+        sink(chunk(0.005))
+    monkeypatch.setattr(stream_module, "write_csv_rows", real)
+    rows = list(csv.reader(path.read_text().splitlines()))
+    assert path.read_text().endswith("\n") and all(len(r) == len(rows[0]) for r in rows)
+    assert len(rows) == 1 + 5 + 2  # the first block, and the second's rows that were whole
+    assert str(e.value).endswith(f"it keeps the rows written, to t = {float(rows[-1][0]):.6g} s")
+    assert "No space left on device" in str(e.value)
+
+
+class _NoColumns:
+    def columns(self) -> dict:
+        return {}

@@ -1,0 +1,49 @@
+"""An output folder is one command's (orchestrator/cli/shared.py, ``claimed``): a second command
+writing there while the first runs is refused, and so is another command's folder; a run refused
+at initialization leaves no folder behind; the same command again replaces its results."""
+from __future__ import annotations
+
+import fcntl
+
+from orchestrator.cli.main import main
+from orchestrator.cli.shared import MARKER
+from orchestrator.errors import EXIT_BAD_INPUT, EXIT_ENVIRONMENT
+
+TINY_RUN = ["--stop", "0.05"]
+TINY_SWEEP = ["sweep", "--in-process", "--stop", "0.05", "--cases", "rpic", "--algorithms", "jacobi", "--steps",
+              "1e-3,2e-3", "--phases", "1", "--verify", "0"]
+
+
+def test_a_folder_being_written_is_refused_in_one_line(tmp_path, fmu_dir, capsys):
+    out = tmp_path / "out"
+    out.mkdir()
+    with (out / MARKER).open("a+") as other:  # another rpic run, still running
+        other.write("run 4242\n")
+        other.flush()
+        fcntl.flock(other, fcntl.LOCK_EX)
+        code = main(["run", *TINY_RUN, "--fmu-dir", str(fmu_dir), "--out", str(out)])
+    err = capsys.readouterr().err
+    assert code == EXIT_ENVIRONMENT and err.count("\n") == 1, err
+    assert f"'{out}' is being written by rpic run, process 4242; wait until it ends" in err
+    assert [p.name for p in out.iterdir()] == [MARKER]
+
+
+def test_another_commands_folder_is_refused_and_left_as_it_is(tmp_path, fmu_dir, capsys):
+    out = tmp_path / "out"
+    assert main(["reproduce", *TINY_RUN, "--workers", "1", "--fmu-dir", str(fmu_dir), "--out", str(out)]) == 0
+    before = {p.name: p.read_bytes() for p in out.iterdir()}
+    capsys.readouterr()
+    code = main([*TINY_SWEEP, "--fmu-dir", str(fmu_dir), "--out", str(out)])
+    err = capsys.readouterr().err
+    assert code == EXIT_BAD_INPUT and err.count("\n") == 1, err
+    assert f"'{out}' holds the results of rpic reproduce; choose another --out for rpic sweep" in err
+    assert {p.name: p.read_bytes() for p in out.iterdir()} == before
+    # the same command again: its results replace the earlier ones
+    assert main(["reproduce", *TINY_RUN, "--workers", "1", "--fmu-dir", str(fmu_dir), "--out", str(out)]) == 0
+
+
+def test_a_run_refused_at_initialization_leaves_no_folder(tmp_path, fmu_dir, capsys):
+    out = tmp_path / "out"
+    code = main(["run", *TINY_RUN, "--set", "plant.q0[2]=0", "--fmu-dir", str(fmu_dir), "--out", str(out)])
+    assert code == EXIT_BAD_INPUT and "near-singular" in capsys.readouterr().err
+    assert not out.exists()
