@@ -313,18 +313,27 @@ static void host_emit(fmi2CallbackLogger logger, fmi2ComponentEnvironment env, c
     logger(env, instance != NULL ? instance : "", status, category != NULL ? category : category_for(status), esc);
 }
 
-static int category_selected(const ShimInstance *s, const char *category)
+static int one_selected(const ShimInstance *s, const char *category)
 {
     int k;
-    if (s->categories == 0 || (s->categories & (1u << LOG_ALL_BIT))) {
-        return 1;
-    }
     for (k = 0; k < N_CATEGORIES; ++k) {
         if (category != NULL && strcmp(category, k_categories[k]) == 0) {
             return (s->categories >> k) & 1u;
         }
     }
     return 0;
+}
+
+/* A message reaches the host when the host selected its category, or the category of its
+   status: FMI 2.0's logStatusError is every message of an fmi2Error, whatever its own category
+   (the controller's singular pose is logged as logSingularPose and as an error). */
+static int category_selected(const ShimInstance *s, const char *category, fmi2Status status)
+{
+    if (s->categories == 0 || (s->categories & (1u << LOG_ALL_BIT))) {
+        return 1;
+    }
+    return one_selected(s, category) || (status != fmi2OK && status != fmi2Pending &&
+                                         one_selected(s, category_for(status)));
 }
 
 /* Every message of an instance goes through here: it makes the call worse, is remembered when
@@ -340,7 +349,7 @@ static void instance_emit(ShimInstance *s, fmi2Status status, const char *catego
     if (category == NULL || category[0] == '\0') {
         category = category_for(status);
     }
-    if (s->hostLoggingOn && category_selected(s, category)) {
+    if (s->hostLoggingOn && category_selected(s, category, status)) {
         host_emit(s->hostLogger, s->hostEnv, s->name, status, category, text);
     }
 }

@@ -172,7 +172,8 @@ def test_every_start_value_reads_back_as_the_fmus_own(fmu_dir, name, tmp_path):
 
 def test_every_declared_log_category_is_accepted_and_selects_its_messages(fmu_dir, tmp_path):
     """fmi2SetDebugLogging takes each category the model declares (the controller's own
-    logSingularPose too), and a host that selects only that one gets the singular pose's message."""
+    logSingularPose too), and a host that selects only that one, or only logStatusError (FMI
+    2.0: every message of an fmi2Error), gets the singular pose's message."""
     from fmpy import extract, read_model_description
     from fmpy_hosts import host_callbacks, instantiate
     for name in ("ArmWall", "ImpedanceController", "PassivityLayer"):
@@ -180,23 +181,30 @@ def test_every_declared_log_category_is_accepted_and_selects_its_messages(fmu_di
         md = read_model_description(path)
         declared = [c.name for c in md.logCategories]
         assert "logAll" in declared and ("logSingularPose" in declared) == (name == "ImpedanceController")
-        log = []
-        fmu = instantiate(md, extract(path, unzipdir=str(tmp_path / name)), host_callbacks(log.append), name)
+        folder = extract(path, unzipdir=str(tmp_path / name))
+        fmu = instantiate(md, folder, host_callbacks(lambda r: None), name)
         try:
             for category in declared:
                 fmu.setDebugLogging(True, [category])  # raises unless fmi2OK
-            if name == "ImpedanceController":
-                vr = {v.name: v.valueReference for v in md.modelVariables}
-                fmu.setupExperiment(startTime=0.0)
-                fmu.enterInitializationMode()
-                fmu.exitInitializationMode()
-                fmu.setReal([vr["q[2]"]], [0.0])  # the stretched pose: J(q) singular
-                del log[:]
-                with pytest.raises(FMICallException) as e:
-                    fmu.getReal([vr["tau[1]"]])
-                assert e.value.status == 3
-                assert log and all(r[2] == "logSingularPose" for r in log), log
-                assert any("near-singular" in r[3] for r in log), log
+        finally:
+            fmu.freeInstance()
+    md = read_model_description(str(fmu_dir / "ImpedanceController.fmu"))
+    vr = {v.name: v.valueReference for v in md.modelVariables}
+    for selected in ("logSingularPose", "logStatusError"):
+        log = []
+        fmu = instantiate(md, tmp_path / "ImpedanceController", host_callbacks(log.append), selected)
+        try:
+            fmu.setDebugLogging(True, [selected])
+            fmu.setupExperiment(startTime=0.0)
+            fmu.enterInitializationMode()
+            fmu.exitInitializationMode()
+            fmu.setReal([vr["q[2]"]], [0.0])  # the stretched pose: J(q) singular
+            del log[:]
+            with pytest.raises(FMICallException) as e:
+                fmu.getReal([vr["tau[1]"]])
+            assert e.value.status == 3
+            assert log and all(r[2] == "logSingularPose" for r in log), (selected, log)
+            assert any("near-singular" in r[3] for r in log), (selected, log)
         finally:
             fmu.freeInstance()
 
