@@ -368,3 +368,44 @@ def test_served_torque_says_which_output_the_plant_holds_and_then_no_read_matter
         assert _layer_trajectory(layer_fmu, served, order, recorder=False) == plain, order
         assert _layer_trajectory(layer_fmu, served, order, recorder=True) == plain, order
     assert _layer_trajectory(layer_fmu, 0, "jacobi", recorder=True) != _layer_trajectory(layer_fmu, 0, "jacobi", False)
+
+
+def _dissipated(layer_fmu, served: int, qds: list) -> list[float]:
+    """dissipated_energy after each of the steps at the velocities ``qds`` (the controller's torque
+    0, the plant's work always more than the samples account: the damper acts at every point)."""
+    md, folder = layer_fmu
+    vr = {v.name: v.valueReference for v in md.modelVariables}
+    ins, outs = [vr[n] for n in INPUTS], [vr[n] for n in OUTPUTS]
+    fmu = FMU2Slave(guid=md.guid, unzipDirectory=folder, modelIdentifier=md.coSimulation.modelIdentifier,
+                    instanceName="layer-dissipated")
+    fmu.instantiate()
+    try:
+        fmu.setInteger([vr["served_torque"]], [served])
+        fmu.setupExperiment(startTime=0.0)
+        fmu.enterInitializationMode()
+        fmu.setReal(ins, [0.0, 0.0, *qds[0], 0.0])
+        fmu.exitInitializationMode()
+        D, W = [], 0.0
+        for k, qd in enumerate(qds):
+            W += 1e-3
+            fmu.setReal(ins, [0.0, 0.0, *qd, W])
+            fmu.doStep(currentCommunicationPoint=k * 1e-3, communicationStepSize=1e-3)
+            D.append(fmu.getReal(outs)[3])
+        fmu.terminate()
+        return D
+    finally:
+        fmu.freeInstance()
+
+
+def test_with_gauss_seidel_the_layer_only_dissipates_under_jacobi_a_reversal_gives_back(layer_fmu):
+    """The damping -beta qd acts against the velocity it is computed from. With Gauss-Seidel that
+    is the velocity the step starts from: D never decreases, at reversals too. Under Jacobi the
+    plant holds it from a velocity a step newer: at a reversal D falls, by beta qd_k-1 . qd_k h."""
+    rng = random.Random(11)
+    qds = [(rng.choice([-1, 1]) * rng.uniform(0.1, 2), rng.uniform(-2, 2)) for _ in range(300)]
+    gs = _dissipated(layer_fmu, 1, qds)
+    assert all(b >= a for a, b in zip(gs, gs[1:])) and gs[-1] > 0
+    jacobi = _dissipated(layer_fmu, 2, qds)
+    falls = [k for k in range(1, len(jacobi)) if jacobi[k] < jacobi[k - 1]]
+    reversals = {k for k in range(1, len(qds)) if dot(qds[k - 1], qds[k]) < 0}
+    assert falls and set(falls) <= reversals | {k + 1 for k in reversals}, (falls, sorted(reversals))
