@@ -134,9 +134,17 @@ def ensure_fmus(out_dir: Path | None = None) -> dict[str, Path]:
         return {n: folder / f"{n}.fmu" for n in SLAVES}
     out_dir = Path(out_dir)
     paths = {n: out_dir / f"{n}.fmu" for n in SLAVES}
+    for p in paths.values():  # a folder (or a device) under an FMU's name is not to be built over
+        if p.exists() and not p.is_file():
+            raise NotAnFmu(f"{p} is not a file: an FMU of that name goes there; move it away or choose "
+                           f"another --fmu-dir")
     if not all(p.is_file() for p in paths.values()):
         return build_fmus(out_dir)
     return paths
+
+
+class NotAnFmu(ValueError):
+    """Something that is not a file stands where an FMU goes."""
 
 
 # ---- vendoring under a namespace of the FMU's own (one process, many versions) -------------

@@ -40,11 +40,14 @@ class Interrupted(KeyboardInterrupt):
 
 
 class Stop:
-    """Whether, and by which signal, the user stopped this process."""
+    """Whether, and by which signal, the user stopped this process; and whether the main thread
+    is inside ``signals_deferred`` (the handler then only notes the signal)."""
 
     def __init__(self) -> None:
         self._event = threading.Event()
         self.signum = int(signal.SIGINT)
+        self.deferring = 0
+        self.pending = False
 
     def request(self, signum: int) -> None:
         self.signum = int(signum)
@@ -56,6 +59,7 @@ class Stop:
     def clear(self) -> None:
         self._event.clear()
         self.signum = int(signal.SIGINT)
+        self.deferring, self.pending = 0, False
 
 
 STOP = Stop()
@@ -84,6 +88,9 @@ def stopping_on_signals() -> Iterator[None]:
         for s in SIGNALS:
             signal.signal(s, signal.SIG_IGN)
         STOP.request(signum)
+        if STOP.deferring:  # raised as the deferring context ends
+            STOP.pending = True
+            return
         raise Interrupted(signum)
 
     STOP.clear()
@@ -97,16 +104,21 @@ def stopping_on_signals() -> Iterator[None]:
 
 @contextlib.contextmanager
 def signals_deferred() -> Iterator[None]:
-    """Context: a SIGINT or SIGTERM that arrives inside is handled as it ends, so that what is
-    written inside is written whole."""
+    """Context: a SIGINT or SIGTERM that arrives inside raises Interrupted as it ends, so that
+    what is written inside is written whole. (Not the signal mask: the handler runs in the main
+    thread whichever thread the signal reached, and a pool or a progress bar has threads.) An
+    exception raised inside goes on as it is: the stop is still in STOP."""
     if not _in_main_thread():
         yield
         return
-    before = signal.pthread_sigmask(signal.SIG_BLOCK, SIGNALS)
+    STOP.deferring += 1
     try:
         yield
     finally:
-        signal.pthread_sigmask(signal.SIG_SETMASK, before)
+        STOP.deferring -= 1
+    if not STOP.deferring and STOP.pending:
+        STOP.pending = False
+        raise Interrupted(STOP.signum)
 
 
 def ignore_interrupts() -> None:

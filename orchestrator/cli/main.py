@@ -10,15 +10,19 @@ from __future__ import annotations
 
 import sys
 import warnings
-from typing import Optional, Sequence
+from typing import TYPE_CHECKING, Optional, Sequence
 
-from orchestrator.cli import runs, ssp, sweep
-from orchestrator.cli.shared import OneLineParser
 from orchestrator.errors import RpicError, show_warning_in_one_line
 from orchestrator.interrupt import Interrupted, interrupted, stopping_on_signals
 
+if TYPE_CHECKING:
+    from orchestrator.cli.shared import OneLineParser
 
-def build_parser() -> OneLineParser:
+
+def build_parser() -> "OneLineParser":
+    from orchestrator.cli import runs, ssp, sweep
+    from orchestrator.cli.shared import OneLineParser
+
     p = OneLineParser(prog="rpic", description=__doc__.splitlines()[0])
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND", parser_class=OneLineParser)
     runs.register(sub)  # build-fmus, run (also --ssp), reproduce
@@ -28,7 +32,12 @@ def build_parser() -> OneLineParser:
 
 
 def main(argv: Optional[Sequence[str]] = None) -> int:
-    args = build_parser().parse_args(argv)
+    try:  # a Ctrl-C while the command line is still being imported and parsed
+        args = build_parser().parse_args(argv)
+    except KeyboardInterrupt:
+        stop = interrupted()
+        print(f"rpic: {stop.line()}", file=sys.stderr)
+        return stop.exit_code
     with warnings.catch_warnings(), stopping_on_signals():
         warnings.showwarning = show_warning_in_one_line
         try:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import math
+import os
 import re
 import sys
 from dataclasses import replace
@@ -101,19 +102,21 @@ def add_scenario_options(q: argparse.ArgumentParser, *, case: bool = True, coupl
 
 def fmu_dir(args: argparse.Namespace) -> Path:
     """The folder of the FMUs, built there (or in the cache) when missing."""
-    from fmus.build import ensure_fmus
+    from fmus.build import NotAnFmu, ensure_fmus
 
     from orchestrator.master.simulator import read_fmu_description
 
     folder = Path(args.fmu_dir) if getattr(args, "fmu_dir", None) else None
     try:
         paths = ensure_fmus(folder)
+    except NotAnFmu as e:
+        raise BadInput(str(e)) from None
     except OSError as e:
         raise EnvironmentProblem(f"cannot build the FMUs ({e}); give --fmu-dir or RPIC_FMU_DIR a writable "
                                  f"folder") from None
     for name, path in paths.items():  # before any run: a broken FMU is refused, never run into errors
         try:
-            read_fmu_description(path, str(path), name)
+            read_fmu_description(path, str(path), name, whole=True)
         except BadInput as e:
             raise BadInput(f"{e}; rebuild it: rpic build-fmus --out {str(path.parent)!r}") from None
     return next(iter(paths.values())).parent
@@ -141,22 +144,20 @@ def claimed(out: Path, command: str) -> Iterator[None]:
     locked with flock); a command that wrote nothing (a run refused at initialization) leaves the
     folder as it found it, or none."""
     import fcntl
-    import os
 
     out = Path(out)
     created = not out.exists()
     before = set() if created else {p.name for p in out.iterdir()}
     try:
         out.mkdir(parents=True, exist_ok=True)
-        fh = (out / MARKER).open("a+")
+        folder = os.open(out, os.O_RDONLY | os.O_DIRECTORY)  # the lock: the folder itself, not a file in it
     except OSError as e:
         raise EnvironmentProblem(f"cannot write the results to {str(out)!r} ({e.strerror or e}); choose a "
                                  f"writable --out") from None
     try:
-        fh.seek(0)
-        said = fh.read().split()
+        said = _marker(out)
         try:
-            fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            fcntl.flock(folder, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
             holder = f"rpic {said[0]}, process {said[1]}" if len(said) > 1 else "another rpic command"
             raise EnvironmentProblem(f"{str(out)!r} is being written by {holder}; wait until it ends or choose "
@@ -164,17 +165,34 @@ def claimed(out: Path, command: str) -> Iterator[None]:
         if said and said[0] != command:
             raise BadInput(f"{str(out)!r} holds the results of rpic {said[0]}; choose another --out for rpic "
                            f"{command} (or remove that folder)")
-        fh.seek(0)
-        fh.truncate()
-        fh.write(f"{command} {os.getpid()}\n")
-        fh.flush()
+        try:
+            (out / MARKER).unlink(missing_ok=True)  # not written through: a link there is not followed
+            with (out / MARKER).open("x") as fh:
+                fh.write(f"{command} {os.getpid()}\n")
+        except OSError as e:
+            raise EnvironmentProblem(f"cannot write the results to {str(out)!r} ({e.strerror or e}); choose a "
+                                     f"writable --out") from None
         yield
     finally:
-        fh.close()  # and the lock with it
+        os.close(folder)  # and the lock with it
         if {p.name for p in out.iterdir()} - before == {MARKER}:  # it wrote nothing: the folder as it was
             (out / MARKER).unlink(missing_ok=True)
             if created:
                 out.rmdir()
+
+
+def _marker(out: Path) -> list[str]:
+    """What the marker says: [command, process], or [] when there is none or it is not one of
+    ours (empty, unreadable, not text, naming no command)."""
+    try:
+        said = (out / MARKER).read_text(encoding="utf-8", errors="replace").split()
+    except (OSError, ValueError):
+        return []
+    return said if said and said[0] in COMMANDS_WITH_FOLDERS else []
+
+
+#: the commands that claim their --out folder
+COMMANDS_WITH_FOLDERS = ("run", "reproduce", "budget", "sweep")
 
 
 @contextlib.contextmanager

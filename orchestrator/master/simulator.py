@@ -10,6 +10,7 @@ from __future__ import annotations
 import ctypes
 import shutil
 import zipfile
+import zlib
 from dataclasses import dataclass
 from pathlib import Path, PurePosixPath
 from typing import IO, NamedTuple, Optional, Sequence, Union
@@ -134,12 +135,22 @@ def _make_callbacks(sink: list[LogEntry]) -> fmi2CallbackFunctions:
     return callbacks
 
 
-def read_fmu_description(path: Path, what: str, model_identifier: Optional[str] = None):
+def read_fmu_description(path: Path, what: str, model_identifier: Optional[str] = None,
+                         whole: bool = False):
     """The model description of the FMU at ``path`` (fmpy's ModelDescription), checked: a safe zip
     archive with a readable modelDescription.xml for co-simulation and, when given, this
-    ``model_identifier`` (an FMU copied under another FMU's name is not that FMU). BadInput
-    naming ``what`` otherwise."""
+    ``model_identifier`` (an FMU copied under another FMU's name is not that FMU); with ``whole``,
+    every member read back against its CRC (what a command checks once before its runs).
+    BadInput naming ``what`` otherwise."""
     check_fmu_archive(path, what)
+    if whole:
+        try:
+            with zipfile.ZipFile(path) as z:
+                damaged = z.testzip()
+        except (zipfile.BadZipFile, zlib.error, OSError, ValueError) as e:  # zlib: a damaged compressed member
+            raise BadInput(f"{what} is not a readable FMU ({e})") from None
+        if damaged is not None:
+            raise BadInput(f"{what} is not a readable FMU (its member {damaged!r} is damaged: the CRC does not match)")
     try:
         md = read_model_description(str(path))
     except Exception as e:  # noqa: BLE001 - fmpy raises many kinds for one unreadable file
@@ -170,7 +181,10 @@ class Simulator:
         self._fmu: Optional[FMU2Slave] = None
         self._unzip_dir: Optional[str] = None
         try:
-            self._unzip_dir = extract(str(self.fmu_path))  # a fresh private folder (mode 0700)
+            try:
+                self._unzip_dir = extract(str(self.fmu_path))  # a fresh private folder (mode 0700)
+            except (zipfile.BadZipFile, zlib.error) as e:  # a damaged member
+                raise BadInput(f"{instance_name}: {self.fmu_path} is not a readable FMU ({e})") from None
             self._setup()
         except BaseException:
             self.close()  # nothing unpacked is left behind

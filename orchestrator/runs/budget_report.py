@@ -43,8 +43,6 @@ def run_budget(out_dir: Path, fmu_dir: Path, base: Scenario = Scenario(), cases:
                  for c, a, k, h in itertools.product(cases, algorithms, couplings, steps)]
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    for name in ("budget.csv", "budget.png", "trace.png"):  # an earlier budget's: the folder holds one
-        (out_dir / name).unlink(missing_ok=True)
     workers = workers or min(len(scenarios), os.cpu_count() or 1)
     ended: dict[int, dict] = {}  # the rows by the scenario's index, as the runs end
     traces = {}
@@ -60,8 +58,11 @@ def run_budget(out_dir: Path, fmu_dir: Path, base: Scenario = Scenario(), cases:
                       f"max R = {row['max_R']:.3g} J", file=sys.stderr, flush=True)
     except KeyboardInterrupt:
         rows = [ended[i] for i in sorted(ended)]
-        if rows:
-            write_rows(rows, out_dir / "budget.csv")
+        if rows:  # this budget's rows, and no figure of an earlier one beside them
+            with signals_deferred():
+                for name in ("budget.png", "trace.png"):
+                    (out_dir / name).unlink(missing_ok=True)
+                write_rows(rows, out_dir / "budget.csv")
         raise interrupted(f"budget.csv holds the {len(rows)} of {len(scenarios)} runs that ended, the "
                           f"figures are not drawn" if rows else "no run had ended, nothing written") from None
     rows = [ended[i] for i in sorted(ended)]  # in the order of the scenarios, as before

@@ -16,6 +16,26 @@ from orchestrator.interrupt import ignore_interrupts
 def _worker_setup() -> None:
     warnings_in_one_line()
     ignore_interrupts()
+    _die_with_the_command()
+
+
+def _die_with_the_command() -> None:
+    """A command killed outright (SIGKILL: no cleanup runs) must not leave its workers running on,
+    writing into its folder and holding it: on Linux the kernel kills a worker whose parent dies
+    (prctl PR_SET_PDEATHSIG)."""
+    import ctypes
+    import os
+    import signal
+    import sys
+
+    if not sys.platform.startswith("linux"):
+        return
+    try:
+        ctypes.CDLL(None, use_errno=True).prctl(1, int(signal.SIGKILL))  # 1: PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        return
+    if os.getppid() == 1:  # the command died before the request was made
+        os._exit(1)
 
 
 @contextlib.contextmanager

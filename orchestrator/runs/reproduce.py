@@ -28,19 +28,26 @@ class CaseOutcome:
 
 
 def run_case(scenario: Scenario, fmu_dir: Path, out_dir: Path, progress: bool = False) -> CaseOutcome:
-    """Run one case, analyse it, write its CSV and its figure: each under a name of its own
-    first, renamed into place when whole, so that a worker stopped on the way leaves no half
-    file under a case's name (``remove_parts`` clears what it leaves)."""
+    """Run one case, analyse it, write its CSV and its figure under names of their own
+    (``PART``): ``reproduce`` renames them into place once it has heard of the case, so that a
+    worker stopped on the way leaves no half file under a case's name, and an earlier set stays
+    whole until a case of this one has ended (``remove_parts`` clears what is left)."""
     result = run_scenario(scenario, fmu_dir, progress=progress)
     s = analysis.series(result)
     summary = analysis.summarize(result, s)
-    csv_path, fig = out_dir / f"{scenario.case}.csv", out_dir / f"{scenario.case}.png"
     csv_part, fig_part = out_dir / f"{PART}{scenario.case}.csv", out_dir / f"{PART}{scenario.case}.png"
     result.write_csv(csv_part, extra=s.columns())
     figures.case_figure(result, s, summary, fig_part)
-    os.replace(csv_part, csv_path)
-    os.replace(fig_part, fig)
-    return CaseOutcome(result, s, summary, csv_path, fig)
+    return CaseOutcome(result, s, summary, csv_part, fig_part)
+
+
+def _into_place(o: CaseOutcome) -> None:
+    """A case's files under their names."""
+    case = o.result.scenario.case
+    csv_path, fig = o.csv.with_name(f"{case}.csv"), o.figure.with_name(f"{case}.png")
+    os.replace(o.csv, csv_path)
+    os.replace(o.figure, fig)
+    o.csv, o.figure = csv_path, fig
 
 
 #: the prefix of a case's files while they are written
@@ -57,14 +64,15 @@ def reproduce(out_dir: Path, fmu_dir: Path, base: Scenario = Scenario(),
     """Run ``cases`` of ``base`` (default: all four) and write everything under out_dir."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    # the set of an earlier reproduce here goes first: what the folder holds is of one run
-    for name in [f"{c}.{ext}" for c in CASES for ext in ("csv", "png")] + list(SET_FILES):
-        (out_dir / name).unlink(missing_ok=True)
     scenarios = [replace(base, case=c) for c in cases]
     workers = workers or min(len(scenarios), os.cpu_count() or 1)
     outcomes: list[CaseOutcome] = []
 
     def done(o: CaseOutcome) -> None:
+        if not outcomes:  # the set of an earlier reproduce here goes: what the folder holds is of one run
+            for name in [f"{c}.{ext}" for c in CASES for ext in ("csv", "png")] + list(SET_FILES):
+                (out_dir / name).unlink(missing_ok=True)
+        _into_place(o)
         outcomes.append(o)
         end = "completed" if o.result.completed else f"stopped at {o.result.stopped_at:.3f} s"
         print(f"[{len(outcomes)}/{len(scenarios)}] {o.summary.case}: {end} "
@@ -82,10 +90,10 @@ def reproduce(out_dir: Path, fmu_dir: Path, base: Scenario = Scenario(),
             for s in scenarios:
                 done(run_case(s, fmu_dir, out_dir, progress=True))
     except KeyboardInterrupt:
-        remove_parts(out_dir)
         for f in futures:  # cases that ended before the interruption was heard count all the same
             if f not in heard and f.done() and not f.cancelled() and f.exception() is None:
                 done(f.result())
+        remove_parts(out_dir)
         finished = [o.summary.case for o in outcomes]
         if outcomes:
             with signals_deferred():
@@ -94,8 +102,14 @@ def reproduce(out_dir: Path, fmu_dir: Path, base: Scenario = Scenario(),
         raise interrupted(f"{len(outcomes)} of {len(cases)} cases written to {str(out_dir)!r}"
                           + (f" ({', '.join(finished)}) with their summary" if finished else "")
                           + f"; not run to the end: {', '.join(rest)}") from None
-    with signals_deferred():  # drawn whole: an interruption now is heard once the set is written
-        write_summary(outcomes, cases, out_dir)
+    except BaseException:  # a failed case, a full disk: no half file left under a name of ours
+        remove_parts(out_dir)
+        raise
+    try:
+        with signals_deferred():  # drawn whole: an interruption now is heard once the set is written
+            write_summary(outcomes, cases, out_dir)
+    except KeyboardInterrupt:
+        raise interrupted(f"all {len(outcomes)} cases and their summary written to {str(out_dir)!r}") from None
     return outcomes
 
 

@@ -17,6 +17,7 @@ from orchestrator.study.outcome import GroupResult, StudyOutcome
 from orchestrator.study.executors import OnDone, Progress
 from orchestrator.study.store import RunStore
 from orchestrator.errors import EnvironmentProblem
+from orchestrator.interrupt import signals_deferred
 from orchestrator.study.task import STATUS_ENVIRONMENT, STATUS_OK, FmuBundle, run_key
 
 
@@ -228,8 +229,10 @@ def run_study(study: Study, fmu_dir: Path, out_dir: Path, executor: Executor, pr
     rows = list({r["key"]: r for g in groups for r in [g.reference] + g.rows}.values())
     outcome = StudyOutcome(study, rows, groups, runner.computed, runner.failed)
     if write_outputs:
-        outcome.outputs.update(report.write_tables(outcome, out_dir))
-        outcome.outputs.update(plots.write_plots(outcome, out_dir))
+        # written as one: an interruption here is heard once every table and figure is of this study
+        with signals_deferred():
+            outcome.outputs.update(report.write_tables(outcome, out_dir))
+            outcome.outputs.update(plots.write_plots(outcome, out_dir))
     return outcome
 
 

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from distributed.diagnostics.plugin import WorkerPlugin
 
+from orchestrator.errors import warnings_in_one_line
 from orchestrator.runs.scenario import Scenario
 from orchestrator.study.task import STATUS_ENVIRONMENT, FmuBundle, RunOutcome, Task, failed_outcome
 
@@ -26,6 +27,7 @@ class FmuPlugin(WorkerPlugin):
 
     def setup(self, worker=None) -> None:
         INSTALLED[self.digest] = self.bundle
+        warnings_in_one_line()  # a worker's warning (an uncacheable C loop) is one line, as the command's
 
     def teardown(self, worker=None) -> None:
         INSTALLED.pop(self.digest, None)

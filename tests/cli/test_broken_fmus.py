@@ -30,7 +30,25 @@ def _another(path):
     shutil.copyfile(path.with_name("ImpedanceController.fmu"), path)
 
 
+def _folder(path):
+    path.unlink()
+    path.mkdir()
+
+
+def _damaged_member(path):
+    """Bytes in the middle of the largest member changed, the zip's directory left intact."""
+    with zipfile.ZipFile(path) as z:
+        info = max(z.infolist(), key=lambda i: i.compress_size)
+    data = bytearray(path.read_bytes())
+    start = info.header_offset + 30 + len(info.filename.encode()) + len(info.extra)  # the local header
+    middle = start + info.compress_size // 2
+    data[middle:middle + 64] = bytes(b ^ 0x5A for b in data[middle:middle + 64])
+    path.write_bytes(bytes(data))
+
+
 BREAKS = {"cut short": (_cut, "is not a readable FMU"),
+          "a folder under its name": (_folder, "is not a file: an FMU of that name goes there"),
+          "a damaged member": (_damaged_member, "is not a readable FMU"),
           "no modelDescription.xml": (_without_description, "is not a readable FMU"),
           "another FMU under its name": (_another, "is the FMU 'ImpedanceController', not 'ArmWall'")}
 COMMANDS = {
@@ -56,5 +74,9 @@ def test_a_broken_fmu_is_refused_before_any_run(tmp_path, fmu_dir, capsys, how, 
     err = capsys.readouterr().err
     assert code == EXIT_BAD_INPUT, err
     assert err.count("\n") == 1 and str(broken / "ArmWall.fmu") in err and words in err, err
-    assert f"rpic build-fmus --out '{broken}'" in err
+    if how != "a folder under its name":
+        assert f"rpic build-fmus --out '{broken}'" in err
     assert not out.exists()  # nothing run, nothing stored
+    if how == "a folder under its name":  # and nothing built over the user's folder
+        assert sorted(p.name for p in broken.iterdir()) == sorted(p.name for p in fmu_dir.iterdir())
+        assert not list((broken / "ArmWall.fmu").iterdir())

@@ -89,7 +89,7 @@ def test_an_interrupted_run_keeps_every_row_it_recorded(tmp_path, fmu_dir, sig, 
 def test_an_interrupted_reproduce_stops_its_workers_and_writes_what_ended(tmp_path, fmu_dir):
     out = tmp_path / "out"
     out.mkdir()
-    (out / "ic.csv").write_text("an earlier reproduce's\n")  # a set is of one run: it goes
+    (out / "ic.csv").write_text("an earlier reproduce's\n")  # a set is of one run: it goes once a case ends
     code, err = signalled(["reproduce", "--fmu-dir", str(fmu_dir), "--stop", "8", "--step", "1e-4", "--workers", "2",
                            "--out", str(out)], tmp_path, signal.SIGTERM, 4.5, group=False)
     line = last_line(err)
@@ -101,10 +101,32 @@ def test_an_interrupted_reproduce_stops_its_workers_and_writes_what_ended(tmp_pa
     assert int(m.group(1)) == len(written) < 4
     names = {p.name for p in out.iterdir()}
     assert not [n for n in names if n.startswith(".") and n != MARKER], names  # no half-written file
-    assert {n for n in names if n.endswith(".csv") and not n.startswith("summary")} == {f"{c}.csv" for c in written}
+    # the earlier set goes as the first case of this one ends, not before
+    earlier = set() if written else {"ic.csv"}
+    assert {n for n in names if n.endswith(".csv") and not n.startswith("summary")} == {f"{c}.csv" for c in written} | earlier
     if written:
         with (out / "summary.csv").open() as fh:
             assert len(list(csv.DictReader(fh))) == len(written)
+
+
+def test_a_reproduce_killed_outright_leaves_no_worker_behind(tmp_path, fmu_dir):
+    """SIGKILL runs no cleanup: the workers die with the command (PR_SET_PDEATHSIG), so none goes
+    on writing into the folder and holding it."""
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(filter(None, [str(ROOT), os.environ.get("PYTHONPATH")]))}
+    out = tmp_path / "out"
+    proc = subprocess.Popen([sys.executable, "-m", "orchestrator.cli", "reproduce", "--fmu-dir", str(fmu_dir),
+                             "--stop", "8", "--step", "1e-4", "--workers", "2", "--out", str(out)], env=env,
+                            cwd=tmp_path, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+    time.sleep(3.0)
+    proc.kill()
+    proc.wait(timeout=30)
+    deadline = time.monotonic() + 10
+    while time.monotonic() < deadline and _session_alive(proc.pid):
+        time.sleep(0.1)
+    alive = _session_alive(proc.pid)
+    if alive:
+        os.killpg(proc.pid, signal.SIGKILL)
+    assert not alive, "a worker outlived the command"
 
 
 def test_an_interrupted_budget_writes_the_runs_that_ended(tmp_path, fmu_dir):

@@ -4,6 +4,9 @@ at initialization leaves no folder behind; the same command again replaces its r
 from __future__ import annotations
 
 import fcntl
+import os
+
+import pytest
 
 from orchestrator.cli.main import main
 from orchestrator.cli.shared import MARKER
@@ -15,17 +18,32 @@ TINY_SWEEP = ["sweep", "--in-process", "--stop", "0.05", "--cases", "rpic", "--a
 
 
 def test_a_folder_being_written_is_refused_in_one_line(tmp_path, fmu_dir, capsys):
+    """The lock is the folder's own (flock on it), so removing the marker does not lift it."""
     out = tmp_path / "out"
     out.mkdir()
-    with (out / MARKER).open("a+") as other:  # another rpic run, still running
-        other.write("run 4242\n")
-        other.flush()
+    (out / MARKER).write_text("run 4242\n")  # another rpic run, still running
+    other = os.open(out, os.O_RDONLY | os.O_DIRECTORY)
+    try:
         fcntl.flock(other, fcntl.LOCK_EX)
         code = main(["run", *TINY_RUN, "--fmu-dir", str(fmu_dir), "--out", str(out)])
-    err = capsys.readouterr().err
-    assert code == EXIT_ENVIRONMENT and err.count("\n") == 1, err
-    assert f"'{out}' is being written by rpic run, process 4242; wait until it ends" in err
-    assert [p.name for p in out.iterdir()] == [MARKER]
+        err = capsys.readouterr().err
+        assert code == EXIT_ENVIRONMENT and err.count("\n") == 1, err
+        assert f"'{out}' is being written by rpic run, process 4242; wait until it ends" in err
+        assert [p.name for p in out.iterdir()] == [MARKER]
+        (out / MARKER).unlink()
+        assert main(["run", *TINY_RUN, "--fmu-dir", str(fmu_dir), "--out", str(out)]) == EXIT_ENVIRONMENT
+        assert "is being written by another rpic command" in capsys.readouterr().err
+    finally:
+        os.close(other)
+
+
+@pytest.mark.parametrize("content", [b"", b"\xff\xfe\x00\x81x\n", b"hello world\n"], ids=["empty", "binary", "words"])
+def test_a_marker_that_is_not_ours_names_no_command(tmp_path, fmu_dir, capsys, content):
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / MARKER).write_bytes(content)
+    assert main(["run", *TINY_RUN, "--fmu-dir", str(fmu_dir), "--out", str(out)]) == 0, capsys.readouterr().err
+    assert (out / MARKER).read_text().split()[0] == "run"
 
 
 def test_another_commands_folder_is_refused_and_left_as_it_is(tmp_path, fmu_dir, capsys):
@@ -38,6 +56,12 @@ def test_another_commands_folder_is_refused_and_left_as_it_is(tmp_path, fmu_dir,
     assert code == EXIT_BAD_INPUT and err.count("\n") == 1, err
     assert f"'{out}' holds the results of rpic reproduce; choose another --out for rpic sweep" in err
     assert {p.name: p.read_bytes() for p in out.iterdir()} == before
+    # the same command refused before any case ends leaves the earlier results as they were
+    code = main(["reproduce", *TINY_RUN, "--set", "plant.q0[2]=0", "--workers", "1", "--fmu-dir", str(fmu_dir),
+                 "--out", str(out)])
+    assert code == EXIT_BAD_INPUT and "near-singular" in capsys.readouterr().err
+    assert {p.name: p.read_bytes() for p in out.iterdir() if p.name != MARKER} == \
+        {n: b for n, b in before.items() if n != MARKER}
     # the same command again: its results replace the earlier ones
     assert main(["reproduce", *TINY_RUN, "--workers", "1", "--fmu-dir", str(fmu_dir), "--out", str(out)]) == 0
 

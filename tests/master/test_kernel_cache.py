@@ -153,18 +153,24 @@ def test_rpic_run_with_an_unusable_home_and_built_fmus_succeeds(tmp_path, fmu_di
     assert (tmp_path / "out" / "pic_exact.csv").is_file()
 
 
-def test_reproduce_workers_warn_in_one_line_too(tmp_path, fmu_dir):
+@pytest.mark.parametrize("command", [["reproduce", "--workers", "2"],
+                                     ["sweep", "--workers", "1", "--cases", "rpic", "--algorithms", "jacobi",
+                                      "--steps", "1e-3,2e-3", "--phases", "1", "--verify", "0"]],
+                         ids=["reproduce", "sweep-on-dask"])
+def test_workers_warn_in_one_line_too(tmp_path, fmu_dir, command):
     blocker = tmp_path / "not-a-folder"
     blocker.write_text("")
     env = _env(tmp_path, HOME=str(blocker / "home"), MPLCONFIGDIR=str(tmp_path / "mpl"))  # matplotlib's own
-    proc = subprocess.run([sys.executable, "-m", "orchestrator.cli", "reproduce", "--fmu-dir", str(fmu_dir),
-                           "--stop", "0.05", "--workers", "2", "--out", str(tmp_path / "out")],
+    proc = subprocess.run([sys.executable, "-m", "orchestrator.cli", *command, "--fmu-dir", str(fmu_dir),
+                           "--stop", "0.05", "--out", str(tmp_path / "out")],
                           env=env, cwd=tmp_path, capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stderr
-    lines = proc.stderr.strip().splitlines()
-    warnings_ = [ln for ln in lines if "warning" in ln]
-    assert warnings_ and all(ln.startswith("rpic: warning: the C step loop cannot be cached") for ln in warnings_)
-    assert all(ln.startswith(("rpic: warning: ", "[")) for ln in lines), lines
+    # every warning one line of ours (a progress bar may run on the same line), none of Python's two
+    assert "rpic: warning: the C step loop cannot be cached" in proc.stderr
+    assert "RuntimeWarning" not in proc.stderr and "kernel_entry()" not in proc.stderr, proc.stderr
+    if command[0] == "reproduce":
+        lines = proc.stderr.strip().splitlines()
+        assert all(ln.startswith(("rpic: warning: ", "[")) for ln in lines), lines
 
 
 SLOW_BUILD = """
