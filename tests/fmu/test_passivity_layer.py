@@ -320,21 +320,32 @@ def test_bookkeeping_under_the_jacobi_order_pairs_work_and_samples_of_the_same_s
         fmu.freeInstance()
 
 
-def _layer_trajectory(layer_fmu, served: int, order: str, recorder: bool) -> list:
-    """What a master forwards from the layer over 200 random points read in ``order``, with or
-    without a recorder that also reads the outputs after the step and after the inputs are set."""
+def _started_layer(layer_fmu, name: str, served: int, inputs0: list):
+    """A layer instance with ``served_torque = served`` through initialization with ``inputs0``:
+    (the FMU2Slave, the value references of INPUTS, of OUTPUTS)."""
     md, folder = layer_fmu
     vr = {v.name: v.valueReference for v in md.modelVariables}
     ins, outs = [vr[n] for n in INPUTS], [vr[n] for n in OUTPUTS]
     fmu = FMU2Slave(guid=md.guid, unzipDirectory=folder, modelIdentifier=md.coSimulation.modelIdentifier,
-                    instanceName="layer-reads")
+                    instanceName=name)
     fmu.instantiate()
     try:
         fmu.setInteger([vr["served_torque"]], [served])
         fmu.setupExperiment(startTime=0.0)
         fmu.enterInitializationMode()
-        fmu.setReal(ins, [1.0, 0.5, 0.2, -0.1, 0.0])
+        fmu.setReal(ins, inputs0)
         fmu.exitInitializationMode()
+    except BaseException:
+        fmu.freeInstance()
+        raise
+    return fmu, ins, outs
+
+
+def _layer_trajectory(layer_fmu, served: int, order: str, recorder: bool) -> list:
+    """What a master forwards from the layer over 200 random points read in ``order``, with or
+    without a recorder that also reads the outputs after the step and after the inputs are set."""
+    fmu, ins, outs = _started_layer(layer_fmu, "layer-reads", served, [1.0, 0.5, 0.2, -0.1, 0.0])
+    try:
         rng, t, W, forwarded = random.Random(7), 0.0, 0.0, []
         for k in range(200):
             W += rng.uniform(-1e-3, 1e-2)  # the plant received more than the samples account, or less
@@ -373,18 +384,8 @@ def test_served_torque_says_which_output_the_plant_holds_and_then_no_read_matter
 def _dissipated(layer_fmu, served: int, qds: list) -> list[float]:
     """dissipated_energy after each of the steps at the velocities ``qds`` (the controller's torque
     0, the plant's work always more than the samples account: the damper acts at every point)."""
-    md, folder = layer_fmu
-    vr = {v.name: v.valueReference for v in md.modelVariables}
-    ins, outs = [vr[n] for n in INPUTS], [vr[n] for n in OUTPUTS]
-    fmu = FMU2Slave(guid=md.guid, unzipDirectory=folder, modelIdentifier=md.coSimulation.modelIdentifier,
-                    instanceName="layer-dissipated")
-    fmu.instantiate()
+    fmu, ins, outs = _started_layer(layer_fmu, "layer-dissipated", served, [0.0, 0.0, *qds[0], 0.0])
     try:
-        fmu.setInteger([vr["served_torque"]], [served])
-        fmu.setupExperiment(startTime=0.0)
-        fmu.enterInitializationMode()
-        fmu.setReal(ins, [0.0, 0.0, *qds[0], 0.0])
-        fmu.exitInitializationMode()
         D, W = [], 0.0
         for k, qd in enumerate(qds):
             W += 1e-3
