@@ -62,8 +62,13 @@ COMMANDS = {
 }
 
 
-@pytest.mark.parametrize("command", list(COMMANDS))
-@pytest.mark.parametrize("how", list(BREAKS))
+#: every break with run and sweep (the sweep once stored a broken file's errors as results), and
+#: every command with one break: one check serves them all (cli/shared.py, fmu_dir)
+CASES = sorted({(how, c) for how in BREAKS for c in ("run", "sweep")}
+               | {("another FMU under its name", c) for c in COMMANDS} | {("cut short", c) for c in COMMANDS})
+
+
+@pytest.mark.parametrize("how, command", CASES)
 def test_a_broken_fmu_is_refused_before_any_run(tmp_path, fmu_dir, capsys, how, command):
     broken = tmp_path / "fmus"
     shutil.copytree(fmu_dir, broken)

@@ -69,7 +69,9 @@ def whole_rows(path: Path) -> int:
     return len(rows) - 1
 
 
-@pytest.mark.parametrize("sig, group", [(signal.SIGINT, True), (signal.SIGTERM, False)], ids=["ctrl-c", "sigterm"])
+@pytest.mark.parametrize("sig, group", [(signal.SIGINT, True),
+                                        pytest.param(signal.SIGTERM, False, marks=pytest.mark.slow)],
+                         ids=["ctrl-c", "sigterm"])  # SIGTERM to the command alone: reproduce's test too
 def test_an_interrupted_run_keeps_every_row_it_recorded(tmp_path, fmu_dir, sig, group):
     out = tmp_path / "out"
     code, err = signalled(["run", "--fmu-dir", str(fmu_dir), "--stop", "8", "--step", "2e-5", "--out", str(out)],

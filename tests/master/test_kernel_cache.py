@@ -154,8 +154,9 @@ def test_rpic_run_with_an_unusable_home_and_built_fmus_succeeds(tmp_path, fmu_di
 
 
 @pytest.mark.parametrize("command", [["reproduce", "--workers", "2"],
-                                     ["sweep", "--workers", "1", "--cases", "rpic", "--algorithms", "jacobi",
-                                      "--steps", "1e-3,2e-3", "--phases", "1", "--verify", "0"]],
+                                     pytest.param(["sweep", "--workers", "1", "--cases", "rpic", "--algorithms",
+                                                   "jacobi", "--steps", "1e-3,2e-3", "--phases", "1", "--verify", "0"],
+                                                  marks=pytest.mark.slow)],  # a Dask cluster: 13 s
                          ids=["reproduce", "sweep-on-dask"])
 def test_workers_warn_in_one_line_too(tmp_path, fmu_dir, command):
     blocker = tmp_path / "not-a-folder"
