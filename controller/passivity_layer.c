@@ -104,10 +104,9 @@ int rpic_layer_step(const double *u, double *s, double *out, int *valid, double 
 {
     double mode = s[S_SERVED_TORQUE];
     if (mode == INPUTS_BEFORE) {
-        double before[5]; /* the read a Jacobi master made, before it set these inputs */
-        for (int i = 0; i < 5; i++)
-            before[i] = s[S_U_AT_STEP + i];
-        if (rpic_layer_refresh(before, s, out, valid))
+        /* the read a Jacobi master made, before it set these inputs: those the last step kept
+           (refresh only reads them, and writes other parts of s) */
+        if (rpic_layer_refresh(s + S_U_AT_STEP, s, out, valid))
             return 1;
     } else if ((mode == INPUTS_NOW || (s[S_COMPUTED] == 0.0 && !valid[0])) && rpic_layer_refresh(u, s, out, valid)) {
         return 1;

@@ -34,10 +34,8 @@ def build_parser() -> "OneLineParser":
 def main(argv: Optional[Sequence[str]] = None) -> int:
     try:  # a Ctrl-C while the command line is still being imported and parsed
         args = build_parser().parse_args(argv)
-    except KeyboardInterrupt:
-        stop = interrupted()
-        print(f"rpic: {stop.line()}", file=sys.stderr)
-        return stop.exit_code
+    except KeyboardInterrupt as e:
+        return _stopped(e)
     with warnings.catch_warnings(), stopping_on_signals():
         warnings.showwarning = show_warning_in_one_line
         try:
@@ -46,9 +44,14 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
             print(f"rpic: error: {e}", file=sys.stderr)
             return e.exit_code
         except KeyboardInterrupt as e:  # the command said what it kept, or it had nothing to keep
-            stop = e if isinstance(e, Interrupted) else interrupted()
-            print(f"rpic: {stop.line()}", file=sys.stderr)
-            return stop.exit_code
+            return _stopped(e)
+
+
+def _stopped(e: KeyboardInterrupt) -> int:
+    """The one line of an interruption, and its exit code."""
+    stop = e if isinstance(e, Interrupted) else interrupted()
+    print(f"rpic: {stop.line()}", file=sys.stderr)
+    return stop.exit_code
 
 
 if __name__ == "__main__":

@@ -152,8 +152,7 @@ def claimed(out: Path, command: str) -> Iterator[None]:
         out.mkdir(parents=True, exist_ok=True)
         folder = os.open(out, os.O_RDONLY | os.O_DIRECTORY)  # the lock: the folder itself, not a file in it
     except OSError as e:
-        raise EnvironmentProblem(f"cannot write the results to {str(out)!r} ({e.strerror or e}); choose a "
-                                 f"writable --out") from None
+        raise _unwritable(out, e) from None
     try:
         said = _marker(out)
         try:
@@ -170,8 +169,7 @@ def claimed(out: Path, command: str) -> Iterator[None]:
             with (out / MARKER).open("x") as fh:
                 fh.write(f"{command} {os.getpid()}\n")
         except OSError as e:
-            raise EnvironmentProblem(f"cannot write the results to {str(out)!r} ({e.strerror or e}); choose a "
-                                     f"writable --out") from None
+            raise _unwritable(out, e) from None
         yield
     finally:
         os.close(folder)  # and the lock with it
@@ -179,6 +177,10 @@ def claimed(out: Path, command: str) -> Iterator[None]:
             (out / MARKER).unlink(missing_ok=True)
             if created:
                 out.rmdir()
+
+
+def _unwritable(out: Path, e: OSError) -> EnvironmentProblem:
+    return EnvironmentProblem(f"cannot write the results to {str(out)!r} ({e.strerror or e}); choose a writable --out")
 
 
 def _marker(out: Path) -> list[str]:

@@ -28,11 +28,16 @@ ROOT = Path(__file__).resolve().parents[2]
 pytestmark = pytest.mark.skipif(not sys.platform.startswith("linux"), reason="signals as on Linux")
 
 
+def _child_env() -> dict:
+    """The environment of a child rpic: this checkout first on its path."""
+    return {**os.environ, "PYTHONPATH": os.pathsep.join(filter(None, [str(ROOT), os.environ.get("PYTHONPATH")]))}
+
+
 def signalled(argv: list[str], cwd: Path, sig: int, after: float, group: bool) -> tuple[int, str]:
     """Run ``rpic argv``, send ``sig`` after ``after`` s (to the whole process group, as a
     terminal's Ctrl-C does, or to the command alone, as kill does); its exit code and stderr,
     once no process of its session is left."""
-    env = {**os.environ, "PYTHONPATH": os.pathsep.join(filter(None, [str(ROOT), os.environ.get("PYTHONPATH")]))}
+    env = _child_env()
     proc = subprocess.Popen([sys.executable, "-m", "orchestrator.cli", *argv], env=env, cwd=cwd, text=True,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True)
     time.sleep(after)
@@ -114,7 +119,7 @@ def test_an_interrupted_reproduce_stops_its_workers_and_writes_what_ended(tmp_pa
 def test_a_reproduce_killed_outright_leaves_no_worker_behind(tmp_path, fmu_dir):
     """SIGKILL runs no cleanup: the workers die with the command (PR_SET_PDEATHSIG), so none goes
     on writing into the folder and holding it."""
-    env = {**os.environ, "PYTHONPATH": os.pathsep.join(filter(None, [str(ROOT), os.environ.get("PYTHONPATH")]))}
+    env = _child_env()
     out = tmp_path / "out"
     proc = subprocess.Popen([sys.executable, "-m", "orchestrator.cli", "reproduce", "--fmu-dir", str(fmu_dir),
                              "--stop", "8", "--step", "1e-4", "--workers", "2", "--out", str(out)], env=env,
