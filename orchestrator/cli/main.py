@@ -32,13 +32,12 @@ def build_parser() -> "OneLineParser":
 
 
 def main(argv: Optional[Sequence[str]] = None) -> int:
-    try:  # a Ctrl-C while the command line is still being imported and parsed
-        args = build_parser().parse_args(argv)
-    except KeyboardInterrupt as e:
-        return _stopped(e)
+    # The handlers go in before the commands are imported (0.2 s): a SIGTERM there would end the
+    # process without a line, and a Ctrl-C with a traceback.
     with warnings.catch_warnings(), stopping_on_signals():
         warnings.showwarning = show_warning_in_one_line
         try:
+            args = build_parser().parse_args(argv)
             return args.func(args)
         except RpicError as e:
             print(f"rpic: error: {e}", file=sys.stderr)

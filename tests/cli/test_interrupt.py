@@ -93,6 +93,24 @@ def test_an_interrupted_run_keeps_every_row_it_recorded(tmp_path, fmu_dir, sig, 
     assert f"{t_last:.6g}" == m.group(3)
 
 
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["ctrl-c", "sigterm"])
+def test_a_signal_while_the_commands_are_imported_is_one_line(tmp_path, sig):
+    """The signal arrives from inside build_parser, before any command module is imported."""
+    child = ("import os, signal, sys\n"
+             "import orchestrator.cli.main as m\n"
+             "build = m.build_parser\n"
+             "def signalled_build():\n"
+             f"    os.kill(os.getpid(), {int(sig)})\n"
+             "    return build()\n"
+             "m.build_parser = signalled_build\n"
+             "sys.exit(m.main(['build-fmus', '--out', sys.argv[1]]))\n")
+    done = subprocess.run([sys.executable, "-c", child, str(tmp_path / "fmus")], env=_child_env(), cwd=tmp_path,
+                          capture_output=True, text=True, timeout=60)
+    assert done.returncode == 128 + sig, done.stderr
+    assert last_line(done.stderr) == f"rpic: interrupted ({signal.Signals(sig).name})"
+    assert not (tmp_path / "fmus").exists()
+
+
 def test_an_interrupted_reproduce_stops_its_workers_and_writes_what_ended(tmp_path, fmu_dir):
     out = tmp_path / "out"
     out.mkdir()
