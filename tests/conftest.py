@@ -1,14 +1,15 @@
-"""Shared fixtures: the FMUs built once per session, and closed-loop runs cached by scenario;
-the independent continuous-time reference (tests/reference)."""
+"""Shared fixtures: the FMUs of these sources once per session, and closed-loop runs cached by
+scenario; the independent continuous-time reference (tests/reference)."""
 from __future__ import annotations
 
 import csv
+import shutil
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-from fmus.build import build_fmus
+from fmus.build import FMU_FILES, cached_fmus
 from orchestrator.runs.runner import RunResult, run_scenario
 from orchestrator.runs.scenario import Scenario
 
@@ -25,8 +26,13 @@ def read_reference(case: str) -> dict[str, np.ndarray]:
 
 @pytest.fixture(scope="session")
 def fmu_dir(tmp_path_factory) -> Path:
+    """The FMUs `rpic` itself uses: the verified cache entry of these sources (built there on a
+    cache miss, as on a fresh clone; the mutation check's copies of unchanged FMU sources hit it),
+    copied so that no test can touch the cache. The build's own output is tested in test_cli."""
     out = tmp_path_factory.mktemp("fmus")
-    build_fmus(out)
+    entry = cached_fmus()
+    for name in FMU_FILES:
+        shutil.copyfile(entry / name, out / name)
     return out
 
 

@@ -1,6 +1,7 @@
 """The command line: every bad input ends in one line on stderr and a non-zero exit; a run that
 stops halfway keeps its CSV and says when and why."""
 import csv
+import stat
 
 import pytest
 
@@ -95,6 +96,8 @@ def test_ic_run_that_stops_halfway_keeps_its_csv(capsys, tmp_path):
 def test_build_fmus_writes_all_three(capsys, tmp_path):
     assert main(["build-fmus", "--out", str(tmp_path)]) == 0
     assert {p.name for p in tmp_path.glob("*.fmu")} == {"ArmWall.fmu", "ImpedanceController.fmu", "PassivityLayer.fmu"}
+    for p in tmp_path.glob("*.fmu"):  # they had mode 0600: readable by others
+        assert stat.S_IMODE(p.stat().st_mode) == 0o644, (p, oct(p.stat().st_mode))
 
 
 def test_reproduce_writes_csvs_figures_and_table(capsys, tmp_path):

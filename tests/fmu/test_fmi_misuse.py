@@ -12,7 +12,6 @@ from __future__ import annotations
 import json
 import os
 import shutil
-import stat
 import subprocess
 import sys
 import textwrap
@@ -328,13 +327,6 @@ def test_do_step_outside_step_mode_is_refused(unzipped, name, fast):
         status, log = r[key]
         assert status == 3 and log[0][1].startswith(f"fmi2DoStep: not allowed in state {state}"), r[key]
     assert r["wrong_time"][0] == 3 and "currentCommunicationPoint = 0.5" in r["wrong_time"][1][0][1]
-
-
-def test_fmu_files_are_readable_by_others(fmu_dir):
-    """Built .fmu files had mode 0600."""
-    for name in FMUS:
-        mode = stat.S_IMODE((fmu_dir / f"{name}.fmu").stat().st_mode)
-        assert mode == 0o644, oct(mode)
 
 
 def test_the_table_is_the_model_description(unzipped):
