@@ -50,9 +50,10 @@ def _same(a, b) -> bool:
 
 
 def test_dask_gives_exactly_the_in_process_numbers_and_a_rerun_computes_nothing(client, fmu_dir, tmp_path):
-    serial = run_study(SMALL, fmu_dir, tmp_path / "serial", InProcessExecutor(), progress=False)
+    serial = run_study(SMALL, fmu_dir, tmp_path / "serial", InProcessExecutor(), progress=False, write_outputs=False)
     assert len(serial.rows) == 2 * 2 * (3 + 1) and serial.computed == 16 and serial.failed == 0
-    dask = run_study(SMALL, fmu_dir, tmp_path / "dask", DaskExecutor(client), progress=False)
+    # (the figures and tables are drawn once, by the resumed study below: only the rows matter before)
+    dask = run_study(SMALL, fmu_dir, tmp_path / "dask", DaskExecutor(client), progress=False, write_outputs=False)
     assert dask.computed == 16
     a, b = _numbers(serial.rows), _numbers(dask.rows)
     assert [r["key"] for r in a] == [r["key"] for r in b]
@@ -66,7 +67,7 @@ def test_dask_gives_exactly_the_in_process_numbers_and_a_rerun_computes_nothing(
     assert 0.0 < g[1]["x_err_max"] < g[2]["x_err_max"] < g[3]["x_err_max"]
     assert all(r["peak_fe"] > 1.0 for r in dask.rows)  # every run hit the wall
 
-    again = run_study(SMALL, fmu_dir, tmp_path / "dask", DaskExecutor(client), progress=False)
+    again = run_study(SMALL, fmu_dir, tmp_path / "dask", DaskExecutor(client), progress=False, write_outputs=False)
     assert again.computed == 0
     assert _numbers(again.rows) == _numbers(dask.rows) or all(
         _same(x[k], y[k]) for x, y in zip(_numbers(again.rows), _numbers(dask.rows)) for k in x)
@@ -101,7 +102,7 @@ def test_a_run_that_raises_is_recorded_and_the_others_are_intact(client, fmu_dir
     # the good runs are the very runs a study without the bad axis value gives
     alone = run_study(Study(steps=study.steps, cases=study.cases, algorithms=study.algorithms, phases=1, verify=0,
                             grid=(("plant.q0[2]", (upright,)),), base=study.base),
-                      fmu_dir, tmp_path / "alone", InProcessExecutor(), progress=False)
+                      fmu_dir, tmp_path / "alone", InProcessExecutor(), progress=False, write_outputs=False)
     assert [r["max_R"] for r in alone.rows] == [r["max_R"] for r in good]
     assert [r["x_err_max"] for r in alone.rows] == [r["x_err_max"] for r in good]
     assert out.failed == 3
@@ -124,7 +125,7 @@ def test_a_worker_that_dies_is_retried_once_then_the_run_is_lost(client, fmu_dir
     marks.mkdir()
     study = Study(steps=(4e-3, DEADLY_STEP), cases=("pic_exact",), base=Scenario(stop=0.2), phases=1, verify=0)
     out = run_study(study, fmu_dir, tmp_path / "out", DaskExecutor(client, task=partial(_task_that_kills_its_worker, marks=str(marks))),
-                    progress=False)
+                    progress=False, write_outputs=False)
     lost = [r for r in out.rows if r["status"] == "lost"]
     assert [(r["algorithm"], r["step"]) for r in lost] == [("gauss-seidel", DEADLY_STEP)]
     assert "KilledWorker" in lost[0]["error"]
@@ -132,7 +133,7 @@ def test_a_worker_that_dies_is_retried_once_then_the_run_is_lost(client, fmu_dir
     assert all(r["status"] == "ok" for r in out.rows if r is not lost[0]), [(r["step"], r["status"], r["error"]) for r in out.rows]
     client.wait_for_workers(2, timeout=30)
     # a lost run is not a result: the rerun tries it again (and, with a healthy task, gets it)
-    again = run_study(study, fmu_dir, tmp_path / "out", DaskExecutor(client), progress=False)
+    again = run_study(study, fmu_dir, tmp_path / "out", DaskExecutor(client), progress=False, write_outputs=False)
     assert again.computed == 1 and all(r["status"] == "ok" for r in again.rows)
 
 
