@@ -106,12 +106,6 @@ class Scenario:
             raise ScenarioError(f"stop ({self.stop!r}) must be after start ({self.start!r})")
         if self.algorithm not in ALGORITHMS:
             raise ScenarioError(f"unknown algorithm {self.algorithm!r}; choose {' or '.join(ALGORITHMS)}")
-        steps, _ = work_estimate(self.stop - self.start, self.step, 1.0)
-        limit = max_substeps()
-        if not steps <= limit:
-            raise ScenarioError(f"step {self.step!r} s from {self.start!r} to {self.stop!r} s makes {steps:.3g} "
-                                f"communication steps, above the limit of {limit:.3g} steps and substeps of a run; "
-                                f"lengthen the step or shorten the run (RPIC_MAX_SUBSTEPS raises the limit)")
         self._check_case_parameters()
         self._check_coupling()
 
@@ -192,9 +186,15 @@ class Scenario:
 
     def check_work(self, max_substep: float) -> None:
         """Refuse up front, with the estimate, a run whose plant would make more RK4 substeps than
-        the limit (``max_substeps``): a stop time and substep that would take absurdly long."""
+        the limit (``max_substeps``): a stop time and substep that would take absurdly long. Not
+        in __post_init__: the limit is the run's, not that of every scenario on the way to it (the
+        defaults' 8 s, before --stop and --step apply)."""
         steps, substeps = work_estimate(self.stop - self.start, self.step, max_substep)
         limit = max_substeps()
+        if not steps <= limit:
+            raise ScenarioError(f"step {self.step!r} s from {self.start!r} to {self.stop!r} s makes {steps:.3g} "
+                                f"communication steps, above the limit of {limit:.3g} steps and substeps of a run; "
+                                f"lengthen the step or shorten the run (RPIC_MAX_SUBSTEPS raises the limit)")
         if not substeps <= limit:
             raise ScenarioError(f"this run would make about {substeps:.3g} RK4 substeps ({steps:.3g} communication "
                                 f"steps of {self.step:g} s, substeps of at most plant.max_substep = {max_substep:g} s), "

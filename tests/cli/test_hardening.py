@@ -85,7 +85,18 @@ def test_the_limit_is_adjustable(monkeypatch):
         Scenario(stop=1e3).effective_parameters()
     monkeypatch.setenv("RPIC_MAX_SUBSTEPS", "many")
     with pytest.raises(ScenarioError, match="RPIC_MAX_SUBSTEPS"):
-        Scenario()
+        Scenario().effective_parameters()
+
+
+@pytest.mark.parametrize("argv", [["run", "--stop", "0.1"], ["run", "--stop", "1", "--step", "1e-2"],
+                                  ["export-ssp", "--stop", "1"]])
+def test_the_limit_is_that_of_the_run_asked_for_not_of_the_defaults(capsys, tmp_path, monkeypatch, argv):
+    """The defaults' 8 s at 1 ms make 32 000 substeps; these runs at most 4000."""
+    monkeypatch.setenv("RPIC_MAX_SUBSTEPS", "5000")
+    out = ["--out", str(tmp_path / ("a.ssp" if argv[0] == "export-ssp" else "out"))]
+    assert main([*argv, *out]) == 0, capsys.readouterr().err
+    one_line(capsys, main(["run", "--stop", "2", "--out", str(tmp_path / "long")]), EXIT_BAD_INPUT,
+             "8e+03 RK4 substeps", "above the limit of 5e+03")
 
 
 @pytest.mark.parametrize("argv", [["--case", "rpic", "--set", "controller.mode=1"],
