@@ -147,8 +147,8 @@ def claimed(out: Path, command: str) -> Iterator[None]:
 
     out = Path(out)
     created = not out.exists()
-    before = set() if created else {p.name for p in out.iterdir()}
     try:
+        before = set() if created else {p.name for p in out.iterdir()}  # a file there: NotADirectoryError
         out.mkdir(parents=True, exist_ok=True)
         folder = os.open(out, os.O_RDONLY | os.O_DIRECTORY)  # the lock: the folder itself, not a file in it
     except OSError as e:

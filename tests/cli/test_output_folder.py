@@ -71,3 +71,17 @@ def test_a_run_refused_at_initialization_leaves_no_folder(tmp_path, fmu_dir, cap
     code = main(["run", *TINY_RUN, "--set", "plant.q0[2]=0", "--fmu-dir", str(fmu_dir), "--out", str(out)])
     assert code == EXIT_BAD_INPUT and "near-singular" in capsys.readouterr().err
     assert not out.exists()
+
+
+@pytest.mark.parametrize("command", [["run", *TINY_RUN], ["reproduce", *TINY_RUN, "--workers", "1"],
+                                     ["budget", "--steps", "1e-3"], TINY_SWEEP, ["build-fmus"]],
+                         ids=lambda c: c[0])
+def test_a_file_where_the_folder_goes_is_one_line_and_left_as_it_is(tmp_path, fmu_dir, capsys, command):
+    """`run` gave NotADirectoryError's traceback."""
+    out = tmp_path / "afile"
+    out.write_text("hi\n")
+    fmus = [] if command[0] == "build-fmus" else ["--fmu-dir", str(fmu_dir)]
+    code = main([*command, *fmus, "--out", str(out)])
+    err = capsys.readouterr().err
+    assert code == EXIT_ENVIRONMENT and err.count("\n") == 1 and f"'{out}'" in err, err
+    assert out.read_text() == "hi\n"
