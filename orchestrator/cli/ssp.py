@@ -6,6 +6,7 @@ package; ``--case``, ``--step``, ``--stop``, ``--algorithm`` and ``--set`` still
 from __future__ import annotations
 
 import argparse
+from dataclasses import replace
 import tempfile
 from pathlib import Path
 
@@ -16,7 +17,11 @@ from orchestrator.runs.scenario import ScenarioError, parse_assignments
 def cmd_export_ssp(args: argparse.Namespace) -> int:
     from orchestrator.interop.ssp import write_ssp
 
-    scenario, fmus = scenario_from(args), fmu_dir(args)
+    scenario = scenario_from(args)
+    if scenario.phase:  # SSP's DefaultExperiment has a start and a step, no phase of the grid
+        raise ScenarioError(f"a package has no grid phase, and the scenario file's is {scenario.phase!r}: drop it "
+                            f"from the file and give it to the run instead (rpic run --ssp FILE --phase THETA)")
+    fmus = fmu_dir(args)
     with writing(Path(args.out)):
         path = write_ssp(scenario, fmus, Path(args.out))
     print(f"wrote {path}: case {scenario.case}, h = {scenario.step:g} s, stop = {scenario.stop:g} s, "
@@ -32,7 +37,13 @@ def cmd_run_ssp(args: argparse.Namespace) -> int:
         raise ScenarioError("--ssp takes the scenario and the FMUs from the package: "
                             "drop --scenario and --fmu-dir")
     system = read_ssp(Path(args.ssp))
+    if args.coupling and args.coupling != system.coupling:  # its connections are the package's
+        raise ScenarioError(f"{args.ssp} is coupled by {system.coupling!r}, and --coupling does not change a "
+                            f"package's connections: drop --coupling, or export the package again with "
+                            f"--coupling {args.coupling}")
     scenario = system.scenario(case=args.case, step=args.step, stop=args.stop, algorithm=args.algorithm)
+    if args.phase is not None:  # the master's grid, not the package's: ours to set
+        scenario = replace(scenario, phase=args.phase)
     scenario = scenario.with_overrides(parse_assignments(args.set or []))
     with tempfile.TemporaryDirectory(prefix="rpic_ssp_") as tmp, claimed(Path(args.out), "run"):
         # the FMUs in a private folder (0700), removed on every path
@@ -40,7 +51,7 @@ def cmd_run_ssp(args: argparse.Namespace) -> int:
 
 
 def register(sub: "argparse._SubParsersAction") -> None:
-    e = sub.add_parser("export-ssp", help="write the loop as an SSP 1.0 package (SSD + both FMUs)")
+    e = sub.add_parser("export-ssp", help="write the loop as an SSP 1.0 package (the SSD and the FMUs of its coupling)")
     e.add_argument("--out", default="loop.ssp", help="the .ssp file to write (default: %(default)s)")
     add_scenario_options(e, algorithm_help="coupling order our master uses for this file (default gauss-seidel)")
     e.set_defaults(func=cmd_export_ssp)

@@ -48,6 +48,30 @@ def test_run_ssp_gives_what_the_scenario_gives(package, fmu_dir, tmp_path, capsy
     assert len(rows) == round(SCENARIO.stop / SCENARIO.step) + 1
 
 
+def test_run_ssp_takes_the_phase_and_refuses_another_coupling(package, fmu_dir, tmp_path, capsys):
+    """Both were dropped without a word: the phase is the master's grid, the coupling the package's."""
+    assert main(["run", "--ssp", str(package), "--phase", "0.5", "--stop", "0.1", "--out", str(tmp_path / "p")]) == 0
+    t = np.genfromtxt(tmp_path / "p" / "rpic.csv", delimiter=",", names=True, deletechars="")["t"]
+    assert t[1] == pytest.approx(0.5 * SCENARIO.step, abs=1e-15) and t[-1] == pytest.approx(0.1, abs=1e-15)
+    assert main(["run", "--ssp", str(package), "--coupling", "zoh", "--stop", "0.01",
+                 "--out", str(tmp_path / "z")]) == 0  # the package's own: fine
+    capsys.readouterr()
+    assert main(["run", "--ssp", str(package), "--coupling", "force", "--out", str(tmp_path / "f")]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "coupled by 'zoh'" in err and "--coupling force" in err, err
+    assert not (tmp_path / "f").exists()
+
+
+def test_export_ssp_refuses_a_phase_it_cannot_write(tmp_path, fmu_dir, capsys):
+    scenario = tmp_path / "s.toml"
+    scenario.write_text("phase = 0.25\n")
+    out = tmp_path / "x.ssp"
+    assert main(["export-ssp", "--scenario", str(scenario), "--out", str(out), "--fmu-dir", str(fmu_dir)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "no grid phase" in err and "0.25" in err, err
+    assert not out.exists()
+
+
 def test_export_ssp_command(tmp_path, fmu_dir, capsys):
     out = tmp_path / "x.ssp"
     assert main(["export-ssp", "--out", str(out), "--case", "pic_mass1.8", "--step", "0.005", "--stop", "2",
