@@ -12,7 +12,7 @@ from orchestrator.interrupt import interrupted
 from orchestrator.runs.coupling import COUPLINGS, LAYER
 from orchestrator.runs.scenario import Scenario, parse_assignments
 from orchestrator.study.grid import DEFAULT_PHASES, DEFAULT_REFINE_ROUNDS, DEFAULT_VERIFY_STEPS, REFERENCE_DIVISOR, Study, \
-    check_parameters, load_study, parse_axis, parse_list, parse_steps
+    StudyError, check_layer_use, check_parameters, load_study, parse_axis, parse_list, parse_steps
 
 
 def study_from(args: argparse.Namespace) -> Study:
@@ -24,7 +24,9 @@ def study_from(args: argparse.Namespace) -> Study:
     assignments = parse_assignments(args.set or [])
     layer = assignments.pop(LAYER, {})
     base = base.with_overrides(assignments)
-    if layer:  # PassivityLayer's parameters: the layer's groups get them (and without --couplings, every group is one)
+    if layer:  # PassivityLayer's parameters: the layer's groups get them
+        couplings = parse_list(args.couplings, "--couplings") if args.couplings is not None else kw.get("couplings")
+        check_layer_use([f"{LAYER}.{n}" for n in layer], couplings or (base.coupling,))
         base = replace(base, coupling="layer", layer=layer)
     if args.steps is not None:
         kw["steps"] = parse_steps(args.steps)
@@ -36,7 +38,11 @@ def study_from(args: argparse.Namespace) -> Study:
         kw["couplings"] = parse_list(args.couplings, "--couplings")
     if args.grid:
         axes = dict(kw.get("grid", ()))
-        axes.update(parse_axis(a) for a in args.grid)
+        given = [parse_axis(a) for a in args.grid]
+        twice = [n for i, (n, _) in enumerate(given) if n in (m for m, _ in given[:i])]
+        if twice:  # one --grid per axis, its values in one list
+            raise StudyError(f"--grid {twice[0]} is given twice; give its values once: --grid {twice[0]}=A,B,...")
+        axes.update(given)
         kw["grid"] = tuple(axes.items())
     if args.reference_step is not None:
         kw["reference_step"] = args.reference_step

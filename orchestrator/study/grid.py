@@ -62,6 +62,16 @@ class StudyError(ScenarioError):
     """A study that cannot be run, with a message that names the bad value."""
 
 
+def check_layer_use(names: Sequence[str], couplings: Sequence[str]) -> None:
+    """PassivityLayer's parameters (``layer.NAME`` among ``names``) only in a study one of whose
+    ``couplings`` has the layer: elsewhere they would change nothing (``rpic run`` refuses them
+    likewise)."""
+    given = [n for n in names if n.startswith(f"{LAYER}.")]
+    if given and not any(LAYER in COUPLINGS[c].simulators for c in couplings if c in COUPLINGS):
+        raise StudyError(f"{given[0]} is a parameter of PassivityLayer.fmu, which no coupling of this study uses "
+                         f"({', '.join(couplings)}); add layer to --couplings")
+
+
 def round_sig(x: float, digits: int = 3) -> float:
     """x rounded to ``digits`` significant digits (steps that read well and hash stably)."""
     return float(f"{x:.{digits - 1}e}")
@@ -182,6 +192,8 @@ class Study:
                 raise StudyError(f"grid axis {name!r}: {bad[0]!r} is not a finite number")
             if len(set(values)) != len(values):
                 raise StudyError(f"grid axis {name!r} repeats a value: {list(values)}")
+        check_layer_use([f"{LAYER}.{n}" for n in self.base.layer] + [n for n, _ in self.grid],
+                        self.couplings if self.couplings != ("zoh",) else (self.base.coupling,))  # no axis: the base's
         ref = self.ref_step
         if not (math.isfinite(ref) and 0.0 < ref < self.steps[0]):
             raise StudyError(f"reference step {ref!r} must be positive and below the smallest step {self.steps[0]!r}")
@@ -313,8 +325,14 @@ def load_study(path: Path) -> dict:
             missing = {"min", "max", "count"} - set(s)
             if missing:
                 raise StudyError(f"{where}: steps = {{min, max, count}} lacks {sorted(missing)}")
+            extra = set(s) - {"min", "max", "count"}
+            if extra:  # a misspelt key would be a study of other steps than meant
+                raise StudyError(f"{where}: steps = {{min, max, count}} has no key {sorted(extra)[0]!r}")
+            count = _num(s["count"], where, "steps.count")
+            if count != int(count):
+                raise StudyError(f"{where}: steps.count must be a whole number of steps, got {s['count']!r}")
             out["steps"] = log_steps(_num(s["min"], where, "steps.min"), _num(s["max"], where, "steps.max"),
-                                     int(_num(s["count"], where, "steps.count")))
+                                     int(count))
         elif isinstance(s, list):
             out["steps"] = tuple(_num(v, where, "steps") for v in s)
         else:

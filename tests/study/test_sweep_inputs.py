@@ -122,11 +122,28 @@ def test_study_file(tmp_path, fmu_dir, capsys):
     for text, words in [("steps = [2e-3, 1e-3]\n", ["sorted"]), ("stpes = [1e-3]\n", ["unknown key", "stpes"]),
                         ("steps = [1e-3,\n", ["not valid TOML"]), ("[grid]\n\"controller.gamma\" = []\n",
                                                                     ["controller.gamma", "no values"]),
-                        ("cases = []\n", ["empty grid"])]:
+                        ("cases = []\n", ["empty grid"]),
+                        ("steps = {min = 1e-4, max = 2e-2, count = 13, foo = 1}\n", ["no key 'foo'"]),
+                        ("steps = {min = 1e-4, max = 2e-2, count = 3.5}\n", ["whole number", "3.5"]),
+                        ("[grid]\n\"layer.inertia_bound\" = [0.1, 0.2]\n", ["layer.inertia_bound", "--couplings"])]:
         f.write_text(text)
         code = main(_sweep(tmp_path, fmu_dir, "--study", str(f)))
         err = capsys.readouterr().err
         assert code == 2 and all(w in err for w in words), (text, err)
+
+
+@pytest.mark.parametrize("args,words", [
+    (["--set", "layer.inertia_bound=0.1"], ["layer.inertia_bound", "(zoh)", "add layer to --couplings"]),
+    (["--grid", "layer.inertia_bound=0.1,0.2", "--couplings", "zoh,guard"], ["(zoh, guard)", "--couplings"]),
+    (["--grid", "controller.gamma=20,50", "--grid", "controller.gamma=30"], ["controller.gamma is given twice"]),
+])
+def test_what_a_sweep_would_drop_is_refused_in_one_line(tmp_path, fmu_dir, capsys, args, words):
+    """Layer parameters with no layer in the study changed nothing (rpic run refuses them), and a
+    second --grid of one axis replaced the first."""
+    code = main(_sweep(tmp_path, fmu_dir, *TINY, *args))
+    err = capsys.readouterr().err
+    assert code == 2 and err.count("\n") == 1 and all(w in err for w in words), err
+    assert not (tmp_path / "out").exists()
 
 
 def test_default_grid_and_step_parsing():
