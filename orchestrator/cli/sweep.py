@@ -131,8 +131,9 @@ def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
                    help=f"run every step at the grid phases theta = j/K, j = 0..K-1 (the first step theta h "
                         f"long) and judge it by its worst phase (default {DEFAULT_PHASES})")
     s.add_argument("--verify", type=whole("--verify", 0), metavar="N",
-                   help=f"steps of each verification pass over [h/2, h) of the largest passive step h, plus "
-                        f"N/2 below, at 2K phases; 0: no verification (default {DEFAULT_VERIFY_STEPS})")
+                   help=f"steps of each verification pass over [h/2, h) of the largest passive step h (and, on "
+                        f"the first pass, N/4 over [h/8, h/2) down to the smallest step), at the K phases, h itself "
+                        f"at 2K; 0: no verification (default {DEFAULT_VERIFY_STEPS})")
     s.add_argument("--scheduler", metavar="tcp://HOST:PORT", help="use this existing Dask cluster")
     s.add_argument("--workers", type=whole("--workers", 1), help="local cluster: worker processes (default: one per core)")
     s.add_argument("--connect-timeout", type=positive("--connect-timeout"), default=10.0,

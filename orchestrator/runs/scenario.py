@@ -117,8 +117,9 @@ class Scenario:
         for who, name in COUPLING_PARAMETERS:
             if name in getattr(self, who):
                 owner = [c for c in COUPLINGS.values() if name in c.parameters.get(who, {})]
-                raise ScenarioError(f"{who}.{name} is set by the coupling: use --coupling "
-                                    f"{' or '.join(c.name for c in owner) or 'zoh'} instead of setting it")
+                raise ScenarioError(f"{who}.{name} is set by the coupling: choose coupling "
+                                    f"{' or '.join(c.name for c in owner) or 'zoh'} (--coupling; --couplings in a "
+                                    f"sweep) instead of setting it")
         if self.layer and LAYER not in COUPLINGS[self.coupling].simulators:
             raise ScenarioError(f"layer.{next(iter(self.layer))} is a parameter of PassivityLayer.fmu, which "
                                 f"coupling {self.coupling!r} does not use; add --coupling layer")
@@ -136,8 +137,8 @@ class Scenario:
                 raise ScenarioError(f"controller.mode={mode:g} is not a mode: the modes are 0 (IC), 1 (PIC) and 2 "
                                     f"(RPIC), and the case sets it (--case)")
             raise ScenarioError(f"controller.mode={mode:g} contradicts case {self.case!r} (mode {want:g}); "
-                                f"the case sets the mode: use --case {' or --case '.join(same)} instead of setting "
-                                f"controller.mode")
+                                f"the case sets the mode: choose case {' or '.join(same)} (--case; --cases in a sweep; "
+                                f"reproduce runs every case) instead of setting controller.mode")
 
     @property
     def label(self) -> str:

@@ -16,8 +16,8 @@ def fmus_here(fmu_dir, monkeypatch):
 @pytest.mark.parametrize("argv,words", [
     (["--coupling", "foh"], ["--coupling", "'foh'"]),
     (["--coupling", "layer", "--set", "layer.inertia_bound=-1"], ["inertia_bound", "-1"]),
-    (["--set", "plant.port_guard=1"], ["port_guard", "--coupling guard"]),
-    (["--set", "controller.fe_feedthrough=1"], ["fe_feedthrough", "--coupling force"]),
+    (["--set", "plant.port_guard=1"], ["port_guard", "choose coupling guard or force+guard (--coupling;"]),
+    (["--set", "controller.fe_feedthrough=1"], ["fe_feedthrough", "choose coupling force or"]),
     (["--set", "layer.inertia_bound=0.1"], ["layer.inertia_bound", "--coupling layer"]),
 ])
 def test_bad_coupling_input_is_one_line_and_exit_2(capsys, tmp_path, argv, words):

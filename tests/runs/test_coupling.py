@@ -34,7 +34,7 @@ def test_every_coupling_runs_the_default_scenario_and_is_labelled(run, coupling)
 def test_unknown_coupling_and_hand_set_coupling_parameters_are_refused():
     with pytest.raises(ScenarioError, match="unknown coupling 'foh'"):
         Scenario(coupling="foh")
-    with pytest.raises(ScenarioError, match="coupling_tank is set by the coupling: use --coupling tank"):
+    with pytest.raises(ScenarioError, match="coupling_tank is set by the coupling: choose coupling tank"):
         Scenario(controller={"coupling_tank": 1})
     with pytest.raises(ScenarioError, match="layer.inertia_bound .* add --coupling layer"):
         Scenario().with_overrides(parse_assignments(["layer.inertia_bound=0.1"]))
