@@ -12,7 +12,7 @@ from orchestrator.runs.scenario import CASES
 def cmd_build_fmus(args: argparse.Namespace) -> int:
     from fmus.build import build_fmus
 
-    with writing(Path(args.out)):
+    with writing(Path(args.out)), claimed(Path(args.out), "build-fmus"):  # not into another command's results
         built = build_fmus(Path(args.out))
     for name, path in built.items():
         print(f"{name}: {path}")

@@ -194,7 +194,7 @@ def _marker(out: Path) -> list[str]:
 
 
 #: the commands that claim their --out folder
-COMMANDS_WITH_FOLDERS = ("run", "reproduce", "budget", "sweep")
+COMMANDS_WITH_FOLDERS = ("run", "reproduce", "budget", "sweep", "build-fmus")
 
 
 @contextlib.contextmanager

@@ -85,3 +85,20 @@ def test_a_file_where_the_folder_goes_is_one_line_and_left_as_it_is(tmp_path, fm
     err = capsys.readouterr().err
     assert code == EXIT_ENVIRONMENT and err.count("\n") == 1 and f"'{out}'" in err, err
     assert out.read_text() == "hi\n"
+
+
+def test_build_fmus_claims_its_folder_as_the_others_do(tmp_path, fmu_dir, capsys):
+    """It wrote the FMUs among a reproduce's results, and a run's CSV went among its FMUs."""
+    results = tmp_path / "results"
+    assert main(["run", *TINY_RUN, "--fmu-dir", str(fmu_dir), "--out", str(results)]) == 0
+    capsys.readouterr()
+    assert main(["build-fmus", "--out", str(results)]) == EXIT_BAD_INPUT
+    assert "holds the results of rpic run" in capsys.readouterr().err
+    assert not list(results.glob("*.fmu"))
+    fmus = tmp_path / "fmus"
+    assert main(["build-fmus", "--out", str(fmus)]) == 0 and (fmus / MARKER).read_text().startswith("build-fmus ")
+    assert main(["build-fmus", "--out", str(fmus)]) == 0  # the same command again: fine
+    capsys.readouterr()
+    assert main(["run", *TINY_RUN, "--fmu-dir", str(fmus), "--out", str(tmp_path / "r")]) == 0  # read, not claimed
+    assert main(["run", *TINY_RUN, "--fmu-dir", str(fmu_dir), "--out", str(fmus)]) == EXIT_BAD_INPUT
+    assert "holds the results of rpic build-fmus" in capsys.readouterr().err
