@@ -37,9 +37,14 @@ def simulate(fmu: Path, model: str) -> np.ndarray:
     )
 
 
-def main() -> int:
+def main(argv: "list[str] | None" = None) -> int:
+    import argparse
+
     from fmus.build import ensure_fmus
 
+    # no options: the parser is there so that --help (or a typo) prints what it does, not rewrites
+    argparse.ArgumentParser(prog="python -m fmus.reference",
+                            description="rewrite fmus/<Model>_ref.csv from fresh runs of the FMUs").parse_args(argv)
     fmus = ensure_fmus()
     for model in MODELS:
         result = simulate(fmus[model], model)

@@ -314,3 +314,15 @@ def test_fmus_are_self_contained(fmu_dir, tmp_path):
     assert out.returncode == 0, out.stdout + out.stderr
     x1, S = map(float, out.stdout.split()[-2:])
     assert 0.5 < x1 < 0.56 and 0.0 < S < 0.02
+
+
+@pytest.mark.parametrize("argv", [["--help"], ["--out", "x"]])
+def test_the_reference_writer_rewrites_nothing_on_help_or_a_typo(argv, capsys):
+    """`python -m fmus.reference --help` rewrote the stored reference CSVs."""
+    before = {m: reference.reference_csv(m).stat().st_mtime_ns for m in reference.MODELS}
+    with pytest.raises(SystemExit) as e:
+        reference.main(argv)
+    assert e.value.code == (0 if argv == ["--help"] else 2)
+    said = capsys.readouterr()
+    assert "python -m fmus.reference" in said.out + said.err
+    assert {m: reference.reference_csv(m).stat().st_mtime_ns for m in reference.MODELS} == before
