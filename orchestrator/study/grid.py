@@ -67,7 +67,8 @@ def check_layer_use(names: Sequence[str], couplings: Sequence[str]) -> None:
     ``couplings`` has the layer: elsewhere they would change nothing (``rpic run`` refuses them
     likewise)."""
     given = [n for n in names if n.startswith(f"{LAYER}.")]
-    if given and not any(LAYER in COUPLINGS[c].simulators for c in couplings if c in COUPLINGS):
+    check_members(tuple(couplings), COUPLINGS, "coupling")  # an unknown one is what to say first
+    if given and not any(LAYER in COUPLINGS[c].simulators for c in couplings):
         raise StudyError(f"{given[0]} is a parameter of PassivityLayer.fmu, which no coupling of this study uses "
                          f"({', '.join(couplings)}); add layer to --couplings")
 
