@@ -46,15 +46,23 @@ def cmd_budget(args: argparse.Namespace) -> int:
     from orchestrator.runs.budget_report import DEFAULT_CASES, DEFAULT_STEPS, run_budget
     from orchestrator.runs.coupling import COUPLINGS
     from orchestrator.master.algorithms import ALGORITHMS
-    from orchestrator.study.grid import check_members, parse_list, parse_steps
+    from orchestrator.runs.coupling import LAYER
+    from orchestrator.runs.scenario import parse_assignments
+    from orchestrator.study.grid import check_layer_use, check_members, parse_list, parse_steps
 
-    out, base, fmus = Path(args.out), scenario_from(args), fmu_dir(args)
     cases = parse_list(args.cases, "--cases") if args.cases is not None else DEFAULT_CASES
     algorithms = parse_list(args.algorithms, "--algorithms") if args.algorithms is not None else tuple(ALGORITHMS)
-    couplings = parse_list(args.couplings, "--couplings") if args.couplings is not None else (base.coupling,)
+    couplings = parse_list(args.couplings, "--couplings") if args.couplings is not None else None
     for name, given, known in (("case", cases, CASES), ("algorithm", algorithms, ALGORITHMS),
-                               ("coupling", couplings, COUPLINGS)):
-        check_members(given, known, name)
+                               ("coupling", couplings or (), COUPLINGS)):
+        if given or name != "coupling":
+            check_members(given, known, name)
+    layer = parse_assignments(args.set or []).get(LAYER, {})
+    if layer and couplings:  # the layer's parameters go to its runs: one of the couplings must have it
+        check_layer_use([f"{LAYER}.{n}" for n in layer], couplings)
+    carrier = next((c for c in couplings or () if layer and LAYER in COUPLINGS[c].simulators), None)
+    base = scenario_from(args, case=cases[0], **({"coupling": carrier} if carrier else {}))
+    out, fmus, couplings = Path(args.out), fmu_dir(args), couplings or (base.coupling,)
     steps = parse_steps(args.steps) if args.steps is not None else DEFAULT_STEPS
     with writing(out), claimed(out, "budget"):
         rows = run_budget(out, fmus, base, cases, algorithms, couplings, steps, args.trace_step, args.workers)
@@ -82,7 +90,7 @@ def register(sub: "argparse._SubParsersAction") -> None:
     rep.set_defaults(func=cmd_reproduce)
 
     bud = sub.add_parser("budget", help="the energy budget of the sampled loop: where R comes from, per step")
-    add_scenario_options(bud, case=False, coupling=True, phase=True)
+    add_scenario_options(bud, case=False, coupling=True, phase=True, step=False, algorithm=False)
     bud.add_argument("--cases", metavar="A,B", help="cases (default: pic_exact,pic_mass1.8,rpic)")
     bud.add_argument("--algorithms", metavar="A,B", help="coupling orders (default: gauss-seidel,jacobi)")
     bud.add_argument("--couplings", metavar="A,B", help="couplings (default: --coupling, zoh)")

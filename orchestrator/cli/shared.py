@@ -19,7 +19,7 @@ from orchestrator.runs.scenario import CASES, Scenario, load_toml, parse_assignm
 
 CASE_HELP = "pic_exact (default), pic_mass1.8, rpic or ic"
 SET_HELP = ("override an FMU parameter, e.g. controller.gamma=50, plant.wall_point[1]=0.57 or (with "
-            "--coupling layer) layer.inertia_bound=0.1")
+            "the layer among the couplings) layer.inertia_bound=0.1")
 COUPLING_HELP = ("how the torque reaches the plant: " + "; ".join(f"{c.name}: {c.description}" for c in COUPLINGS.values())
                  + " (default zoh)")
 FMU_DIR_HELP = "use or build the FMUs in this folder (default: a cache per source version)"
@@ -80,15 +80,17 @@ def whole(name: str, minimum: int) -> Callable[[str], int]:
 
 
 def add_scenario_options(q: argparse.ArgumentParser, *, case: bool = True, coupling: bool = True,
-                         phase: bool = False,
+                         phase: bool = False, step: bool = True, algorithm: bool = True,
                          algorithm_help: str = "coupling order (default gauss-seidel)") -> None:
     """--case, --step, --stop, --algorithm, --phase (when asked for), --coupling, --set, --scenario
-    and --fmu-dir."""
+    and --fmu-dir (a command with --steps or --algorithms of its own leaves out the singular)."""
     if case:
         q.add_argument("--case", choices=list(CASES), help=CASE_HELP)
-    q.add_argument("--step", type=positive("--step"), help="communication step h in s (default 1e-3)")
+    if step:
+        q.add_argument("--step", type=positive("--step"), help="communication step h in s (default 1e-3)")
     q.add_argument("--stop", type=positive("--stop"), help="stop time in s (default 8)")
-    q.add_argument("--algorithm", choices=list(ALGORITHMS), help=algorithm_help)
+    if algorithm:
+        q.add_argument("--algorithm", choices=list(ALGORITHMS), help=algorithm_help)
     if phase:
         q.add_argument("--phase", type=fraction("--phase"), metavar="THETA",
                        help="grid phase in [0, 1): the first communication step is THETA*h long (default 0)")
@@ -122,12 +124,14 @@ def fmu_dir(args: argparse.Namespace) -> Path:
     return next(iter(paths.values())).parent
 
 
-def scenario_from(args: argparse.Namespace) -> Scenario:
-    """The scenario file (if any), then --case, --step, --stop, --algorithm and --set on top."""
+def scenario_from(args: argparse.Namespace, **carriers: str) -> Scenario:
+    """The scenario file (if any), then --case, --step, --stop, --algorithm and --set on top.
+    ``carriers`` (case, coupling) stand in for options the command does not have, so that --set is
+    checked against a case and a coupling it will run (a command of many cases: its first)."""
     base = load_toml(Path(args.scenario)) if getattr(args, "scenario", None) else Scenario()
     fields = {k: getattr(args, k) for k in ("case", "step", "stop", "algorithm", "phase", "coupling")
               if getattr(args, k, None) is not None}
-    scenario = replace(base, **fields)
+    scenario = replace(base, **{**carriers, **fields})
     return scenario.with_overrides(parse_assignments(getattr(args, "set", None) or []))
 
 

@@ -10,7 +10,7 @@ from orchestrator.cli.shared import FMU_DIR_HELP, SET_HELP, claimed, fmu_dir, po
 from orchestrator.errors import BadInput
 from orchestrator.interrupt import interrupted
 from orchestrator.runs.coupling import COUPLINGS, LAYER
-from orchestrator.runs.scenario import Scenario, parse_assignments
+from orchestrator.runs.scenario import CASES, Scenario, parse_assignments
 from orchestrator.study.grid import DEFAULT_PHASES, DEFAULT_REFINE_ROUNDS, DEFAULT_VERIFY_STEPS, REFERENCE_DIVISOR, Study, \
     StudyError, check_layer_use, check_parameters, load_study, parse_axis, parse_list, parse_steps
 
@@ -23,6 +23,9 @@ def study_from(args: argparse.Namespace) -> Study:
         base = replace(base, stop=args.stop)
     assignments = parse_assignments(args.set or [])
     layer = assignments.pop(LAYER, {})
+    cases = parse_list(args.cases, "--cases") if args.cases is not None else kw.get("cases", tuple(CASES))
+    # --set is checked against a case the study runs (its first; Study checks them all), not the default's
+    base = replace(base, case=cases[0]) if cases and cases[0] in CASES else base
     base = base.with_overrides(assignments)
     if layer:  # PassivityLayer's parameters: the layer's groups get them
         couplings = parse_list(args.couplings, "--couplings") if args.couplings is not None else kw.get("couplings")

@@ -15,6 +15,7 @@ import numpy as np
 
 from orchestrator.interrupt import interrupted, signals_deferred
 from orchestrator.runs.budget import PART_NAMES, PARTS, budget, budget_row
+from orchestrator.runs.coupling import COUPLINGS, LAYER
 from orchestrator.runs.pool import as_they_end, process_pool
 from orchestrator.runs.runner import run_scenario
 from orchestrator.runs.scenario import CASE_LABELS, Scenario
@@ -39,7 +40,9 @@ def run_budget(out_dir: Path, fmu_dir: Path, base: Scenario = Scenario(), cases:
     """Run every combination, write budget.csv, budget.png and trace.png under ``out_dir``; the rows."""
     steps = sorted(set(steps) | {trace_step})
     # every name and value checked by Scenario before anything is written or run
-    scenarios = [replace(base, case=c, algorithm=a, coupling=k, step=h)
+    # the layer's parameters go to the runs that have the layer
+    scenarios = [replace(base, case=c, algorithm=a, coupling=k, step=h,
+                         layer=base.layer if LAYER in COUPLINGS[k].simulators else {})
                  for c, a, k, h in itertools.product(cases, algorithms, couplings, steps)]
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)

@@ -360,7 +360,9 @@ def load_study(path: Path) -> dict:
             raise StudyError(f"{where}: [{who}] must be a table of NAME = number")
         base[who] = {k: _num(v, where, f"{who}.{k}") for k, v in table.items()}
     timing = {k: _num(data[k], where, k) for k in ("stop", "start") if k in data}
-    out["base"] = Scenario(plant=base[PLANT], controller=base[CONTROLLER], **timing)
+    first = out.get("cases", ("",))[0]  # [controller] is checked against a case the study runs
+    out["base"] = Scenario(plant=base[PLANT], controller=base[CONTROLLER], **timing,
+                           **({"case": first} if first in CASES else {}))
     if "reference_step" in data:
         out["reference_step"] = _num(data["reference_step"], where, "reference_step")
     if "refine" in data:

@@ -34,6 +34,9 @@ def test_budget_writes_its_table_and_figures(capsys, tmp_path):
     # an empty list is no list, not the default
     (["--steps", ""], "--steps is empty"), (["--cases", ""], "--cases is empty"),
     (["--couplings", ""], "--couplings is empty"), (["--algorithms", ""], "--algorithms is empty"),
+    # what it would not use: the layer's parameters without the layer, a mode no case of it has
+    (["--couplings", "zoh,guard", "--set", "layer.inertia_bound=0.1"], "add layer to --couplings"),
+    (["--cases", "pic_exact,rpic", "--set", "controller.mode=2"], "contradicts case 'pic_exact'"),
 ])
 def test_budget_refuses_bad_input_in_one_line(capsys, tmp_path, argv, word):
     try:
@@ -43,3 +46,16 @@ def test_budget_refuses_bad_input_in_one_line(capsys, tmp_path, argv, word):
     err = capsys.readouterr().err.strip()
     assert code == EXIT_BAD_INPUT and len(err.splitlines()) == 1 and word in err, err
     assert not (tmp_path / "budget.csv").exists()
+
+
+def test_budget_takes_the_layers_parameters_to_its_layer_runs_and_a_mode_its_case_has(capsys, tmp_path):
+    """Both were refused: --set was checked against the default case and zoh, whatever --cases and
+    --couplings said; and --step and --algorithm were taken and ignored (they are --steps and
+    --algorithms now, as argparse reads a prefix)."""
+    code = main(["budget", "--cases", "rpic", "--algorithm", "jacobi", "--couplings", "zoh,layer", "--step", "1e-2",
+                 "--trace-step", "1e-2", "--stop", "0.1", "--set", "layer.inertia_bound=0.05",
+                 "--set", "controller.mode=2", "--out", str(tmp_path), "--workers", "1"])
+    assert code == 0, capsys.readouterr().err
+    rows = list(csv.DictReader((tmp_path / "budget.csv").open()))
+    assert [(r["coupling"], r["algorithm"], float(r["step"])) for r in rows] == [("zoh", "jacobi", 1e-2),
+                                                                                ("layer", "jacobi", 1e-2)]

@@ -234,3 +234,14 @@ def test_the_shared_reference_of_a_coupling_study_is_one_row_recorded_as_the_zoh
     assert 0.9 < orders["zoh"] < 1.2 and math.isnan(orders["guard"])  # the order is the zoh group's own
     summary = (tmp_path / "out" / "summary.md").read_text()
     assert summary.count(f"off by about {estimates['zoh']:.2g} m") == 2
+
+
+def test_a_set_is_checked_against_the_studys_cases_not_the_default_one(tmp_path, fmu_dir, capsys):
+    """controller.mode=2 with --cases rpic was refused as contradicting pic_exact, which the study
+    does not run; with pic_exact among the cases it is refused, as it must be."""
+    args = ["--stop", "0.05", "--algorithms", "jacobi", "--steps", "1e-2", "--phases", "1", "--verify", "0",
+            "--set", "controller.mode=2"]
+    assert main(_sweep(tmp_path, fmu_dir, "--cases", "rpic", *args)) == 0, capsys.readouterr().err
+    capsys.readouterr()
+    assert main(_sweep(tmp_path / "b", fmu_dir, "--cases", "rpic,pic_exact", *args)) == 2
+    assert "contradicts case 'pic_exact'" in capsys.readouterr().err
