@@ -215,11 +215,15 @@ def write_ssp(scenario: Scenario, fmu_dir: Path, out: Path) -> Path:
     text = system_structure(scenario, fmus, values)
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = out.with_name(out.name + ".part")
-    with zipfile.ZipFile(tmp, "w", zipfile.ZIP_DEFLATED) as z:
-        z.writestr(SSD_NAME, text)
-        for role, p in paths.items():
-            z.write(p, f"resources/{p.name}")
-    tmp.replace(out)
+    try:
+        with zipfile.ZipFile(tmp, "w", zipfile.ZIP_DEFLATED) as z:
+            z.writestr(SSD_NAME, text)
+            for role, p in paths.items():
+                z.write(p, f"resources/{p.name}")
+        tmp.replace(out)  # a folder under out's name refuses it (IsADirectoryError)
+    except BaseException:  # a full disk, a folder there, an interruption: no half package left
+        tmp.unlink(missing_ok=True)
+        raise
     return out
 
 

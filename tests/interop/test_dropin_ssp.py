@@ -125,3 +125,12 @@ def test_bad_package_is_refused_before_anything_runs(case, package, tmp_path, ca
     err_lines = capsys.readouterr().err.strip().splitlines()
     assert len(err_lines) == 1 and message in err_lines[0]
     assert not out.exists()  # nothing ran, nothing written
+
+
+def test_export_ssp_onto_a_folder_leaves_no_part_file(tmp_path, fmu_dir, capsys):
+    """A folder under the package's name: one line, exit 4, and the .part written beside it is gone."""
+    (tmp_path / "d.ssp").mkdir()
+    code = main(["export-ssp", "--out", str(tmp_path / "d.ssp"), "--stop", "0.1", "--fmu-dir", str(fmu_dir)])
+    err = capsys.readouterr().err
+    assert code == 4 and err.count("\n") == 1, err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["d.ssp"] and not any((tmp_path / "d.ssp").iterdir())
