@@ -77,13 +77,17 @@ def interruptible(command):
     return run
 
 
+CONNECT_TIMEOUT = 10.0  # s
+
+
 @interruptible
 def cmd_sweep(args: argparse.Namespace) -> int:
     from orchestrator.study.executors import DaskExecutor, InProcessExecutor, dask_client
     from orchestrator.study.pipeline import run_study
     from orchestrator.study.report import summary_text
 
-    given = [o for o, v in (("--scheduler", args.scheduler), ("--workers", args.workers)) if v is not None]
+    given = [o for o, v in (("--scheduler", args.scheduler), ("--workers", args.workers),
+                            ("--connect-timeout", args.connect_timeout)) if v is not None]
     if args.in_process and given:
         raise BadInput(f"--in-process runs without Dask; it cannot be combined with {' or '.join(given)}")
     study = study_from(args)  # every bad value is refused here, before any run
@@ -94,7 +98,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         if args.in_process:
             outcome = run_study(study, fmus, out, InProcessExecutor())
         else:
-            with dask_client(args.scheduler, args.workers, timeout=args.connect_timeout) as client:
+            with dask_client(args.scheduler, args.workers, timeout=args.connect_timeout or CONNECT_TIMEOUT) as client:
                 print(f"rpic sweep: Dask scheduler {client.scheduler.address}, "
                       f"{len(client.scheduler_info()['workers'])} worker(s)", file=sys.stderr)
                 outcome = run_study(study, fmus, out, DaskExecutor(client))
@@ -139,8 +143,8 @@ def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
                         f"at 2K; 0: no verification (default {DEFAULT_VERIFY_STEPS})")
     s.add_argument("--scheduler", metavar="tcp://HOST:PORT", help="use this existing Dask cluster")
     s.add_argument("--workers", type=whole("--workers", 1), help="local cluster: worker processes (default: one per core)")
-    s.add_argument("--connect-timeout", type=positive("--connect-timeout"), default=10.0,
-                   help="seconds to wait for --scheduler to answer (default %(default)s)")
+    s.add_argument("--connect-timeout", type=positive("--connect-timeout"), default=None,
+                   help=f"seconds to wait for --scheduler to answer (default {CONNECT_TIMEOUT:g})")
     s.add_argument("--in-process", action="store_true", help="no Dask: run serially in this process")
     s.add_argument("--out", default="results/sweep", help="output folder (default: %(default)s); runs are kept "
                                                           "in OUT/runs and reused by a rerun")

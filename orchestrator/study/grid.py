@@ -193,6 +193,11 @@ class Study:
                 raise StudyError(f"grid axis {name!r}: {bad[0]!r} is not a finite number")
             if len(set(values)) != len(values):
                 raise StudyError(f"grid axis {name!r} repeats a value: {list(values)}")
+        overridden = {f"{who}.{n}" for who in FMU_OF for n in getattr(self.base, who, {})}
+        both = [n for n, _ in self.grid if n in overridden]
+        if both:  # the axis would replace the override in every run: one of them is a mistake
+            raise StudyError(f"{both[0]} is both set for every run (--set, or the study file's table) and a grid "
+                             f"axis; give it one way")
         check_layer_use([f"{LAYER}.{n}" for n in self.base.layer] + [n for n, _ in self.grid],
                         self.couplings if self.couplings != ("zoh",) else (self.base.coupling,))  # no axis: the base's
         ref = self.ref_step
@@ -360,7 +365,7 @@ def load_study(path: Path) -> dict:
             raise StudyError(f"{where}: [{who}] must be a table of NAME = number")
         base[who] = {k: _num(v, where, f"{who}.{k}") for k, v in table.items()}
     timing = {k: _num(data[k], where, k) for k in ("stop", "start") if k in data}
-    first = out.get("cases", ("",))[0]  # [controller] is checked against a case the study runs
+    first = (out.get("cases") or ("",))[0]  # [controller] is checked against a case the study runs
     out["base"] = Scenario(plant=base[PLANT], controller=base[CONTROLLER], **timing,
                            **({"case": first} if first in CASES else {}))
     if "reference_step" in data:

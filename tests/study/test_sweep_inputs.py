@@ -103,7 +103,7 @@ def test_a_scheduler_that_does_not_answer_is_an_error_before_any_run(tmp_path, f
     code = main(["sweep", "--scheduler", address, "--workers", "2", "--out", str(tmp_path / "out"),
                  "--fmu-dir", str(fmu_dir), *TINY])
     assert code == 2 and "--workers" in capsys.readouterr().err
-    for extra in (["--scheduler", address], ["--workers", "2"]):
+    for extra in (["--scheduler", address], ["--workers", "2"], ["--connect-timeout", "5"]):
         code = main(["sweep", "--in-process", *extra, "--out", str(tmp_path / "out"), "--fmu-dir", str(fmu_dir), *TINY])
         err = capsys.readouterr().err
         assert code == 2 and "--in-process" in err and extra[0] in err, err
@@ -125,7 +125,9 @@ def test_study_file(tmp_path, fmu_dir, capsys):
                         ("cases = []\n", ["empty grid"]),
                         ("steps = {min = 1e-4, max = 2e-2, count = 13, foo = 1}\n", ["no key 'foo'"]),
                         ("steps = {min = 1e-4, max = 2e-2, count = 3.5}\n", ["whole number", "3.5"]),
-                        ("[grid]\n\"layer.inertia_bound\" = [0.1, 0.2]\n", ["layer.inertia_bound", "--couplings"])]:
+                        ("[grid]\n\"layer.inertia_bound\" = [0.1, 0.2]\n", ["layer.inertia_bound", "--couplings"]),
+                        ("[controller]\ngamma = 30\n[grid]\n\"controller.gamma\" = [20, 50]\n",
+                         ["controller.gamma is both set"])]:
         f.write_text(text)
         code = main(_sweep(tmp_path, fmu_dir, "--study", str(f)))
         err = capsys.readouterr().err
@@ -136,10 +138,11 @@ def test_study_file(tmp_path, fmu_dir, capsys):
     (["--set", "layer.inertia_bound=0.1"], ["layer.inertia_bound", "(zoh)", "add layer to --couplings"]),
     (["--grid", "layer.inertia_bound=0.1,0.2", "--couplings", "zoh,guard"], ["(zoh, guard)", "--couplings"]),
     (["--grid", "controller.gamma=20,50", "--grid", "controller.gamma=30"], ["controller.gamma is given twice"]),
+    (["--grid", "controller.gamma=20,50", "--set", "controller.gamma=30"], ["controller.gamma is both set"]),
 ])
 def test_what_a_sweep_would_drop_is_refused_in_one_line(tmp_path, fmu_dir, capsys, args, words):
-    """Layer parameters with no layer in the study changed nothing (rpic run refuses them), and a
-    second --grid of one axis replaced the first."""
+    """Layer parameters with no layer in the study changed nothing (rpic run refuses them), a
+    second --grid of one axis replaced the first, and a --set of an axis was dropped."""
     code = main(_sweep(tmp_path, fmu_dir, *TINY, *args))
     err = capsys.readouterr().err
     assert code == 2 and err.count("\n") == 1 and all(w in err for w in words), err
