@@ -4,7 +4,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from orchestrator.cli.shared import add_scenario_options, claimed, fmu_dir, positive, run_and_report, \
+from orchestrator.cli.shared import add_scenario_options, claimed, fmu_dir, named, positive, run_and_report, \
     scenario_from, whole, writing
 from orchestrator.runs.scenario import CASES
 
@@ -72,19 +72,19 @@ def cmd_budget(args: argparse.Namespace) -> int:
 
 def register(sub: "argparse._SubParsersAction") -> None:
     b = sub.add_parser("build-fmus", help="write ArmWall.fmu, ImpedanceController.fmu and PassivityLayer.fmu")
-    b.add_argument("--out", default="fmus-build", help="folder for the FMUs (default: %(default)s)")
+    b.add_argument("--out", type=named("--out"), default="fmus-build", help="folder for the FMUs (default: %(default)s)")
     b.set_defaults(func=cmd_build_fmus)
 
     r = sub.add_parser("run", help="run one case with any FMU parameter set")
     add_scenario_options(r, phase=True)
-    r.add_argument("--out", default="results/run", help="output folder (default: %(default)s)")
-    r.add_argument("--ssp", metavar="FILE.ssp",
+    r.add_argument("--out", type=named("--out"), default="results/run", help="output folder (default: %(default)s)")
+    r.add_argument("--ssp", metavar="FILE.ssp", type=named("--ssp"),
                    help="run the system of an SSP package (its FMUs, parameters, connections, step and stop)")
     r.set_defaults(func=cmd_run)
 
     rep = sub.add_parser("reproduce", help="the paper's Section 5: three cases and IC, CSVs, figures, table")
     add_scenario_options(rep, case=False)
-    rep.add_argument("--out", default="results/reproduce", help="output folder (default: %(default)s)")
+    rep.add_argument("--out", type=named("--out"), default="results/reproduce", help="output folder (default: %(default)s)")
     rep.add_argument("--workers", type=whole("--workers", 1), default=None,
                      help="worker processes (default: one per core)")
     rep.set_defaults(func=cmd_reproduce)
@@ -97,7 +97,7 @@ def register(sub: "argparse._SubParsersAction") -> None:
     bud.add_argument("--steps", metavar="H1,H2,...", help="communication steps in s (default 1e-3,2e-3,5e-3,1e-2,2e-2)")
     bud.add_argument("--trace-step", type=positive("--trace-step"), default=5e-3,
                      help="the step of trace.png, the parts over time (default %(default)s s)")
-    bud.add_argument("--out", default="results/budget", help="output folder (default: %(default)s)")
+    bud.add_argument("--out", type=named("--out"), default="results/budget", help="output folder (default: %(default)s)")
     bud.add_argument("--workers", type=whole("--workers", 1), default=None,
                      help="worker processes (default: one per core)")
     bud.set_defaults(func=cmd_budget)

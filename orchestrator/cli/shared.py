@@ -79,6 +79,18 @@ def whole(name: str, minimum: int) -> Callable[[str], int]:
     return parse
 
 
+def named(name: str) -> Callable[[str], str]:
+    """An argparse type: a path that is not empty. An empty one (an unset shell variable) would
+    be the current folder, which the command would then claim."""
+
+    def parse(text: str) -> str:
+        if not text.strip():
+            raise argparse.ArgumentTypeError(f"{name} is empty: give a path")
+        return text
+
+    return parse
+
+
 def add_scenario_options(q: argparse.ArgumentParser, *, case: bool = True, coupling: bool = True,
                          phase: bool = False, step: bool = True, algorithm: bool = True,
                          algorithm_help: str = "coupling order (default gauss-seidel)") -> None:
@@ -97,9 +109,9 @@ def add_scenario_options(q: argparse.ArgumentParser, *, case: bool = True, coupl
     if coupling:
         q.add_argument("--coupling", choices=list(COUPLINGS), help=COUPLING_HELP)
     q.add_argument("--set", action="append", metavar="WHO.NAME=VALUE", help=SET_HELP)
-    q.add_argument("--scenario", metavar="FILE.toml",
+    q.add_argument("--scenario", metavar="FILE.toml", type=named("--scenario"),
                    help="scenario file (case, step, stop, algorithm, phase, coupling, [plant], [controller], [layer])")
-    q.add_argument("--fmu-dir", help=FMU_DIR_HELP)
+    q.add_argument("--fmu-dir", type=named("--fmu-dir"), help=FMU_DIR_HELP)
 
 
 def fmu_dir(args: argparse.Namespace) -> Path:

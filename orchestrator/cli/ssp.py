@@ -10,7 +10,7 @@ from dataclasses import replace
 import tempfile
 from pathlib import Path
 
-from orchestrator.cli.shared import add_scenario_options, claimed, fmu_dir, run_and_report, scenario_from, writing
+from orchestrator.cli.shared import add_scenario_options, claimed, fmu_dir, named, run_and_report, scenario_from, writing
 from orchestrator.runs.scenario import ScenarioError, parse_assignments
 
 
@@ -52,6 +52,6 @@ def cmd_run_ssp(args: argparse.Namespace) -> int:
 
 def register(sub: "argparse._SubParsersAction") -> None:
     e = sub.add_parser("export-ssp", help="write the loop as an SSP 1.0 package (the SSD and the FMUs of its coupling)")
-    e.add_argument("--out", default="loop.ssp", help="the .ssp file to write (default: %(default)s)")
+    e.add_argument("--out", type=named("--out"), default="loop.ssp", help="the .ssp file to write (default: %(default)s)")
     add_scenario_options(e, algorithm_help="coupling order our master uses for this file (default gauss-seidel)")
     e.set_defaults(func=cmd_export_ssp)

@@ -6,7 +6,7 @@ import sys
 from dataclasses import replace
 from pathlib import Path
 
-from orchestrator.cli.shared import FMU_DIR_HELP, SET_HELP, claimed, fmu_dir, positive, whole, writing
+from orchestrator.cli.shared import FMU_DIR_HELP, SET_HELP, claimed, fmu_dir, named, positive, whole, writing
 from orchestrator.errors import BadInput
 from orchestrator.interrupt import interrupted
 from orchestrator.runs.coupling import COUPLINGS, LAYER
@@ -115,7 +115,7 @@ def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
         description="Run a step-size study on Dask: every step x case x algorithm x --grid combination, "
                     "at every grid phase, with a reference run per group, the largest passive step verified; rerunning "
                     "the same study computes only what is missing.")
-    s.add_argument("--study", metavar="FILE.toml", help="study file (steps, cases, algorithms, couplings, stop, phases, "
+    s.add_argument("--study", metavar="FILE.toml", type=named("--study"), help="study file (steps, cases, algorithms, couplings, stop, phases, "
                                                        "verify, [grid], [plant], [controller]); options below "
                                                        "override it")
     s.add_argument("--steps", metavar="H1,H2,...|MIN:MAX:N",
@@ -146,8 +146,8 @@ def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
     s.add_argument("--connect-timeout", type=positive("--connect-timeout"), default=None,
                    help=f"seconds to wait for --scheduler to answer (default {CONNECT_TIMEOUT:g})")
     s.add_argument("--in-process", action="store_true", help="no Dask: run serially in this process")
-    s.add_argument("--out", default="results/sweep", help="output folder (default: %(default)s); runs are kept "
+    s.add_argument("--out", type=named("--out"), default="results/sweep", help="output folder (default: %(default)s); runs are kept "
                                                           "in OUT/runs and reused by a rerun")
-    s.add_argument("--fmu-dir", help=FMU_DIR_HELP)
+    s.add_argument("--fmu-dir", type=named("--fmu-dir"), help=FMU_DIR_HELP)
     s.set_defaults(func=cmd_sweep)
     return s

@@ -110,3 +110,17 @@ def test_reproduce_writes_csvs_figures_and_table(capsys, tmp_path):
     assert (tmp_path / "overlay.png").exists() and (tmp_path / "summary.md").exists()
     for label in ("PIC, exact model", "PIC, m_hat = 1.8 m", "RPIC", "IC (alpha = 1)", "max R (J)"):
         assert label in out
+
+
+@pytest.mark.parametrize("argv", [["run", "--out="], ["reproduce", "--out="], ["budget", "--out="],
+                                  ["sweep", "--out="], ["build-fmus", "--out="], ["export-ssp", "--out="],
+                                  ["run", "--fmu-dir="], ["run", "--scenario="], ["run", "--ssp="],
+                                  ["sweep", "--study="]], ids=lambda a: "".join(a))
+def test_an_empty_path_is_refused_not_taken_for_the_current_folder(capsys, tmp_path, monkeypatch, argv):
+    """`--out ''` (an unset shell variable) wrote into the current folder and claimed it."""
+    monkeypatch.chdir(tmp_path)
+    with pytest.raises(SystemExit) as e:
+        main(argv)
+    err = capsys.readouterr().err
+    assert e.value.code == 2 and err.count("\n") == 1 and f"{argv[1][:-1]} is empty" in err, err
+    assert not list(tmp_path.iterdir())
