@@ -102,3 +102,20 @@ def test_build_fmus_claims_its_folder_as_the_others_do(tmp_path, fmu_dir, capsys
     assert main(["run", *TINY_RUN, "--fmu-dir", str(fmus), "--out", str(tmp_path / "r")]) == 0  # read, not claimed
     assert main(["run", *TINY_RUN, "--fmu-dir", str(fmu_dir), "--out", str(fmus)]) == EXIT_BAD_INPUT
     assert "holds the results of rpic build-fmus" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("how", ["--fmu-dir", "RPIC_FMU_DIR"])
+def test_the_fmus_are_not_built_among_another_commands_results(tmp_path, fmu_dir, capsys, monkeypatch, how):
+    results = tmp_path / "results"
+    assert main(["run", *TINY_RUN, "--fmu-dir", str(fmu_dir), "--out", str(results)]) == 0
+    before = sorted(p.name for p in results.iterdir())
+    capsys.readouterr()
+    if how == "RPIC_FMU_DIR":
+        monkeypatch.setenv("RPIC_FMU_DIR", str(results))
+        argv = ["run", *TINY_RUN, "--out", str(tmp_path / "r")]
+    else:
+        argv = ["run", *TINY_RUN, "--fmu-dir", str(results), "--out", str(tmp_path / "r")]
+    assert main(argv) == EXIT_BAD_INPUT
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "holds the results of rpic run and not the FMUs" in err, err
+    assert sorted(p.name for p in results.iterdir()) == before
