@@ -34,7 +34,7 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
     from orchestrator.runs.reproduce import reproduce
 
     out = Path(args.out)
-    base, fmus = scenario_from(args), fmu_dir(args)
+    base, fmus = scenario_from(args, {"case": "reproduce runs every case"}), fmu_dir(args)
     with writing(out), claimed(out, "reproduce"):
         outcomes = reproduce(out, fmus, base=base, workers=args.workers)
     print(table([o.summary for o in outcomes]))
@@ -61,7 +61,9 @@ def cmd_budget(args: argparse.Namespace) -> int:
     if layer and couplings:  # the layer's parameters go to its runs: one of the couplings must have it
         check_layer_use([f"{LAYER}.{n}" for n in layer], couplings)
     carrier = next((c for c in couplings or () if layer and LAYER in COUPLINGS[c].simulators), None)
-    base = scenario_from(args, case=cases[0], **({"coupling": carrier} if carrier else {}))
+    base = scenario_from(args, {"case": "budget runs --cases", "step": "budget runs --steps",
+                                "algorithm": "budget runs --algorithms"},
+                         case=cases[0], **({"coupling": carrier} if carrier else {}))
     out, fmus, couplings = Path(args.out), fmu_dir(args), couplings or (base.coupling,)
     steps = parse_steps(args.steps) if args.steps is not None else DEFAULT_STEPS
     with writing(out), claimed(out, "budget"):

@@ -10,7 +10,7 @@ import re
 import sys
 from dataclasses import replace
 from pathlib import Path
-from typing import Callable, Iterator
+from typing import Callable, Iterator, Mapping
 
 from orchestrator.errors import EXIT_BAD_INPUT, BadInput, EnvironmentProblem
 from orchestrator.master.algorithms import ALGORITHMS
@@ -141,11 +141,12 @@ def fmu_dir(args: argparse.Namespace) -> Path:
     return next(iter(paths.values())).parent
 
 
-def scenario_from(args: argparse.Namespace, **carriers: str) -> Scenario:
+def scenario_from(args: argparse.Namespace, unused: Mapping[str, str] = {}, **carriers: str) -> Scenario:
     """The scenario file (if any), then --case, --step, --stop, --algorithm and --set on top.
     ``carriers`` (case, coupling) stand in for options the command does not have, so that --set is
-    checked against a case and a coupling it will run (a command of many cases: its first)."""
-    base = load_toml(Path(args.scenario)) if getattr(args, "scenario", None) else Scenario()
+    checked against a case and a coupling it will run (a command of many cases: its first);
+    ``unused``: the scenario file's keys the command takes elsewhere (load_toml refuses them)."""
+    base = load_toml(Path(args.scenario), unused) if getattr(args, "scenario", None) else Scenario()
     fields = {k: getattr(args, k) for k in ("case", "step", "stop", "algorithm", "phase", "coupling")
               if getattr(args, k, None) is not None}
     scenario = replace(base, **{**carriers, **fields})

@@ -267,11 +267,16 @@ def read_toml(path: Path, what: str, known: set[str], error: type[ScenarioError]
     return data
 
 
-def load_toml(path: Path) -> Scenario:
+def load_toml(path: Path, unused: Mapping[str, str] = {}) -> Scenario:
     """A scenario file: top-level case, step, stop, start, algorithm, phase, coupling; tables
-    [plant], [controller], [layer]."""
+    [plant], [controller], [layer]. ``unused``: keys the command reading it takes elsewhere, with
+    where (a key it would drop is refused, not ignored)."""
     top = ("case", "step", "stop", "start", "algorithm", "phase", "coupling")
     data = read_toml(path, "scenario file", {*top, PLANT, CONTROLLER, LAYER})
+    for key, instead in unused.items():
+        if key in data:
+            raise ScenarioError(f"scenario file {str(path)!r}: {key} = {data[key]!r} would not be used ({instead}); "
+                                f"drop it from the file")
     tables = {}
     for who in (PLANT, CONTROLLER, LAYER):
         table = data.get(who, {})

@@ -59,3 +59,15 @@ def test_budget_takes_the_layers_parameters_to_its_layer_runs_and_a_mode_its_cas
     rows = list(csv.DictReader((tmp_path / "budget.csv").open()))
     assert [(r["coupling"], r["algorithm"], float(r["step"])) for r in rows] == [("zoh", "jacobi", 1e-2),
                                                                                 ("layer", "jacobi", 1e-2)]
+
+
+@pytest.mark.parametrize("command,key,value", [("budget", "step", "0.02"), ("budget", "algorithm", '"jacobi"'),
+                                               ("budget", "case", '"rpic"'), ("reproduce", "case", '"rpic"')])
+def test_a_scenario_files_key_the_command_takes_elsewhere_is_refused(capsys, tmp_path, command, key, value):
+    """They were read and dropped: budget ran its own steps, algorithms and cases, reproduce every case."""
+    f = tmp_path / "s.toml"
+    f.write_text(f"{key} = {value}\nstop = 0.05\n")
+    code = main([command, "--scenario", str(f), "--out", str(tmp_path / "out")])
+    err = capsys.readouterr().err
+    assert code == EXIT_BAD_INPUT and err.count("\n") == 1 and f"{key} = " in err and "would not be used" in err, err
+    assert not (tmp_path / "out").exists()
