@@ -66,13 +66,20 @@ def run_budget(out_dir: Path, fmu_dir: Path, base: Scenario = Scenario(), cases:
                 for name in ("budget.png", "trace.png"):
                     (out_dir / name).unlink(missing_ok=True)
                 write_rows(rows, out_dir / "budget.csv")
-        raise interrupted(f"budget.csv holds the {len(rows)} of {len(scenarios)} runs that ended, the "
-                          f"figures are not drawn" if rows else "no run had ended, nothing written") from None
+        rest = [f"{sc.case} {sc.algorithm} {sc.coupling} h = {sc.step:g} s" for i, sc in enumerate(scenarios)
+                if i not in ended]
+        raise interrupted((f"budget.csv holds the {len(rows)} of {len(scenarios)} runs that ended, the figures are "
+                           f"not drawn" if rows else "no run had ended, nothing written")
+                          + f"; not run to the end: {', '.join(rest)}") from None
     rows = [ended[i] for i in sorted(ended)]  # in the order of the scenarios, as before
-    with signals_deferred():  # written whole: an interruption now is heard once they are
-        write_rows(rows, out_dir / "budget.csv")
-        budget_figure(rows, out_dir / "budget.png")
-        trace_figure(traces, trace_step, out_dir / "trace.png")
+    try:
+        with signals_deferred():  # written whole: an interruption now is heard once they are
+            write_rows(rows, out_dir / "budget.csv")
+            budget_figure(rows, out_dir / "budget.png")
+            trace_figure(traces, trace_step, out_dir / "trace.png")
+    except KeyboardInterrupt:
+        raise interrupted(f"all {len(rows)} runs in budget.csv, and budget.png and trace.png, written to "
+                          f"{str(out_dir)!r}") from None
     return rows
 
 

@@ -71,3 +71,26 @@ def test_a_scenario_files_key_the_command_takes_elsewhere_is_refused(capsys, tmp
     err = capsys.readouterr().err
     assert code == EXIT_BAD_INPUT and err.count("\n") == 1 and f"{key} = " in err and "would not be used" in err, err
     assert not (tmp_path / "out").exists()
+
+
+def test_a_signal_while_the_figures_are_drawn_says_all_is_written(capsys, tmp_path, monkeypatch):
+    """The signal is heard once the table and both figures are written; the line said only
+    'interrupted'."""
+    import os
+    import signal
+
+    from orchestrator.runs import budget_report
+
+    draw = budget_report.trace_figure
+
+    def signalled(*a, **k):
+        os.kill(os.getpid(), signal.SIGTERM)
+        return draw(*a, **k)
+
+    monkeypatch.setattr(budget_report, "trace_figure", signalled)
+    code = main(["budget", "--cases", "rpic", "--algorithms", "jacobi", "--steps", "1e-2", "--trace-step", "1e-2",
+                 "--stop", "0.05", "--out", str(tmp_path), "--workers", "1"])
+    err = capsys.readouterr().err.strip()
+    assert code == 143 and err.splitlines()[-1] == (f"rpic: interrupted (SIGTERM): all 1 runs in budget.csv, and "
+                                                    f"budget.png and trace.png, written to '{tmp_path}'"), err
+    assert all((tmp_path / n).stat().st_size > 0 for n in ("budget.csv", "budget.png", "trace.png"))

@@ -162,8 +162,11 @@ def test_an_interrupted_budget_writes_the_runs_that_ended(tmp_path, fmu_dir):
     line = last_line(err)
     assert code == 130, err
     m = re.fullmatch(r"rpic: interrupted \(SIGINT\): (?:budget\.csv holds the (\d) of 4 runs that ended, the figures "
-                     r"are not drawn|no run had ended, nothing written)", line)
+                     r"are not drawn|no run had ended, nothing written); not run to the end: (.+)", line)
     assert m, line
+    rest = m.group(2).split(", ")  # named as the progress lines name a run
+    assert len(rest) == 4 - int(m.group(1) or 0) and all(re.fullmatch(r"(pic_exact|rpic) gauss-seidel zoh h = "
+                                                                       r"0\.000[12] s", r) for r in rest), rest
     if m.group(1):
         assert whole_rows(out / "budget.csv") == int(m.group(1)) and not (out / "budget.png").exists()
     else:
