@@ -6,6 +6,7 @@ from pathlib import Path
 
 from orchestrator.cli.shared import add_scenario_options, claimed, fmu_dir, named, positive, run_and_report, \
     scenario_from, whole, writing
+from orchestrator.errors import BadInput
 from orchestrator.runs.scenario import CASES
 
 
@@ -60,10 +61,13 @@ def cmd_budget(args: argparse.Namespace) -> int:
     layer = parse_assignments(args.set or []).get(LAYER, {})
     if layer and couplings:  # the layer's parameters go to its runs: one of the couplings must have it
         check_layer_use([f"{LAYER}.{n}" for n in layer], couplings)
-    carrier = next((c for c in couplings or () if layer and LAYER in COUPLINGS[c].simulators), None)
-    base = scenario_from(args, {"case": "budget runs --cases", "step": "budget runs --steps",
-                                "algorithm": "budget runs --algorithms"},
-                         case=cases[0], **({"coupling": carrier} if carrier else {}))
+    # the base carries a layer coupling when one is run, so that its parameters (--set or the file's) are its
+    carrier = next((c for c in couplings or () if LAYER in COUPLINGS[c].simulators), None)
+    if couplings and args.coupling:
+        raise BadInput(f"--coupling {args.coupling} and --couplings {args.couplings}: give one of them")
+    replaced = {"case": "budget runs --cases", "step": "budget runs --steps", "algorithm": "budget runs --algorithms",
+                **({"coupling": "budget runs --couplings"} if couplings else {})}
+    base = scenario_from(args, replaced, case=cases[0], **({"coupling": carrier} if carrier else {}))
     out, fmus, couplings = Path(args.out), fmu_dir(args), couplings or (base.coupling,)
     steps = parse_steps(args.steps) if args.steps is not None else DEFAULT_STEPS
     with writing(out), claimed(out, "budget"):

@@ -8,7 +8,6 @@ import math
 import os
 import re
 import sys
-from dataclasses import replace
 from pathlib import Path
 from typing import Callable, Iterator, Mapping
 
@@ -146,10 +145,12 @@ def scenario_from(args: argparse.Namespace, unused: Mapping[str, str] = {}, **ca
     ``carriers`` (case, coupling) stand in for options the command does not have, so that --set is
     checked against a case and a coupling it will run (a command of many cases: its first);
     ``unused``: the scenario file's keys the command takes elsewhere (load_toml refuses them)."""
-    base = load_toml(Path(args.scenario), unused) if getattr(args, "scenario", None) else Scenario()
     fields = {k: getattr(args, k) for k in ("case", "step", "stop", "algorithm", "phase", "coupling")
               if getattr(args, k, None) is not None}
-    scenario = replace(base, **{**carriers, **fields})
+    if getattr(args, "scenario", None):  # the file's tables checked with the options on top, not before
+        scenario = load_toml(Path(args.scenario), unused, under=carriers, over=fields)
+    else:
+        scenario = Scenario(**{**carriers, **fields})
     return scenario.with_overrides(parse_assignments(getattr(args, "set", None) or []))
 
 

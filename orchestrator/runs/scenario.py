@@ -267,10 +267,13 @@ def read_toml(path: Path, what: str, known: set[str], error: type[ScenarioError]
     return data
 
 
-def load_toml(path: Path, unused: Mapping[str, str] = {}) -> Scenario:
+def load_toml(path: Path, unused: Mapping[str, str] = {}, under: Mapping[str, object] = {},
+              over: Mapping[str, object] = {}) -> Scenario:
     """A scenario file: top-level case, step, stop, start, algorithm, phase, coupling; tables
     [plant], [controller], [layer]. ``unused``: keys the command reading it takes elsewhere, with
-    where (a key it would drop is refused, not ignored)."""
+    where (a key it would drop is refused, not ignored). ``under`` and ``over``: top-level values
+    below the file's and above them (the command line's), applied before the Scenario is made, so
+    that its tables are checked against the case and coupling the run has."""
     top = ("case", "step", "stop", "start", "algorithm", "phase", "coupling")
     data = read_toml(path, "scenario file", {*top, PLANT, CONTROLLER, LAYER})
     for key, instead in unused.items():
@@ -286,5 +289,5 @@ def load_toml(path: Path, unused: Mapping[str, str] = {}) -> Scenario:
             if isinstance(v, bool) or not isinstance(v, (int, float)):
                 raise ScenarioError(f"scenario file {str(path)!r}: {who}.{k} = {v!r} is not a number")
         tables[who] = {k: float(v) for k, v in table.items()}
-    kwargs = {k: data[k] for k in top if k in data}
+    kwargs = {**under, **{k: data[k] for k in top if k in data}, **over}
     return Scenario(plant=tables[PLANT], controller=tables[CONTROLLER], layer=tables[LAYER], **kwargs)

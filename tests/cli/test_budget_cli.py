@@ -94,3 +94,26 @@ def test_a_signal_while_the_figures_are_drawn_says_all_is_written(capsys, tmp_pa
     assert code == 143 and err.splitlines()[-1] == (f"rpic: interrupted (SIGTERM): all 1 runs in budget.csv, and "
                                                     f"budget.png and trace.png, written to '{tmp_path}'"), err
     assert all((tmp_path / n).stat().st_size > 0 for n in ("budget.csv", "budget.png", "trace.png"))
+
+
+def test_a_scenario_files_tables_are_checked_with_the_options_on_top(capsys, tmp_path):
+    """A file's [layer] or [controller] mode was checked against the file's own coupling and case,
+    before --coupling, --case, --couplings or --cases applied: refused where --set was not."""
+    layer, mode = tmp_path / "layer.toml", tmp_path / "mode.toml"
+    layer.write_text("[layer]\ninertia_bound = 0.1\n")
+    mode.write_text("[controller]\nmode = 2\n")
+    short = ["--stop", "0.05"]
+    assert main(["run", "--coupling", "layer", "--scenario", str(layer), *short, "--out", str(tmp_path / "a")]) == 0
+    assert main(["run", "--case", "rpic", "--scenario", str(mode), *short, "--out", str(tmp_path / "b")]) == 0
+    assert main(["budget", "--couplings", "zoh,layer", "--scenario", str(layer), "--cases", "rpic", "--algorithms",
+                 "jacobi", "--steps", "1e-2", "--trace-step", "1e-2", *short, "--workers", "1",
+                 "--out", str(tmp_path / "c")]) == 0
+    capsys.readouterr()
+    # and what budget would drop is refused: the file's coupling beside --couplings, --coupling with --couplings
+    both = tmp_path / "both.toml"
+    both.write_text('coupling = "layer"\n')
+    for argv, words in ((["--couplings", "zoh", "--scenario", str(both)], "coupling = 'layer' would not be used"),
+                        (["--couplings", "zoh", "--coupling", "guard"], "give one of them")):
+        assert main(["budget", *argv, "--out", str(tmp_path / "d")]) == EXIT_BAD_INPUT
+        err = capsys.readouterr().err
+        assert err.count("\n") == 1 and words in err, err
