@@ -15,6 +15,8 @@ from __future__ import annotations
 
 import io
 import math
+import os
+import tempfile
 import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path, PurePosixPath
@@ -214,12 +216,16 @@ def write_ssp(scenario: Scenario, fmu_dir: Path, out: Path) -> Path:
     values = parameter_values(scenario, fmus)
     text = system_structure(scenario, fmus, values)
     out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.with_name(out.name + ".part")
+    # a temporary file of this call's own (two exports to one --out must not share one), renamed whole
+    fd, name = tempfile.mkstemp(prefix=f".{out.name}.", suffix=".part", dir=out.parent)
+    os.close(fd)
+    tmp = Path(name)
     try:
         with zipfile.ZipFile(tmp, "w", zipfile.ZIP_DEFLATED) as z:
             z.writestr(SSD_NAME, text)
             for role, p in paths.items():
                 z.write(p, f"resources/{p.name}")
+        tmp.chmod(0o644)  # mkstemp's 0600 would keep the package from other users, as the FMUs are not
         tmp.replace(out)  # a folder under out's name refuses it (IsADirectoryError)
     except BaseException:  # a full disk, a folder there, an interruption: no half package left
         tmp.unlink(missing_ok=True)

@@ -134,3 +134,21 @@ def test_export_ssp_onto_a_folder_leaves_no_part_file(tmp_path, fmu_dir, capsys)
     err = capsys.readouterr().err
     assert code == 4 and err.count("\n") == 1, err
     assert sorted(p.name for p in tmp_path.iterdir()) == ["d.ssp"] and not any((tmp_path / "d.ssp").iterdir())
+
+
+def test_two_exports_to_one_file_leave_one_whole_package(tmp_path, fmu_dir):
+    """They shared one .part file: one said it wrote a package whose members failed their CRC."""
+    import subprocess
+    import sys
+
+    out = tmp_path / "cc.ssp"
+    argv = [sys.executable, "-m", "orchestrator.cli", "export-ssp", "--out", str(out), "--fmu-dir", str(fmu_dir)]
+    env = {**__import__("os").environ, "PYTHONPATH": str(Path(__file__).resolve().parents[2])}
+    procs = [subprocess.Popen([*argv, *extra], env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+             for extra in (["--case", "rpic"], ["--case", "ic", "--coupling", "layer"])]
+    codes = [p.wait(timeout=120) for p in procs]
+    assert codes == [0, 0], [p.stderr.read() for p in procs]
+    with zipfile.ZipFile(out) as z:
+        assert z.testzip() is None  # every member whole: one of the two packages
+    assert read_ssp(out).scenario().case in ("rpic", "ic")
+    assert [p.name for p in tmp_path.iterdir()] == ["cc.ssp"] and (out.stat().st_mode & 0o777) == 0o644
