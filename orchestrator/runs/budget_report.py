@@ -70,7 +70,7 @@ def run_budget(out_dir: Path, fmu_dir: Path, base: Scenario = Scenario(), cases:
                 if i not in ended]
         raise interrupted((f"budget.csv holds the {len(rows)} of {len(scenarios)} runs that ended, the figures are "
                            f"not drawn" if rows else "no run had ended, nothing written")
-                          + f"; not run to the end: {', '.join(rest)}") from None
+                          + (f"; not run to the end: {', '.join(rest)}" if rest else "")) from None
     rows = [ended[i] for i in sorted(ended)]  # in the order of the scenarios, as before
     try:
         with signals_deferred():  # written whole: an interruption now is heard once they are
