@@ -243,6 +243,8 @@ def parse_assignments(texts: Sequence[str]) -> dict[str, dict[str, float]]:
     out: dict[str, dict[str, float]] = {PLANT: {}, CONTROLLER: {}, LAYER: {}}
     for t in texts:
         who, name, value = parse_assignment(t)
+        if name in out[who] and out[who][name] != value:  # which one was meant: the last silently won
+            raise ScenarioError(f"{who}.{name} is set twice, to {out[who][name]:g} and {value:g}; set it once")
         out[who][name] = value
     return out
 

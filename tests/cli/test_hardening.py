@@ -208,3 +208,11 @@ def test_reproduce_refuses_a_worker_count_that_is_not_positive(capsys, tmp_path,
     with pytest.raises(SystemExit) as e:
         main(["reproduce", "--out", str(tmp_path), "--workers", workers])
     one_line(capsys, e.value.code, EXIT_BAD_INPUT, "--workers must be at least 1")
+
+
+def test_a_parameter_set_twice_to_two_values_is_refused(capsys, tmp_path):
+    """The last --set won without a word."""
+    one_line(capsys, main(["run", "--out", str(tmp_path), "--stop", "0.01", "--set", "controller.gamma=30",
+                           "--set", "controller.gamma=40"]), EXIT_BAD_INPUT, "controller.gamma is set twice", "30", "40")
+    assert main(["run", "--out", str(tmp_path / "same"), "--stop", "0.01", "--set", "controller.gamma=30",
+                 "--set", "controller.gamma=30"]) == 0  # the same value twice says one thing
