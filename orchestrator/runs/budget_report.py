@@ -44,6 +44,8 @@ def run_budget(out_dir: Path, fmu_dir: Path, base: Scenario = Scenario(), cases:
     scenarios = [replace(base, case=c, algorithm=a, coupling=k, step=h,
                          layer=base.layer if LAYER in COUPLINGS[k].simulators else {})
                  for c, a, k, h in itertools.product(cases, algorithms, couplings, steps)]
+    for sc in scenarios:  # and what only the whole run's values show (a step longer than the run, the work)
+        sc.effective_parameters()
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     workers = workers or min(len(scenarios), os.cpu_count() or 1)

@@ -190,6 +190,9 @@ class Scenario:
         the limit (``max_substeps``): a stop time and substep that would take absurdly long. Not
         in __post_init__: the limit is the run's, not that of every scenario on the way to it (the
         defaults' 8 s, before --stop and --step apply)."""
+        if self.step > self.stop - self.start:  # the run would be one step of another length than asked for
+            raise ScenarioError(f"step {self.step:g} s is longer than the run, {self.stop - self.start:g} s from "
+                                f"{self.start:g} to {self.stop:g} s; shorten the step or lengthen the run")
         steps, substeps = work_estimate(self.stop - self.start, self.step, max_substep)
         limit = max_substeps()
         if not steps <= limit:

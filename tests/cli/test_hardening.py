@@ -216,3 +216,14 @@ def test_a_parameter_set_twice_to_two_values_is_refused(capsys, tmp_path):
                            "--set", "controller.gamma=40"]), EXIT_BAD_INPUT, "controller.gamma is set twice", "30", "40")
     assert main(["run", "--out", str(tmp_path / "same"), "--stop", "0.01", "--set", "controller.gamma=30",
                  "--set", "controller.gamma=30"]) == 0  # the same value twice says one thing
+
+
+@pytest.mark.parametrize("argv", [["run", "--step", "0.2"], ["reproduce", "--step", "0.2"],
+                                  ["export-ssp", "--step", "0.2"], ["budget", "--steps", "1e-2", "--trace-step", "0.2"]],
+                         ids=lambda a: a[0])
+def test_a_step_longer_than_the_run_is_refused(capsys, tmp_path, argv):
+    """It ran one step of 0.1 s, and export-ssp wrote StepSize 0.2 with stopTime 0.1."""
+    out = tmp_path / ("x.ssp" if argv[0] == "export-ssp" else "out")
+    one_line(capsys, main([*argv, "--stop", "0.1", "--out", str(out)]), EXIT_BAD_INPUT,
+             "step 0.2 s is longer than the run, 0.1 s")
+    assert not out.exists()
