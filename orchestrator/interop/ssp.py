@@ -15,8 +15,6 @@ from __future__ import annotations
 
 import io
 import math
-import os
-import tempfile
 import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path, PurePosixPath
@@ -28,6 +26,7 @@ from fmpy import read_model_description
 from orchestrator.errors import BadInput
 from orchestrator.master.simulator import check_fmu_archive, max_archive_bytes, size_refused, unsafe_entry_name
 from orchestrator.runs.runner import fmu_paths
+from orchestrator.runs.whole import replaced_whole
 from orchestrator.runs.coupling import COUPLING_PARAMETERS, COUPLINGS, LAYER
 from orchestrator.runs.scenario import CASES, CONTROLLER, FMU_OF, PLANT, Scenario, ScenarioError
 
@@ -216,20 +215,11 @@ def write_ssp(scenario: Scenario, fmu_dir: Path, out: Path) -> Path:
     values = parameter_values(scenario, fmus)
     text = system_structure(scenario, fmus, values)
     out.parent.mkdir(parents=True, exist_ok=True)
-    # a temporary file of this call's own (two exports to one --out must not share one), renamed whole
-    fd, name = tempfile.mkstemp(prefix=f".{out.name}.", suffix=".part", dir=out.parent)
-    os.close(fd)
-    tmp = Path(name)
-    try:
-        with zipfile.ZipFile(tmp, "w", zipfile.ZIP_DEFLATED) as z:
-            z.writestr(SSD_NAME, text)
-            for role, p in paths.items():
-                z.write(p, f"resources/{p.name}")
-        tmp.chmod(0o644)  # mkstemp's 0600 would keep the package from other users, as the FMUs are not
-        tmp.replace(out)  # a folder under out's name refuses it (IsADirectoryError)
-    except BaseException:  # a full disk, a folder there, an interruption: no half package left
-        tmp.unlink(missing_ok=True)
-        raise
+    # two exports to one --out each write a whole package: the last one stays
+    with replaced_whole(out) as fh, zipfile.ZipFile(fh, "w", zipfile.ZIP_DEFLATED) as z:
+        z.writestr(SSD_NAME, text)
+        for role, p in paths.items():
+            z.write(p, f"resources/{p.name}")
     return out
 
 

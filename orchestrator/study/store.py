@@ -9,12 +9,12 @@ import json
 import os
 import re
 import sys
-import tempfile
 from pathlib import Path
 from typing import Optional
 
 import numpy as np
 
+from orchestrator.runs.whole import replaced_whole
 from orchestrator.study.task import RETRY_ON_RERUN, STATUS_ENVIRONMENT, STATUS_ERROR, STATUS_LOST, TRAJECTORY, \
     RunOutcome
 
@@ -37,15 +37,12 @@ class RunStore:
         if outcome.record.get("status") == STATUS_ENVIRONMENT:
             return None  # the machine failed, not the run: nothing to keep, a rerun computes it
         path = self.path(key)
-        fd, tmp = tempfile.mkstemp(dir=self.root, prefix=f".{key}.", suffix=".npz")
-        with _removed_on_failure(tmp), os.fdopen(fd, "wb") as fh:  # Ctrl-C mid-write leaves nothing
+        with replaced_whole(path, suffix=".npz") as fh:  # a sweep killed mid-write leaves no half file
             # uncompressed: deflating float64 trajectories saves a fifth of the bytes and costs
             # the client about 10 us per point (0.85 s for an 8 s run at 0.1 ms), on a core
             # that the workers need
             np.savez(fh, record=np.array(json.dumps(outcome.record)),
                      **{_safe(n): a for n, a in outcome.trajectory.items()})
-        os.chmod(tmp, 0o644)  # mkstemp makes it private; a result is not
-        os.replace(tmp, path)  # a sweep killed mid-write leaves no half file under the real name
         self._checked[key] = json.loads(json.dumps(outcome.record))
         return path
 
@@ -80,16 +77,6 @@ class RunStore:
     def done(self, key: str) -> bool:
         rec = self.record(key)
         return rec is not None and rec.get("status") not in RETRY_ON_RERUN
-
-
-@contextlib.contextmanager
-def _removed_on_failure(tmp: str):
-    try:
-        yield
-    except BaseException:
-        with contextlib.suppress(OSError):
-            os.unlink(tmp)
-        raise
 
 
 def _read_whole(path: Path) -> dict:
