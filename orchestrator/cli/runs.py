@@ -45,24 +45,19 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
 
 def cmd_budget(args: argparse.Namespace) -> int:
     from orchestrator.runs.budget_report import DEFAULT_CASES, DEFAULT_STEPS, run_budget
-    from orchestrator.runs.coupling import COUPLINGS
     from orchestrator.master.algorithms import ALGORITHMS
     from orchestrator.runs.coupling import LAYER
     from orchestrator.runs.scenario import parse_assignments
-    from orchestrator.study.grid import check_layer_use, check_members, parse_list, parse_steps
+    from orchestrator.study.grid import check_members, layer_carrier, parse_list, parse_steps
 
     cases = parse_list(args.cases, "--cases") if args.cases is not None else DEFAULT_CASES
     algorithms = parse_list(args.algorithms, "--algorithms") if args.algorithms is not None else tuple(ALGORITHMS)
     couplings = parse_list(args.couplings, "--couplings") if args.couplings is not None else None
-    for name, given, known in (("case", cases, CASES), ("algorithm", algorithms, ALGORITHMS),
-                               ("coupling", couplings or (), COUPLINGS)):
-        if given or name != "coupling":
-            check_members(given, known, name)
+    check_members(cases, CASES, "case")
+    check_members(algorithms, ALGORITHMS, "algorithm")
+    # the couplings checked, and the layer's parameters (--set or the file's) carried by a layer coupling it runs
     layer = parse_assignments(args.set or []).get(LAYER, {})
-    if layer and couplings:  # the layer's parameters go to its runs: one of the couplings must have it
-        check_layer_use([f"{LAYER}.{n}" for n in layer], couplings)
-    # the base carries a layer coupling when one is run, so that its parameters (--set or the file's) are its
-    carrier = next((c for c in couplings or () if LAYER in COUPLINGS[c].simulators), None)
+    carrier = layer_carrier([f"{LAYER}.{n}" for n in layer], couplings) if couplings else None
     if couplings and args.coupling:
         raise BadInput(f"--coupling {args.coupling} and --couplings {args.couplings}: give one of them")
     replaced = {"case": "budget runs --cases", "step": "budget runs --steps", "algorithm": "budget runs --algorithms",

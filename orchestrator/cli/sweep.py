@@ -12,7 +12,7 @@ from orchestrator.interrupt import interrupted
 from orchestrator.runs.coupling import COUPLINGS, LAYER
 from orchestrator.runs.scenario import CASES, Scenario, parse_assignments
 from orchestrator.study.grid import DEFAULT_PHASES, DEFAULT_REFINE_ROUNDS, DEFAULT_VERIFY_STEPS, REFERENCE_DIVISOR, Study, \
-    StudyError, check_layer_use, check_parameters, load_study, parse_axis, parse_list, parse_steps
+    StudyError, check_parameters, layer_carrier, load_study, parse_axis, parse_list, parse_steps
 
 
 def study_from(args: argparse.Namespace) -> Study:
@@ -21,24 +21,23 @@ def study_from(args: argparse.Namespace) -> Study:
     base: Scenario = kw.pop("base", Scenario())
     if args.stop is not None:
         base = replace(base, stop=args.stop)
+    if args.cases is not None:
+        kw["cases"] = parse_list(args.cases, "--cases")
+    if args.couplings is not None:
+        kw["couplings"] = parse_list(args.couplings, "--couplings")
     assignments = parse_assignments(args.set or [])
     layer = assignments.pop(LAYER, {})
-    cases = parse_list(args.cases, "--cases") if args.cases is not None else kw.get("cases", tuple(CASES))
+    cases = kw.get("cases", tuple(CASES))
     # --set is checked against a case the study runs (its first; Study checks them all), not the default's
     base = replace(base, case=cases[0]) if cases and cases[0] in CASES else base
     base = base.with_overrides(assignments)
-    if layer:  # PassivityLayer's parameters: the layer's groups get them
-        couplings = parse_list(args.couplings, "--couplings") if args.couplings is not None else kw.get("couplings")
-        check_layer_use([f"{LAYER}.{n}" for n in layer], couplings or (base.coupling,))
-        base = replace(base, coupling="layer", layer=layer)
+    if layer:  # PassivityLayer's parameters: the layer's groups get them, the base carries them
+        carrier = layer_carrier([f"{LAYER}.{n}" for n in layer], kw.get("couplings") or (base.coupling,))
+        base = replace(base, coupling=carrier, layer=layer)
     if args.steps is not None:
         kw["steps"] = parse_steps(args.steps)
-    if args.cases is not None:
-        kw["cases"] = parse_list(args.cases, "--cases")
     if args.algorithms is not None:
         kw["algorithms"] = parse_list(args.algorithms, "--algorithms")
-    if args.couplings is not None:
-        kw["couplings"] = parse_list(args.couplings, "--couplings")
     if args.grid:
         axes = dict(kw.get("grid", ()))
         given = [parse_axis(a) for a in args.grid]

@@ -73,6 +73,14 @@ def check_layer_use(names: Sequence[str], couplings: Sequence[str]) -> None:
                          f"({', '.join(couplings)}); add layer to --couplings")
 
 
+def layer_carrier(names: Sequence[str], couplings: Sequence[str]) -> Optional[str]:
+    """``check_layer_use``, then the coupling a study's base scenario is given so that it can hold
+    the layer's parameters (Scenario accepts them only with the layer): the first of ``couplings``
+    that has the layer, None when none has."""
+    check_layer_use(names, couplings)
+    return next((c for c in couplings if LAYER in COUPLINGS[c].simulators), None)
+
+
 def round_sig(x: float, digits: int = 3) -> float:
     """x rounded to ``digits`` significant digits (steps that read well and hash stably)."""
     return float(f"{x:.{digits - 1}e}")
