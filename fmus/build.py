@@ -124,15 +124,20 @@ def cached_fmus() -> Path:
     return entry
 
 
+def given_folder(out_dir: Path | None = None) -> Path | None:
+    """The user's folder of FMUs: out_dir, else $RPIC_FMU_DIR (used as it is); None: the cache."""
+    if out_dir is None and os.environ.get("RPIC_FMU_DIR"):
+        return Path(os.environ["RPIC_FMU_DIR"])
+    return None if out_dir is None else Path(out_dir)
+
+
 def ensure_fmus(out_dir: Path | None = None) -> dict[str, Path]:
     """The FMUs in out_dir, built there when missing; without out_dir, those of $RPIC_FMU_DIR
     (a folder of the user's, used as it is) or of the verified cache entry (cached_fmus)."""
-    if out_dir is None and os.environ.get("RPIC_FMU_DIR"):
-        out_dir = Path(os.environ["RPIC_FMU_DIR"])
+    out_dir = given_folder(out_dir)
     if out_dir is None:
         folder = cached_fmus()
         return {n: folder / f"{n}.fmu" for n in SLAVES}
-    out_dir = Path(out_dir)
     paths = {n: out_dir / f"{n}.fmu" for n in SLAVES}
     for p in paths.values():  # a folder (or a device) under an FMU's name is not to be built over
         if p.exists() and not p.is_file():

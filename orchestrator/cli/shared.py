@@ -115,15 +115,14 @@ def add_scenario_options(q: argparse.ArgumentParser, *, case: bool = True, coupl
 
 def fmu_dir(args: argparse.Namespace) -> Path:
     """The folder of the FMUs, built there (or in the cache) when missing."""
-    from fmus.build import FMU_FILES, NotAnFmu, ensure_fmus
+    from fmus.build import FMU_FILES, NotAnFmu, ensure_fmus, given_folder
 
     from orchestrator.master.simulator import read_fmu_description
 
-    folder = Path(args.fmu_dir) if getattr(args, "fmu_dir", None) else None
-    where = folder or (Path(os.environ["RPIC_FMU_DIR"]) if os.environ.get("RPIC_FMU_DIR") else None)
-    said = _marker(where) if where is not None else []
-    if said and said[0] != "build-fmus" and not all((where / n).is_file() for n in FMU_FILES):
-        raise BadInput(f"{str(where)!r} holds the results of rpic {said[0]} and not the FMUs, which would be built "
+    folder = given_folder(Path(args.fmu_dir) if getattr(args, "fmu_dir", None) else None)  # None: the cache
+    said = _marker(folder) if folder is not None else []
+    if said and said[0] != "build-fmus" and not all((folder / n).is_file() for n in FMU_FILES):
+        raise BadInput(f"{str(folder)!r} holds the results of rpic {said[0]} and not the FMUs, which would be built "
                        f"among them; give --fmu-dir (or RPIC_FMU_DIR) a folder of FMUs, or a new one")
     try:
         paths = ensure_fmus(folder)
