@@ -65,6 +65,8 @@ def cmd_budget(args: argparse.Namespace) -> int:
     base = scenario_from(args, replaced, case=cases[0], **({"coupling": carrier} if carrier else {}))
     out, fmus, couplings = Path(args.out), fmu_dir(args), couplings or (base.coupling,)
     steps = parse_steps(args.steps) if args.steps is not None else DEFAULT_STEPS
+    if len(set(steps)) != len(steps):  # the table has one row per step: a repeat is a typo, not two runs
+        raise BadInput(f"--steps {args.steps}: a step is given twice")
     with writing(out), claimed(out, "budget"):
         rows = run_budget(out, fmus, base, cases, algorithms, couplings, steps, args.trace_step, args.workers)
     print(f"wrote budget.csv ({len(rows)} runs), budget.png and trace.png to {out}")

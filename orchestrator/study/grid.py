@@ -132,9 +132,12 @@ def parse_axis(text: str) -> tuple[str, tuple[float, ...]]:
 
 
 def parse_list(text: str, what: str) -> tuple[str, ...]:
-    items = tuple(s.strip() for s in text.split(",") if s.strip())
-    if not items:
+    """'a,b' -> ('a', 'b'); an empty item ('a,', 'a,,b') is refused, not dropped: it is a typo."""
+    if not text.strip():
         raise StudyError(f"{what} is empty")
+    items = tuple(s.strip() for s in text.split(","))
+    if "" in items:
+        raise StudyError(f"{what} {text!r} has an empty item; write A,B")
     return items
 
 

@@ -34,6 +34,9 @@ def test_budget_writes_its_table_and_figures(capsys, tmp_path):
     # an empty list is no list, not the default
     (["--steps", ""], "--steps is empty"), (["--cases", ""], "--cases is empty"),
     (["--couplings", ""], "--couplings is empty"), (["--algorithms", ""], "--algorithms is empty"),
+    # an empty item or a repeated step is a typo, not dropped
+    (["--algorithms", "jacobi,"], "has an empty item"), (["--cases", "pic_exact,,rpic"], "has an empty item"),
+    (["--steps", "1e-3,2e-3,1e-3"], "a step is given twice"),
     # what it would not use: the layer's parameters without the layer, a mode no case of it has
     (["--couplings", "zoh,guard", "--set", "layer.inertia_bound=0.1"], "add layer to --couplings"),
     (["--cases", "pic_exact,rpic", "--set", "controller.mode=2"], "contradicts case 'pic_exact'"),

@@ -38,6 +38,7 @@ def _sweep(tmp_path, fmu_dir, *args: str) -> list[str]:
     (["--grid", "controller.nosuch=1,2"], ["'nosuch'", "no parameter"]),
     (["--set", "plant.wallpoint[1]=0.6"], ["'wallpoint[1]'", "no parameter"]),
     (["--cases", ","], ["--cases", "empty"]),
+    (["--algorithms", "jacobi,"], ["--algorithms 'jacobi,'", "empty item"]),  # a typo, not one algorithm
     (["--cases", "pic"], ["unknown case 'pic'"]),
     (["--algorithms", "euler"], ["unknown algorithm 'euler'"]),
     (["--reference-step", "1e-2", "--steps", "1e-3,2e-3"], ["reference step", "0.01"]),
