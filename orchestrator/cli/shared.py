@@ -92,7 +92,7 @@ def named(name: str) -> Callable[[str], str]:
 
 def add_scenario_options(q: argparse.ArgumentParser, *, case: bool = True, coupling: bool = True,
                          phase: bool = False, step: bool = True, algorithm: bool = True,
-                         algorithm_help: str = "coupling order (default gauss-seidel)") -> None:
+                         algorithm_help: str = "coupling order (default gauss-seidel)", file_phase: bool = True) -> None:
     """--case, --step, --stop, --algorithm, --phase (when asked for), --coupling, --set, --scenario
     and --fmu-dir (a command with --steps or --algorithms of its own leaves out the singular)."""
     if case:
@@ -108,8 +108,11 @@ def add_scenario_options(q: argparse.ArgumentParser, *, case: bool = True, coupl
     if coupling:
         q.add_argument("--coupling", choices=list(COUPLINGS), help=COUPLING_HELP)
     q.add_argument("--set", action="append", metavar="WHO.NAME=VALUE", help=SET_HELP)
+    # the file's keys this command takes: one it runs a list of (--cases, --steps) or cannot hold is refused there
+    keys = [k for k, on in (("case", case), ("step", step), ("stop", True), ("algorithm", algorithm),
+                            ("phase", file_phase), ("coupling", True)) if on]
     q.add_argument("--scenario", metavar="FILE.toml", type=named("--scenario"),
-                   help="scenario file (case, step, stop, algorithm, phase, coupling, [plant], [controller], [layer])")
+                   help=f"scenario file ({', '.join(keys)}, [plant], [controller], [layer])")
     q.add_argument("--fmu-dir", type=named("--fmu-dir"), help=FMU_DIR_HELP)
 
 

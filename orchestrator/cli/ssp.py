@@ -53,5 +53,6 @@ def cmd_run_ssp(args: argparse.Namespace) -> int:
 def register(sub: "argparse._SubParsersAction") -> None:
     e = sub.add_parser("export-ssp", help="write the loop as an SSP 1.0 package (the SSD and the FMUs of its coupling)")
     e.add_argument("--out", type=named("--out"), default="loop.ssp", help="the .ssp file to write (default: %(default)s)")
-    add_scenario_options(e, algorithm_help="coupling order our master uses for this file (default gauss-seidel)")
+    add_scenario_options(e, algorithm_help="coupling order our master uses for this file (default gauss-seidel)",
+                         file_phase=False)
     e.set_defaults(func=cmd_export_ssp)

@@ -1,12 +1,13 @@
 """The command line: every bad input ends in one line on stderr and a non-zero exit; a run that
 stops halfway keeps its CSV and says when and why."""
+import argparse
 import csv
 import stat
 
 import pytest
 
 from orchestrator.cli.main import main
-from orchestrator.errors import EXIT_BAD_INPUT, EXIT_RUN_FAILED as EXIT_RUN_STOPPED
+from orchestrator.errors import EXIT_BAD_INPUT, EXIT_ENVIRONMENT, EXIT_RUN_FAILED as EXIT_RUN_STOPPED
 
 
 @pytest.fixture(autouse=True)
@@ -59,12 +60,19 @@ def test_malformed_and_missing_scenario_files(capsys, tmp_path):
     one_line_error(capsys, main(["run", "--scenario", str(typo)]), EXIT_BAD_INPUT, "stpo")
     backwards = tmp_path / "backwards.toml"
     backwards.write_text("start = 2.0\nstop = 1.0\n")
-    one_line_error(capsys, main(["run", "--scenario", str(backwards)]), EXIT_BAD_INPUT, "after start")
+    # a value the file gets wrong names the file; one the command line gets wrong does not
+    one_line_error(capsys, main(["run", "--scenario", str(backwards)]), EXIT_BAD_INPUT,
+                   f"scenario file {str(backwards)!r}: stop (1.0) must be after start (2.0)")
+    late = tmp_path / "late.toml"
+    late.write_text("start = 2.0\n")
+    err = one_line_error(capsys, main(["run", "--scenario", str(late), "--stop", "1.5"]),
+                         EXIT_BAD_INPUT, "stop (1.5) must be after start (2.0)")
+    assert "scenario file" not in err
     # TOML's true is a bool, which Python counts as 1: no step of 1 s
     truth = tmp_path / "truth.toml"
     truth.write_text("stop = 3.0\nstep = true\n")
     one_line_error(capsys, main(["run", "--scenario", str(truth), "--out", str(tmp_path)]), EXIT_BAD_INPUT,
-                   "step must be a finite number, got True")
+                   f"scenario file {str(truth)!r}: step must be a finite number, got True")
     one_line_error(capsys, main(["run", "--scenario", str(tmp_path)]), EXIT_BAD_INPUT, "cannot be read: Is a directory", str(tmp_path))
     binary = tmp_path / "binary.toml"
     binary.write_bytes(b"\xff\xfe\x00")
@@ -124,3 +132,28 @@ def test_an_empty_path_is_refused_not_taken_for_the_current_folder(capsys, tmp_p
     err = capsys.readouterr().err
     assert e.value.code == 2 and err.count("\n") == 1 and f"{argv[1][:-1]} is empty" in err, err
     assert not list(tmp_path.iterdir())
+
+
+SCENARIO_KEYS = {"case": '"rpic"', "step": "2e-3", "stop": "0.5", "algorithm": '"jacobi"', "phase": "0.25",
+                 "coupling": '"guard"'}
+
+
+@pytest.mark.parametrize("command", ["run", "reproduce", "budget", "export-ssp"])
+def test_scenario_help_lists_the_file_keys_the_command_takes(capsys, tmp_path, command):
+    """--scenario's help listed case, step and algorithm for budget, which refuses them."""
+    from orchestrator.cli.main import build_parser
+
+    sub = next(a for a in build_parser()._actions if isinstance(a, argparse._SubParsersAction)).choices[command]
+    listed = next(a.help for a in sub._actions if a.dest == "scenario")
+    not_a_folder = tmp_path / "file"
+    not_a_folder.write_text("")
+    for key, value in SCENARIO_KEYS.items():
+        sc = tmp_path / f"{key}.toml"
+        sc.write_text(f"{key} = {value}\n")
+        # a file the command takes fails only later, at the FMUs' folder (a broken environment, exit 4)
+        code = main([command, "--scenario", str(sc), "--fmu-dir", str(not_a_folder), "--out", str(tmp_path / "out")])
+        err = capsys.readouterr().err.strip()
+        assert len(err.splitlines()) == 1, err
+        taken = code == EXIT_ENVIRONMENT and "cannot build the FMUs" in err
+        assert taken or (code == EXIT_BAD_INPUT and key in err), (key, code, err)
+        assert (f"{key}," in listed) == taken, (key, listed, err)
