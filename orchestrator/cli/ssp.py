@@ -11,6 +11,7 @@ import tempfile
 from pathlib import Path
 
 from orchestrator.cli.shared import add_scenario_options, claimed, fmu_dir, named, run_and_report, scenario_from, writing
+from orchestrator.runs.coupling import COUPLINGS, LAYER
 from orchestrator.runs.scenario import ScenarioError, parse_assignments
 
 
@@ -44,7 +45,12 @@ def cmd_run_ssp(args: argparse.Namespace) -> int:
     scenario = system.scenario(case=args.case, step=args.step, stop=args.stop, algorithm=args.algorithm)
     if args.phase is not None:  # the master's grid, not the package's: ours to set
         scenario = replace(scenario, phase=args.phase)
-    scenario = scenario.with_overrides(parse_assignments(args.set or []))
+    overrides = parse_assignments(args.set or [])
+    if overrides.get(LAYER) and LAYER not in COUPLINGS[system.coupling].simulators:  # not --coupling: see above
+        raise ScenarioError(f"{LAYER}.{next(iter(overrides[LAYER]))} is a parameter of PassivityLayer.fmu, which "
+                            f"{args.ssp} (coupled by {system.coupling!r}) does not hold: export the package again "
+                            f"with --coupling layer")
+    scenario = scenario.with_overrides(overrides)
     with tempfile.TemporaryDirectory(prefix="rpic_ssp_") as tmp, claimed(Path(args.out), "run"):
         # the FMUs in a private folder (0700), removed on every path
         return run_and_report(scenario, system.extract_fmus(Path(tmp)), Path(args.out), f" from {args.ssp}")

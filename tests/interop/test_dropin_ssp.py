@@ -60,6 +60,12 @@ def test_run_ssp_takes_the_phase_and_refuses_another_coupling(package, fmu_dir, 
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "coupled by 'zoh'" in err and "--coupling force" in err, err
     assert not (tmp_path / "f").exists()
+    # the layer's parameters name the remedy --ssp has, not a --coupling it refuses
+    assert main(["run", "--ssp", str(package), "--set", "layer.inertia_bound=0.1", "--out", str(tmp_path / "f")]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "layer.inertia_bound" in err and "export the package again with --coupling layer" \
+        in err, err
+    assert not (tmp_path / "f").exists()
 
 
 def test_export_ssp_refuses_a_phase_it_cannot_write(tmp_path, fmu_dir, capsys):
