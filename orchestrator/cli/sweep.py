@@ -17,14 +17,15 @@ from orchestrator.study.grid import DEFAULT_PHASES, DEFAULT_REFINE_ROUNDS, DEFAU
 
 def study_from(args: argparse.Namespace) -> Study:
     """The study file (if any), then the command line's options on top of it."""
-    kw = load_study(Path(args.study)) if args.study else {}
+    couplings = parse_list(args.couplings, "--couplings") if args.couplings is not None else None
+    kw = load_study(Path(args.study), couplings) if args.study else {}
     base: Scenario = kw.pop("base", Scenario())
     if args.stop is not None:
         base = replace(base, stop=args.stop)
     if args.cases is not None:
         kw["cases"] = parse_list(args.cases, "--cases")
-    if args.couplings is not None:
-        kw["couplings"] = parse_list(args.couplings, "--couplings")
+    if couplings is not None:
+        kw["couplings"] = couplings
     assignments = parse_assignments(args.set or [])
     layer = assignments.pop(LAYER, {})
     cases = kw.get("cases", tuple(CASES))
@@ -33,7 +34,7 @@ def study_from(args: argparse.Namespace) -> Study:
     base = base.with_overrides(assignments)
     if layer:  # PassivityLayer's parameters: the layer's groups get them, the base carries them
         carrier = layer_carrier([f"{LAYER}.{n}" for n in layer], kw.get("couplings") or (base.coupling,))
-        base = replace(base, coupling=carrier, layer=layer)
+        base = replace(base, coupling=carrier, layer={**base.layer, **layer})  # --set over the file's [layer]
     if args.steps is not None:
         kw["steps"] = parse_steps(args.steps)
     if args.algorithms is not None:

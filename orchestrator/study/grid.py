@@ -324,14 +324,15 @@ def check_parameters(study: Study) -> None:
 
 # -- the study file -----------------------------------------------------------------------------
 STUDY_KEYS = {"steps", "cases", "algorithms", "couplings", "grid", "stop", "start", "reference_step", "refine", "phases", "verify",
-              PLANT, CONTROLLER}
+              PLANT, CONTROLLER, LAYER}
 
 
-def load_study(path: Path) -> dict:
+def load_study(path: Path, couplings: Optional[Sequence[str]] = None) -> dict:
     """Read a TOML study file into keyword arguments of :class:`Study` (validated when the
     Study is made). Keys: steps (a list, or {min, max, count}), cases, algorithms, couplings, stop, start,
-    reference_step, refine, phases, verify, [grid] (NAME = [values]), [plant] and [controller]
-    (base overrides).
+    reference_step, refine, phases, verify, [grid] (NAME = [values]), [plant], [controller] and
+    [layer] (base overrides). ``couplings``: the command line's, which replace the file's, so
+    that [layer] is checked against the couplings the study runs.
     """
     data = read_toml(path, "study file", STUDY_KEYS, StudyError)
     where = f"study file {str(Path(path))!r}"
@@ -370,15 +371,21 @@ def load_study(path: Path) -> dict:
         axes.append((name, tuple(_num(v, where, f"grid {name}") for v in values)))
     out["grid"] = tuple(axes)
     base = {}
-    for who in (PLANT, CONTROLLER):
+    for who in (PLANT, CONTROLLER, LAYER):
         table = data.get(who, {})
         if not isinstance(table, dict):
             raise StudyError(f"{where}: [{who}] must be a table of NAME = number")
         base[who] = {k: _num(v, where, f"{who}.{k}") for k, v in table.items()}
     timing = {k: _num(data[k], where, k) for k in ("stop", "start") if k in data}
     first = (out.get("cases") or ("",))[0]  # [controller] is checked against a case the study runs
-    out["base"] = Scenario(plant=base[PLANT], controller=base[CONTROLLER], **timing,
-                           **({"case": first} if first in CASES else {}))
+    # the layer's parameters: the base is given the coupling of the study's that has the layer
+    try:
+        carrier = layer_carrier([f"{LAYER}.{n}" for n in base[LAYER]], couplings or out.get("couplings") or ("zoh",)) \
+            if base[LAYER] else None
+    except StudyError as e:
+        raise StudyError(f"{where}: {e}") from None
+    out["base"] = Scenario(plant=base[PLANT], controller=base[CONTROLLER], layer=base[LAYER], **timing,
+                           **({"case": first} if first in CASES else {}), **({"coupling": carrier} if carrier else {}))
     if "reference_step" in data:
         out["reference_step"] = _num(data["reference_step"], where, "reference_step")
     if "refine" in data:

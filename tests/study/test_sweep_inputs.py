@@ -198,6 +198,36 @@ def test_a_coupling_axis_and_the_layers_parameters():
     assert sorted({r.scenario.layer["inertia_bound"] for r in st.runs() if r.role == "grid"}) == [0.1, 0.3]
 
 
+def test_a_study_files_layer_table_reaches_the_layers_groups(tmp_path):
+    """A study file held [plant] and [controller] but no [layer], which --set and [grid] take."""
+    from orchestrator.cli.main import build_parser
+    from orchestrator.cli.sweep import study_from
+
+    f = tmp_path / "study.toml"
+    f.write_text('couplings = ["zoh", "layer"]\ncases = ["rpic"]\nalgorithms = ["jacobi"]\nsteps = [1e-3, 2e-3]\n'
+                 'phases = 2\n[layer]\ninertia_bound = 0.05\n')
+
+    def layers(*argv: str) -> dict:
+        st = study_from(build_parser().parse_args(["sweep", "--study", str(f), *argv]))
+        grid = [r for r in st.runs() if r.role == "grid"]
+        assert all(not r.scenario.layer for r in grid if r.scenario.coupling == "zoh")
+        return {r.scenario.layer["inertia_bound"] for r in grid if r.scenario.coupling == "layer"}
+
+    assert layers() == {0.05}
+    assert layers("--set", "layer.inertia_bound=0.2") == {0.2}  # the command line over the file
+    assert layers("--couplings", "layer") == {0.05}
+    # checked against the couplings the study runs: the command line's replace the file's
+    for argv, words in [(["--couplings", "zoh,guard"], ["study file", "layer.inertia_bound", "(zoh, guard)"]),
+                        (["--grid", "layer.inertia_bound=0.1,0.2"], ["layer.inertia_bound is both set"])]:
+        with pytest.raises(StudyError) as e:
+            study_from(build_parser().parse_args(["sweep", "--study", str(f), *argv]))
+        assert all(w in str(e.value) for w in words), e.value
+    f.write_text('[layer]\ninertia_bound = 0.05\n')  # no couplings: zoh only
+    with pytest.raises(StudyError, match="add layer to --couplings"):
+        load_study(f)
+    assert load_study(f, ("layer",))["base"].layer == {"inertia_bound": 0.05}
+
+
 def test_a_study_with_many_groups_draws_a_row_per_case(tmp_path, fmu_dir):
     """Ten groups (two cases x five gammas): every figure a row per case, the legend beside it,
     so that no legend buries its axes; eight or fewer keep the single row of today."""
