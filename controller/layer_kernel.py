@@ -28,7 +28,7 @@ LIBRARY = "passivity-layer.so"
 FLAGS = ("-ffp-contract=off",)  # every operation rounds as Python's does
 
 # the state's layout (passivity_layer.c's enum)
-S_W0, S_A, S_D, S_H_LAST, S_A_PREV, S_D_PREV = range(6)  # LayerState
+S_W0, S_A, S_D, S_H_REF, S_A_PREV, S_D_PREV = range(6)  # LayerState
 S_INERTIA_BOUND = 6  # LayerParams.inertia_bound
 S_STARTED = 7  # 1.0 once initialization ended (the state exists); before, W0 is the actuator_work held
 S_COMPUTED = 8  # 1.0: the outputs were computed since the last step

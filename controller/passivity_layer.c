@@ -14,7 +14,7 @@
 */
 
 enum {
-    S_W0, S_A, S_D, S_H_LAST, S_A_PREV, S_D_PREV, /* LayerState */
+    S_W0, S_A, S_D, S_H_REF, S_A_PREV, S_D_PREV, /* LayerState */
     S_INERTIA_BOUND,                          /* LayerParams */
     S_STARTED,                                /* 1 once initialization ended: the state exists */
     S_COMPUTED,                               /* 1: outputs computed since the last step */
@@ -28,16 +28,17 @@ enum {
     S_SIZE
 };
 enum { LAST_READ, INPUTS_NOW, INPUTS_BEFORE }; /* served_torque's values */
+#define SAME_STEP (1.0 - 1e-9) /* passivity_layer.SAME_STEP */
 
 int rpic_layer_size(void) { return S_SIZE; }
 
 /* passivity_layer.damping */
-static double damping(double excess, double qd1, double qd2, double h_last, double inertia_bound)
+static double damping(double excess, double qd1, double qd2, double h_ref, double inertia_bound)
 {
-    if (!(excess > 0.0) || !(h_last > 0.0))
+    if (!(excess > 0.0) || !(h_ref > 0.0))
         return 0.0;
-    double cap = inertia_bound / h_last;
-    double denom = h_last * (qd1 * qd1 + qd2 * qd2);
+    double cap = inertia_bound / h_ref;
+    double denom = h_ref * (qd1 * qd1 + qd2 * qd2);
     if (denom == 0.0)
         return cap;
     double r = excess / denom;
@@ -63,10 +64,10 @@ int rpic_layer_refresh(const double *u, double *s, double *out, int *valid)
         A = s[S_A];
         D = s[S_D];
     }
-    double h_last = started ? s[S_H_LAST] : 0.0;
+    double h_ref = started ? s[S_H_REF] : 0.0;
     double generated = (u[4] - W0) - A;
     double excess = generated - D;
-    double beta = excess > 0.0 ? damping(excess, u[2], u[3], h_last, s[S_INERTIA_BOUND]) : 0.0;
+    double beta = excess > 0.0 ? damping(excess, u[2], u[3], h_ref, s[S_INERTIA_BOUND]) : 0.0;
     double t1, t2;
     if (beta == 0.0) {
         t1 = u[0];
@@ -113,7 +114,7 @@ int rpic_layer_step(const double *u, double *s, double *out, int *valid, double 
     }
     if (s[S_STARTED] == 0.0) { /* the state of initialization: W0 the actuator_work held now */
         s[S_W0] = u[4];
-        s[S_A] = s[S_D] = s[S_H_LAST] = s[S_A_PREV] = s[S_D_PREV] = 0.0;
+        s[S_A] = s[S_D] = s[S_H_REF] = s[S_A_PREV] = s[S_D_PREV] = 0.0;
         s[S_STARTED] = 1.0;
     }
     double tau1 = s[S_LAST_OUT], tau2 = s[S_LAST_OUT + 1];
@@ -121,7 +122,8 @@ int rpic_layer_step(const double *u, double *s, double *out, int *valid, double 
     double A = s[S_A], D = s[S_D];
     s[S_A] = A + (tau1 * u[2] + tau2 * u[3]) * h;
     s[S_D] = D + ((tin1 - tau1) * u[2] + (tin2 - tau2) * u[3]) * h;
-    s[S_H_LAST] = h;
+    if (h >= s[S_H_REF] * SAME_STEP) /* else a short step: the damper keeps its step */
+        s[S_H_REF] = h;
     s[S_A_PREV] = A;
     s[S_D_PREV] = D;
     for (int i = 0; i < 5; i++)

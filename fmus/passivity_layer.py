@@ -3,7 +3,7 @@ between the controller's torque and the plant (NOTES 5; controller/passivity_lay
 
 Connections: tau_in <- ImpedanceController.tau, qd and actuator_work <- ArmWall, tau -> ArmWall.tau.
 tau is direct feedthrough from all five inputs, computed lazily when it is read; the state (W0,
-A, D, h_last) advances in fmi2DoStep with the inputs held and the torque the plant holds, which
+A, D, h_ref) advances in fmi2DoStep with the inputs held and the torque the plant holds, which
 served_torque says. Getters never raise (NOTES 7): a bad
 input or parameter is logged naming it and reported as fmi2Error by the call that found it and
 by every fmi2DoStep after it.

@@ -55,7 +55,7 @@ def test_beta_is_never_negative_and_the_layer_gives_no_energy_of_its_own():
         assert beta >= 0.0 and (beta == 0.0) == (excess <= 0.0 or h == 0.0)
         if beta:
             assert beta <= ib / h
-        state = LayerState(W0=0.0, A=-excess, D=0.0, h_last=h)  # generated = excess, D = 0
+        state = LayerState(W0=0.0, A=-excess, D=0.0, h_ref=h)  # generated = excess, D = 0
         o = layer.outputs(LayerParams(ib), state, tau_in, qd, 0.0)
         assert o.beta == beta
         assert dot(o.tau, qd) <= dot(tau_in, qd)  # exactly, in floating point (rounding is monotone)
@@ -70,11 +70,11 @@ def test_no_excess_passes_the_torque_bit_for_bit():
         tau_in = (rng.choice([tau_in[0], -0.0]), tau_in[1])
         W = rng.uniform(-1, 1)
         A = W + rng.choice([0.0, 10.0 ** rng.uniform(-12, 1)])  # generated = W - A <= 0
-        state = LayerState(W0=0.0, A=A, D=rng.uniform(0, 1), h_last=rng.choice([0.0, 1e-3]))
+        state = LayerState(W0=0.0, A=A, D=rng.uniform(0, 1), h_ref=rng.choice([0.0, 1e-3]))
         o = layer.outputs(LayerParams(), state, tau_in, qd, W)
         assert o.beta == 0.0 and list(map(bits, o.tau)) == list(map(bits, tau_in))
         assert layer.advance(state, tau_in, o.tau, qd, 1e-3).D == state.D
-    # before the first step (h_last = 0) nothing is known about the port: no damping at all
+    # before the first step (h_ref = 0) nothing is known about the port: no damping at all
     o = layer.outputs(LayerParams(), LayerState(W0=0.0), (1.0, 2.0), (3.0, 4.0), 5.0)
     assert o.beta == 0.0 and o.tau == (1.0, 2.0) and o.generated_energy == 5.0
 
@@ -108,7 +108,7 @@ def hand_run(rng: random.Random, steps: int, ib: float):
     here from the definitions, independently of controller/passivity_layer.py."""
     W = rng.uniform(-1, 1)
     inputs0 = [rng.uniform(-2, 2), rng.uniform(-2, 2), rng.uniform(-1, 1), rng.uniform(-1, 1), W]
-    W0, A, D, h_last = W, 0.0, 0.0, 0.0
+    W0, A, D, h_last, h_ref = W, 0.0, 0.0, 0.0, 0.0
     seq = []
     for k in range(steps):
         tau_in = (rng.uniform(-2, 2), rng.uniform(-2, 2))
@@ -118,17 +118,18 @@ def hand_run(rng: random.Random, steps: int, ib: float):
         h = rng.uniform(1e-4, 1e-2)
         gen = (W - W0) - A
         X = gen - D
-        if X <= 0 or h_last == 0:
+        # the damper's step: the longest so far (one shorter by rounding only is itself)
+        if X <= 0 or h_ref == 0:
             beta = 0.0
         elif qd[0] * qd[0] + qd[1] * qd[1] == 0.0:
-            beta = ib / h_last
+            beta = ib / h_ref
         else:
-            beta = min(X / (h_last * (qd[0] * qd[0] + qd[1] * qd[1])), ib / h_last)
+            beta = min(X / (h_ref * (qd[0] * qd[0] + qd[1] * qd[1])), ib / h_ref)
         tau = tau_in if beta == 0.0 else (tau_in[0] - beta * qd[0], tau_in[1] - beta * qd[1])
         seq.append(([*tau_in, *qd, W], h, [*tau, gen, D], X))
         A += (tau[0] * qd[0] + tau[1] * qd[1]) * h
         D += ((tau_in[0] - tau[0]) * qd[0] + (tau_in[1] - tau[1]) * qd[1]) * h
-        h_last = h
+        h_last, h_ref = h, (h if h >= h_ref * (1 - 1e-9) else h_ref)
     return inputs0, seq
 
 
@@ -194,6 +195,46 @@ def test_stepping_without_new_inputs_advances_the_sums(layer_fmu):
             fmu.doStep(currentCommunicationPoint=k * 1e-3, communicationStepSize=1e-3)
         tau1, tau2, gen, D = fmu.getReal([vr[n] for n in OUTPUTS])
         assert gen > 1.5e-3 and D > 0 and dot((tau1, tau2), (-0.5, 0.25)) < -0.75
+        fmu.terminate()
+    finally:
+        fmu.freeInstance()
+
+
+@pytest.mark.parametrize("fast", [True, False], ids=["fast", "no-fast-path"])
+def test_a_short_step_does_not_lift_the_bound_over_the_steps_after_it(layer_fmu, monkeypatch, fast):
+    """The damper's step was the last one: after a legal step of 1 ns (a master landing on an
+    event) a 1 mJ excess gave tau[1] = -5e6 N.m for a torque in of 1, held over the 5 ms steps
+    that follow, and blew the loop up (an outside battery, 2026-12-21). It is the longest step
+    so far, so beta h stays within inertia_bound for every step no longer than one before; a
+    step shorter by rounding only (a grid t0 + k h) is the step it is, as before."""
+    if not fast:
+        monkeypatch.setenv("RPIC_FMU_FAST_PATH", "0")
+    md, folder = layer_fmu
+    vr = {v.name: v.valueReference for v in md.modelVariables}
+    ins, outs = [vr[n] for n in INPUTS], [vr[n] for n in OUTPUTS]
+    fmu = FMU2Slave(guid=md.guid, unzipDirectory=folder, modelIdentifier=md.coSimulation.modelIdentifier,
+                    instanceName="layer-short-step")
+    fmu.instantiate()
+    ib, h = LAYER_PARAMETERS["inertia_bound"].default, 5e-3
+    try:
+        fmu.setupExperiment(startTime=0.0)
+        fmu.enterInitializationMode()
+        fmu.exitInitializationMode()
+        t = 0.0
+
+        def steps_then_beta(*dts: float) -> float:
+            nonlocal t
+            for dt in dts:
+                fmu.setReal(ins, [1.0, 0.0, 0.2, 0.0, 0.2 * t])  # about the samples' work: no excess to speak of
+                fmu.getReal(outs)
+                fmu.doStep(currentCommunicationPoint=t, communicationStepSize=dt)
+                t += dt
+            fmu.setReal(ins, [1.0, 0.0, 0.2, 0.0, 0.2 * t + 1e-2])  # 10 mJ the samples do not account
+            return (1.0 - fmu.getReal(outs)[0]) / 0.2
+
+        assert steps_then_beta(h, h, 1e-9, 1e-12) == pytest.approx(ib / h, rel=1e-14)  # the bound at 5 ms
+        rounded = h * (1 - 1e-12)
+        assert steps_then_beta(rounded) == pytest.approx(ib / rounded, rel=1e-14)  # the grid's step, rounded
         fmu.terminate()
     finally:
         fmu.freeInstance()
@@ -288,7 +329,7 @@ def test_bookkeeping_under_the_jacobi_order_pairs_work_and_samples_of_the_same_s
         u = [rng.uniform(-2, 2), rng.uniform(-2, 2), rng.uniform(-1, 1), rng.uniform(-1, 1), 0.3]
         fmu.setReal(ins, u)
         fmu.exitInitializationMode()
-        W0, A, D, A_prev, D_prev, h_last, t = u[4], 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+        W0, A, D, A_prev, D_prev, h_last, h_ref, t = u[4], 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
         fmu.getReal(outs)  # at t0 the inputs were set before the read: tau = tau_in
         served, served_from = u[:2], u[:2]
         regimes = set()
@@ -298,7 +339,7 @@ def test_bookkeeping_under_the_jacobi_order_pairs_work_and_samples_of_the_same_s
                 gen = (u[4] - W0) - A_prev
                 X = gen - D_prev
                 qq = u[2] * u[2] + u[3] * u[3]
-                beta = 0.0 if X <= 0 or h_last == 0 else (ib / h_last if qq == 0 else min(X / (h_last * qq), ib / h_last))
+                beta = 0.0 if X <= 0 or h_ref == 0 else (ib / h_ref if qq == 0 else min(X / (h_ref * qq), ib / h_ref))
                 tau = u[:2] if beta == 0 else [u[0] - beta * u[2], u[1] - beta * u[3]]
                 assert fmu.getReal(outs) == [*tau, gen, D_prev], k
                 served, served_from = tau, u[:2]
@@ -313,7 +354,7 @@ def test_bookkeeping_under_the_jacobi_order_pairs_work_and_samples_of_the_same_s
             A_prev, D_prev = A, D
             A += (served[0] * u[2] + served[1] * u[3]) * h
             D += ((served_from[0] - served[0]) * u[2] + (served_from[1] - served[1]) * u[3]) * h
-            h_last, t = h, t + h
+            h_last, h_ref, t = h, (h if h >= h_ref * (1 - 1e-9) else h_ref), t + h
         assert regimes == {True, False}
         fmu.terminate()
     finally:

@@ -72,7 +72,7 @@ def test_the_compiled_kernel_is_the_python_kernel_bit_for_bit(library, seed):
             counts["stale"] += bool(stale) and not r
             if not r and py.out[0] != py.u[0]:
                 counts["damped"] += 1
-                h = py.s[kernel.S_H_LAST]
+                h = py.s[kernel.S_H_REF]
                 beta = (py.u[0] - py.out[0]) / py.u[2] if py.u[2] else (py.u[1] - py.out[1]) / py.u[3]
                 counts["capped"] += abs(beta * h - py.params.inertia_bound) < 1e-9 * py.params.inertia_bound
         else:
@@ -94,7 +94,7 @@ def test_the_python_kernel_applies_the_law():
     k.start()
     state = LayerState(W0=0.0)
     for values in ([1.0, -2.0, 0.5, 0.25, 0.01], [3.0, 1.0, -0.5, 0.75, 0.05], [3.0, 1.0, -0.5, 0.75, 0.05]):
-        stale = values == k.s[kernel.S_U_AT_STEP:kernel.S_U_AT_STEP + 5] and state.h_last > 0
+        stale = values == k.s[kernel.S_U_AT_STEP:kernel.S_U_AT_STEP + 5] and state.h_ref > 0
         k.u[:] = values
         assert k.refresh() == 0
         o = layer.outputs(params, state, (values[0], values[1]), (values[2], values[3]), values[4], stale)
