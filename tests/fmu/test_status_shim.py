@@ -59,6 +59,8 @@ PROBE_SOURCE = textwrap.dedent(
             if math.isnan(value):
                 self.log("input u is NaN", Fmi2Status.error)
                 return
+            if math.isinf(value):
+                self.log("input u is infinite", Fmi2Status.warning)
             self.u = value
 
         def exit_initialization_mode(self):
@@ -202,16 +204,23 @@ def test_bad_parameter_at_exit_initialization(make_probe: Callable[..., Probe]) 
 
 
 def test_error_status_without_host_logging(make_probe: Callable[..., Probe]) -> None:
+    """loggingOn is debug logging: off, a warning is a status only, but an error says why (as
+    the Modelica Reference FMUs do; fmpy's simulate_fmu and fmusim leave logging off unless
+    asked, and got a bare status 3)."""
     p = make_probe(logging_on=False)
     p.init()
+    p.fmu.setReal([VR["u"]], [math.inf])  # a warning (fmpy raises from fmi2Error on)
+    assert p.log == []
     assert call_status(lambda: p.fmu.setReal([VR["u"]], [math.nan])) == 3
-    assert p.log == []  # host asked for no logging: status only
+    assert [(r[1], r[3]) for r in p.log] == [(3, "input u is NaN")]
+    del p.log[:]
     p.fmu.setDebugLogging(True, [])
     p.fmu.reset()  # an fmi2Error leaves the instance in the error state (FMI 2.0): reset it
     p.fmu.setupExperiment(startTime=0.0)
     p.init()
+    p.fmu.setReal([VR["u"]], [math.inf])
     assert call_status(lambda: p.fmu.setReal([VR["u"]], [math.nan])) == 3
-    assert [r[3] for r in p.log] == ["input u is NaN"]
+    assert [(r[1], r[3]) for r in p.log] == [(1, "input u is infinite"), (3, "input u is NaN")]
 
 
 def test_two_instances_are_independent(make_probe: Callable[..., Probe]) -> None:
