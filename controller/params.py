@@ -95,6 +95,7 @@ class ControllerParams:
         for name in _SCALARS:
             object.__setattr__(self, name, t[name].check(getattr(self, name)))
         object.__setattr__(self, "V", (t["V[1]"].check(self.V[0]), t["V[2]"].check(self.V[1])))
+        self.estimate  # made and checked now, naming mass_scale, rather than at the first output
 
     @classmethod
     def from_values(cls, values: Mapping[str, float]) -> "ControllerParams":

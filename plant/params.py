@@ -87,17 +87,29 @@ def bounded(name: str, unit: str, description: str, default: float, bound: float
     return Parameter(name, unit, description, default, -bound, bound)
 
 
+#: The smallest mass, inertia and length of a link: a positive value far below it (1e-200 m,
+#: 1e-300 kg) passed the check and then made the mass matrix or the Jacobian singular in double
+#: precision, a ZeroDivisionError at the first step rather than a refusal naming it.
+ARM_MINIMUM = 1e-6
+
+
+def arm(name: str, unit: str, description: str, default: float, maximum: float) -> Parameter:
+    """A link's mass, inertia or length: in [ARM_MINIMUM, maximum]."""
+    return Parameter(name, unit, description, default, ARM_MINIMUM, maximum,
+                     minimum_reason="(far smaller links make the mass matrix or the Jacobian singular in double precision)")
+
+
 #: Table 1 of the paper (NOTES 1): I_i about the centre of mass. The controller's model estimate
 #: has the same rows (controller/params.py).
 ARM_TABLE: tuple[Parameter, ...] = (
-    positive("m1", "kg", "mass of link 1", 5.0, 1e4),
-    positive("m2", "kg", "mass of link 2", 5.0, 1e4),
-    positive("I1", "kg.m2", "inertia of link 1 about its centre of mass", 0.3125, 1e4),
-    positive("I2", "kg.m2", "inertia of link 2 about its centre of mass", 0.3125, 1e4),
-    positive("l1", "m", "joint 1 to centre of mass of link 1", 0.25, 100.0),
-    positive("l2", "m", "joint 2 to centre of mass of link 2", 0.25, 100.0),
-    positive("L1", "m", "length of link 1", 0.5, 100.0),
-    positive("L2", "m", "length of link 2", 0.5, 100.0),
+    arm("m1", "kg", "mass of link 1", 5.0, 1e4),
+    arm("m2", "kg", "mass of link 2", 5.0, 1e4),
+    arm("I1", "kg.m2", "inertia of link 1 about its centre of mass", 0.3125, 1e4),
+    arm("I2", "kg.m2", "inertia of link 2 about its centre of mass", 0.3125, 1e4),
+    arm("l1", "m", "joint 1 to centre of mass of link 1", 0.25, 100.0),
+    arm("l2", "m", "joint 2 to centre of mass of link 2", 0.25, 100.0),
+    arm("L1", "m", "length of link 1", 0.5, 100.0),
+    arm("L2", "m", "length of link 2", 0.5, 100.0),
 )
 ARM_NAMES = tuple(p.name for p in ARM_TABLE)
 
@@ -157,7 +169,10 @@ class ArmParams:
     def scaled(self, mass_scale: float) -> "ArmParams":
         """The estimate m_hat = s m, I_hat = s I of Section 5 (lengths are known exactly)."""
         s = requirepositive("mass_scale", mass_scale)
-        return replace(self, m1=s * self.m1, m2=s * self.m2, I1=s * self.I1, I2=s * self.I2)
+        try:
+            return replace(self, m1=s * self.m1, m2=s * self.m2, I1=s * self.I1, I2=s * self.I2)
+        except ValueError as e:  # the product left the table's range: the scale is what to change
+            raise ValueError(f"mass_scale = {mass_scale!r} gives a model estimate out of range: {e}") from None
 
 
 @dataclass(frozen=True)
@@ -177,8 +192,8 @@ class WallParams:
         px, py = t["wall_point[1]"].check(self.point[0]), t["wall_point[2]"].check(self.point[1])
         nx, ny = t["wall_normal[1]"].check(self.normal[0]), t["wall_normal[2]"].check(self.normal[1])
         norm = math.hypot(nx, ny)
-        if norm < 1e-12:
-            raise ValueError(f"wall_normal must be non-zero, got ({nx!r}, {ny!r})")
+        if norm < 1e-12:  # it is normalized: a shorter one is a typo, and (1e-200, 0) squared underflows
+            raise ValueError(f"wall_normal must have a length of at least 1e-12, got ({nx!r}, {ny!r})")
         object.__setattr__(self, "point", (px, py))
         object.__setattr__(self, "normal", (nx / norm, ny / norm))
 

@@ -253,6 +253,11 @@ def test_non_finite_input_is_fmi2error_naming_it(fmu_dir, name, inp, value):
     ("ImpedanceController", {"fe_feedthrough": 2}, "fe_feedthrough"),
     ("ImpedanceController", {"motion_feedthrough": -1}, "motion_feedthrough"),
     ("ImpedanceController", {"I2": 0.0}, "I2"),
+    # positive but degenerate (an outside battery): refused here, naming them, not a ZeroDivisionError later
+    ("ImpedanceController", {"L1": 1e-200}, "L1 must be at least 1e-06 m"),
+    ("ImpedanceController", {"mass_scale": 5e-324}, "mass_scale = 5e-324 gives a model estimate out of range"),
+    ("ArmWall", {"m1": 1e-300, "m2": 1e-300, "I1": 1e-300, "I2": 1e-300}, "m1 must be at least 1e-06 kg"),
+    ("ArmWall", {"wall_normal[1]": -1e-200, "wall_normal[2]": 0.0}, "wall_normal must have a length of at least"),
     ("PassivityLayer", {"inertia_bound": 0.0}, "inertia_bound"),
     ("PassivityLayer", {"inertia_bound": -0.2}, "inertia_bound"),
     ("PassivityLayer", {"served_torque": 3}, "served_torque"),
