@@ -61,6 +61,9 @@ class Var:
     initial_depends_on: Sequence[str] = field(default_factory=tuple)
     #: inputs: index into ``slave.u``; outputs: index into ``slave.out`` (fast path)
     slot: Optional[int] = None
+    #: parameters: the table's valid range, declared as min and max (None: unbounded that way)
+    minimum: Optional[float] = None
+    maximum: Optional[float] = None
 
 
 # ---- the status shim's fast path (FastSpec in status_shim.c) --------------------------------
@@ -110,6 +113,12 @@ def model_description(slave, root: Element) -> Element:
         if real is not None and by_name[name].start is not None:
             # pythonfmu writes 16 digits; a double needs up to 17 to read back as itself (pi/2)
             real.set("start", repr(float(by_name[name].start)))
+        # the table's range, for a tool to show and check before it runs the FMU (the FMU checks
+        # it again: a lower end that is excluded, a mass > 0, is declared as min and refused there)
+        typed = real if real is not None else sv.find("Integer")
+        for key, bound in (("min", by_name[name].minimum), ("max", by_name[name].maximum)):
+            if bound is not None and typed is not None:
+                typed.set(key, repr(float(bound)) if real is not None else str(int(bound)))
     used = sorted({v.unit for v in slave._rpic_vars if not v.integer and v.unit != "1"})
     defs = Element("UnitDefinitions")
     for u in used:
@@ -177,7 +186,9 @@ class ContractSlave(Fmi2Slave):
     def parameter_variables(self) -> list[Var]:
         """A Var per row of ``parameters``, read from and written to ``par``."""
         return [Var(name, "parameter", p.unit, p.description, start=p.default, integer=p.integer,
-                    getter=(lambda n=name: self.par[n]), setter=(lambda v, n=name: self._set_par(n, v)))
+                    getter=(lambda n=name: self.par[n]), setter=(lambda v, n=name: self._set_par(n, v)),
+                    minimum=min(p.choices) if p.integer else p.minimum if math.isfinite(p.minimum) else None,
+                    maximum=max(p.choices) if p.integer else p.maximum if math.isfinite(p.maximum) else None)
                 for name, p in self.parameters.items()]
 
     def declare(self, variables: Sequence[Var]) -> None:

@@ -134,6 +134,40 @@ def test_passivity_layer_contract_and_model_structure(fmu_dir):
     assert deps["generated_energy"] == feed and deps["dissipated_energy"] == feed
 
 
+@pytest.mark.parametrize("name", ["ArmWall", "ImpedanceController", "PassivityLayer"])
+def test_every_parameter_declares_its_range_and_the_fmu_holds_to_it(fmu_dir, name):
+    """A tool (an SSP editor, fmpy's GUI) learns a parameter's range from min and max before it
+    runs the FMU (an outside battery found none declared): the table's range, and a value just
+    outside it is refused at initialization, one just inside taken."""
+    from controller.params import CONTROLLER_PARAMETERS as C
+    from controller.passivity_layer import LAYER_PARAMETERS as L
+    from plant.params import PLANT_PARAMETERS as P
+
+    table = {"ArmWall": P, "ImpedanceController": C, "PassivityLayer": L}[name]
+    with zipfile.ZipFile(fmu_dir / f"{name}.fmu") as z:
+        root = ET.fromstring(z.read("modelDescription.xml"))
+    declared = {sv.get("name"): sv[0] for sv in root.iter("ScalarVariable") if sv.get("causality") == "parameter"}
+    assert set(declared) == set(table)
+    for pname, p in table.items():
+        typed = declared[pname]
+        lo, hi = (min(p.choices), max(p.choices)) if p.integer else (p.minimum, p.maximum)
+        assert (typed.tag == "Integer") == p.integer, pname
+        assert float(typed.get("min")) == lo and float(typed.get("max")) == hi, (pname, typed.attrib)
+        assert lo <= float(typed.get("start")) <= hi
+    # the FMU holds to what it declares (Parameter.check, the one copy of each range check, serves
+    # every row): just outside either end of its first Real parameter is refused, naming it
+    pname, p = next((n, p) for n, p in table.items() if not p.integer)
+    for value in (math.nextafter(p.maximum, math.inf), math.nextafter(p.minimum, -math.inf)):
+        sim = open_sim(fmu_dir, name, {pname: value})
+        try:
+            with pytest.raises(FmuError) as e:
+                sim.enter_initialization_mode()
+                sim.exit_initialization_mode()
+            assert e.value.status == 3 and pname in str(e.value), (value, e.value)
+        finally:
+            sim.close()
+
+
 @pytest.mark.parametrize("model", reference.MODELS)
 def test_fresh_standalone_run_matches_the_shipped_reference(fmu_dir, model):
     fresh = reference.simulate(fmu_dir / f"{model}.fmu", model)
