@@ -24,11 +24,26 @@ COUPLING_HELP = ("how the torque reaches the plant: " + "; ".join(f"{c.name}: {c
 FMU_DIR_HELP = "use or build the FMUs in this folder (default: a cache per source version)"
 
 
+class _Once(argparse._StoreAction):
+    """An option that takes a value, given at most once: argparse keeps the last of two without a
+    word (`--out a --out b` wrote only to b; `--scenario A --scenario B` dropped A), which is a
+    typo or a script's mistake, refused as --set and --grid given twice are."""
+
+    def __call__(self, parser, namespace, values, option_string=None) -> None:
+        given = namespace.__dict__.setdefault("_rpic_given", {})
+        if self.dest in given:
+            parser.error(f"{option_string} is given twice ({given[self.dest]!r}, then {values!r}); give it once")
+        given[self.dest] = values
+        super().__call__(parser, namespace, values, option_string)
+
+
 class OneLineParser(argparse.ArgumentParser):
     """argparse that reports a usage error in one line (what to fix), not the whole usage."""
 
     def __init__(self, *args, **kwargs) -> None:
         super().__init__(*args, **kwargs)
+        self.register("action", None, _Once)  # every option that stores a value (the subcommands' too)
+        self.register("action", "store", _Once)
         # Python 3.11's argparse takes -1e-3 for an option (its pattern knows no exponent), so
         # `--step -1e-3` said "expected one argument" instead of naming the value; this is the
         # pattern argparse itself uses from Python 3.13 on (no option of rpic starts with a digit)
@@ -36,6 +51,16 @@ class OneLineParser(argparse.ArgumentParser):
 
     def error(self, message: str):
         self.exit(EXIT_BAD_INPUT, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+    def parse_args(self, args=None, namespace=None):  # type: ignore[override]
+        """As argparse, but an argument no option takes is reported by the command's own parser,
+        which points at the command's help, not at `rpic --help`."""
+        ns, extras = self.parse_known_args(args, namespace)
+        if extras:
+            commands = [a for a in self._actions if isinstance(a, argparse._SubParsersAction)]
+            owner = commands[0].choices.get(getattr(ns, "command", None), self) if commands else self
+            owner.error(f"unrecognized arguments: {' '.join(extras)}")
+        return ns
 
 
 def _number(name: str, accept: Callable[[float], bool], what: str) -> Callable[[str], float]:

@@ -157,3 +157,27 @@ def test_scenario_help_lists_the_file_keys_the_command_takes(capsys, tmp_path, c
         taken = code == EXIT_ENVIRONMENT and "cannot build the FMUs" in err
         assert taken or (code == EXIT_BAD_INPUT and key in err), (key, code, err)
         assert (f"{key}," in listed) == taken, (key, listed, err)
+
+
+@pytest.mark.parametrize("argv", [["run", "--out", "a", "--out", "b"], ["run", "--stop", "1", "--stop=0.05"],
+                                  ["run", "--scenario", "A.toml", "--scenario", "B.toml"],
+                                  ["reproduce", "--step", "1e-3", "--step", "2e-3"],
+                                  ["budget", "--cases", "rpic", "--cases", "ic"],
+                                  ["sweep", "--steps", "1e-3,2e-3", "--steps", "5e-3"]], ids=" ".join)
+def test_an_option_given_twice_is_refused_not_the_last_taken(capsys, tmp_path, monkeypatch, argv):
+    """argparse keeps the last of two: `--out a --out b` wrote only to b, and `--scenario A
+    --scenario B` dropped A without a word (an outside README battery)."""
+    monkeypatch.chdir(tmp_path)
+    with pytest.raises(SystemExit) as e:
+        main(argv)
+    err = capsys.readouterr().err
+    option = next(a for a in argv[1:] if a.startswith("--")).split("=")[0]
+    assert e.value.code == 2 and err.count("\n") == 1 and f"{option} is given twice" in err, err
+    assert f"see rpic {argv[0]} --help" in err and not list(tmp_path.iterdir())
+
+
+def test_an_unknown_option_points_at_the_commands_help(capsys):
+    with pytest.raises(SystemExit) as e:
+        main(["run", "--start", "1"])
+    err = capsys.readouterr().err
+    assert e.value.code == 2 and "unrecognized arguments: --start 1 (see rpic run --help)" in err, err
