@@ -193,7 +193,7 @@ class WallParams:
         nx, ny = t["wall_normal[1]"].check(self.normal[0]), t["wall_normal[2]"].check(self.normal[1])
         norm = math.hypot(nx, ny)
         if norm < 1e-12:  # it is normalized: a shorter one is a typo, and (1e-200, 0) squared underflows
-            raise ValueError(f"wall_normal must have a length of at least 1e-12, got ({nx!r}, {ny!r})")
+            raise ValueError(f"wall_normal must be non-zero, of length at least 1e-12, got ({nx!r}, {ny!r})")
         object.__setattr__(self, "point", (px, py))
         object.__setattr__(self, "normal", (nx / norm, ny / norm))
 

@@ -291,7 +291,7 @@ def test_non_finite_input_is_fmi2error_naming_it(fmu_dir, name, inp, value):
     ("ImpedanceController", {"L1": 1e-200}, "L1 must be at least 1e-06 m"),
     ("ImpedanceController", {"mass_scale": 5e-324}, "mass_scale = 5e-324 gives a model estimate out of range"),
     ("ArmWall", {"m1": 1e-300, "m2": 1e-300, "I1": 1e-300, "I2": 1e-300}, "m1 must be at least 1e-06 kg"),
-    ("ArmWall", {"wall_normal[1]": -1e-200, "wall_normal[2]": 0.0}, "wall_normal must have a length of at least"),
+    ("ArmWall", {"wall_normal[1]": -1e-200, "wall_normal[2]": 0.0}, "wall_normal must be non-zero, of length at least 1e-12"),
     ("PassivityLayer", {"inertia_bound": 0.0}, "inertia_bound"),
     ("PassivityLayer", {"inertia_bound": -0.2}, "inertia_bound"),
     ("PassivityLayer", {"served_torque": 3}, "served_torque"),
