@@ -134,7 +134,7 @@ def add_scenario_options(q: argparse.ArgumentParser, *, case: bool = True, coupl
         q.add_argument("--coupling", choices=list(COUPLINGS), help=COUPLING_HELP)
     q.add_argument("--set", action="append", metavar="WHO.NAME=VALUE", help=SET_HELP)
     # the file's keys this command takes: one it runs a list of (--cases, --steps) or cannot hold is refused there
-    keys = [k for k, on in (("case", case), ("step", step), ("stop", True), ("algorithm", algorithm),
+    keys = [k for k, on in (("case", case), ("step", step), ("stop", True), ("start", True), ("algorithm", algorithm),
                             ("phase", file_phase), ("coupling", True)) if on]
     q.add_argument("--scenario", metavar="FILE.toml", type=named("--scenario"),
                    help=f"scenario file ({', '.join(keys)}, [plant], [controller], [layer])")

@@ -10,9 +10,9 @@ from orchestrator.cli.shared import FMU_DIR_HELP, SET_HELP, claimed, fmu_dir, na
 from orchestrator.errors import BadInput
 from orchestrator.interrupt import interrupted
 from orchestrator.runs.coupling import COUPLINGS, LAYER
-from orchestrator.runs.scenario import CASES, Scenario, parse_assignments
+from orchestrator.runs.scenario import CASES, Scenario, ScenarioError, parse_assignments
 from orchestrator.study.grid import DEFAULT_PHASES, DEFAULT_REFINE_ROUNDS, DEFAULT_VERIFY_STEPS, REFERENCE_DIVISOR, Study, \
-    StudyError, check_parameters, layer_carrier, load_study, parse_axis, parse_list, parse_steps
+    STUDY_KEYS, STUDY_TABLES, StudyError, check_parameters, layer_carrier, load_study, parse_axis, parse_list, parse_steps
 
 
 def study_from(args: argparse.Namespace) -> Study:
@@ -55,7 +55,16 @@ def study_from(args: argparse.Namespace) -> Study:
         kw["phases"] = args.phases
     if args.verify is not None:
         kw["verify"] = args.verify
-    return Study(base=base, **kw)
+    try:
+        return Study(base=base, **kw)
+    except ScenarioError as e:
+        if args.study:  # the same refusal from the file alone: the file is what to fix, so name it
+            try:
+                Study(**load_study(Path(args.study), couplings))
+            except ScenarioError as alone:
+                if str(alone) == str(e):
+                    raise StudyError(f"study file {str(args.study)!r}: {e}") from None
+        raise
 
 
 def interruptible(command):
@@ -90,6 +99,9 @@ def cmd_sweep(args: argparse.Namespace) -> int:
                             ("--connect-timeout", args.connect_timeout)) if v is not None]
     if args.in_process and given:
         raise BadInput(f"--in-process runs without Dask; it cannot be combined with {' or '.join(given)}")
+    if args.connect_timeout is not None and args.scheduler is None:  # a local cluster is not connected to
+        raise BadInput("--connect-timeout is how long to wait for --scheduler; without --scheduler the sweep "
+                       "starts a local cluster: drop --connect-timeout or give --scheduler")
     study = study_from(args)  # every bad value is refused here, before any run
     fmus = fmu_dir(args)
     check_parameters(study)
@@ -115,9 +127,9 @@ def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
         description="Run a step-size study on Dask: every step x case x algorithm x --grid combination, "
                     "at every grid phase, with a reference run per group, the largest passive step verified; rerunning "
                     "the same study computes only what is missing.")
-    s.add_argument("--study", metavar="FILE.toml", type=named("--study"), help="study file (steps, cases, algorithms, couplings, stop, phases, "
-                                                       "verify, [grid], [plant], [controller]); options below "
-                                                       "override it")
+    keys = ", ".join(f"[{k}]" if k in STUDY_TABLES else k for k in STUDY_KEYS)
+    s.add_argument("--study", metavar="FILE.toml", type=named("--study"),
+                   help=f"study file ({keys}); options below override it")
     s.add_argument("--steps", metavar="H1,H2,...|MIN:MAX:N",
                    help="communication steps in s, ascending, or MIN:MAX:N log-spaced (default 1e-4:2e-2:13)")
     s.add_argument("--cases", metavar="A,B", help="cases (default: pic_exact,pic_mass1.8,rpic,ic)")

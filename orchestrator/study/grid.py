@@ -323,8 +323,10 @@ def check_parameters(study: Study) -> None:
 
 
 # -- the study file -----------------------------------------------------------------------------
-STUDY_KEYS = {"steps", "cases", "algorithms", "couplings", "grid", "stop", "start", "reference_step", "refine", "phases", "verify",
-              PLANT, CONTROLLER, LAYER}
+#: a study file's keys, in the order its help lists them; the tables last
+STUDY_KEYS = ("steps", "cases", "algorithms", "couplings", "stop", "start", "reference_step", "refine", "phases", "verify",
+              "grid", PLANT, CONTROLLER, LAYER)
+STUDY_TABLES = ("grid", PLANT, CONTROLLER, LAYER)
 
 
 def load_study(path: Path, couplings: Optional[Sequence[str]] = None) -> dict:
@@ -334,7 +336,7 @@ def load_study(path: Path, couplings: Optional[Sequence[str]] = None) -> dict:
     [layer] (base overrides). ``couplings``: the command line's, which replace the file's, so
     that [layer] is checked against the couplings the study runs.
     """
-    data = read_toml(path, "study file", STUDY_KEYS, StudyError)
+    data = read_toml(path, "study file", set(STUDY_KEYS), StudyError)
     where = f"study file {str(Path(path))!r}"
     out: dict = {}
     if "steps" in data:
@@ -384,8 +386,12 @@ def load_study(path: Path, couplings: Optional[Sequence[str]] = None) -> dict:
             if base[LAYER] else None
     except StudyError as e:
         raise StudyError(f"{where}: {e}") from None
-    out["base"] = Scenario(plant=base[PLANT], controller=base[CONTROLLER], layer=base[LAYER], **timing,
-                           **({"case": first} if first in CASES else {}), **({"coupling": carrier} if carrier else {}))
+    try:  # every value here is the file's
+        out["base"] = Scenario(plant=base[PLANT], controller=base[CONTROLLER], layer=base[LAYER], **timing,
+                               **({"case": first} if first in CASES else {}),
+                               **({"coupling": carrier} if carrier else {}))
+    except ScenarioError as e:
+        raise StudyError(f"{where}: {e}") from None
     if "reference_step" in data:
         out["reference_step"] = _num(data["reference_step"], where, "reference_step")
     if "refine" in data:

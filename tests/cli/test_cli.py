@@ -134,8 +134,8 @@ def test_an_empty_path_is_refused_not_taken_for_the_current_folder(capsys, tmp_p
     assert not list(tmp_path.iterdir())
 
 
-SCENARIO_KEYS = {"case": '"rpic"', "step": "2e-3", "stop": "0.5", "algorithm": '"jacobi"', "phase": "0.25",
-                 "coupling": '"guard"'}
+SCENARIO_KEYS = {"case": '"rpic"', "step": "2e-3", "stop": "0.5", "start": "0.1", "algorithm": '"jacobi"',
+                 "phase": "0.25", "coupling": '"guard"'}
 
 
 @pytest.mark.parametrize("command", ["run", "reproduce", "budget", "export-ssp"])

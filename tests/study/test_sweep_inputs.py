@@ -108,6 +108,10 @@ def test_a_scheduler_that_does_not_answer_is_an_error_before_any_run(tmp_path, f
         code = main(["sweep", "--in-process", *extra, "--out", str(tmp_path / "out"), "--fmu-dir", str(fmu_dir), *TINY])
         err = capsys.readouterr().err
         assert code == 2 and "--in-process" in err and extra[0] in err, err
+    # a local cluster is not connected to: the timeout would be ignored
+    code = main(["sweep", "--connect-timeout", "3", "--out", str(tmp_path / "out"), "--fmu-dir", str(fmu_dir), *TINY])
+    err = capsys.readouterr().err
+    assert code == 2 and err.count("\n") == 1 and "--connect-timeout" in err and "--scheduler" in err, err
     assert not (tmp_path / "out" / "runs").exists()
 
 
@@ -128,7 +132,11 @@ def test_study_file(tmp_path, fmu_dir, capsys):
                         ("steps = {min = 1e-4, max = 2e-2, count = 3.5}\n", ["whole number", "3.5"]),
                         ("[grid]\n\"layer.inertia_bound\" = [0.1, 0.2]\n", ["layer.inertia_bound", "--couplings"]),
                         ("[controller]\ngamma = 30\n[grid]\n\"controller.gamma\" = [20, 50]\n",
-                         ["controller.gamma is both set"])]:
+                         ["controller.gamma is both set"]),
+                        # a value the file gets wrong names the file (an outside README battery)
+                        ("stop = -1\n", [f"study file {str(f)!r}: stop (-1.0) must be after start"]),
+                        ("phases = 0\n", [f"study file {str(f)!r}: phases must be"]),
+                        ("steps = [2e-3, 1e-3]\n", [f"study file {str(f)!r}: steps must be sorted"])]:
         f.write_text(text)
         code = main(_sweep(tmp_path, fmu_dir, "--study", str(f)))
         err = capsys.readouterr().err
