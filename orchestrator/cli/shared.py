@@ -145,13 +145,16 @@ def fmu_dir(args: argparse.Namespace) -> Path:
     """The folder of the FMUs, built there (or in the cache) when missing."""
     from fmus.build import FMU_FILES, NotAnFmu, ensure_fmus, given_folder
 
-    from orchestrator.master.simulator import read_fmu_description
+    from orchestrator.master.simulator import max_archive_bytes, read_fmu_description
 
     folder = given_folder(Path(args.fmu_dir) if getattr(args, "fmu_dir", None) else None)  # None: the cache
     said = _marker(folder) if folder is not None else []
     if said and said[0] != "build-fmus" and not all((folder / n).is_file() for n in FMU_FILES):
         raise BadInput(f"{str(folder)!r} holds the results of rpic {said[0]} and not the FMUs, which would be built "
                        f"among them; give --fmu-dir (or RPIC_FMU_DIR) a folder of FMUs, or a new one")
+    if folder is not None and folder.exists() and not folder.is_dir():  # as --out FILE is said (exit 4)
+        raise EnvironmentProblem(f"cannot build the FMUs in {str(folder)!r} (a file, not a folder); give --fmu-dir "
+                                 f"or RPIC_FMU_DIR a folder")
     try:
         paths = ensure_fmus(folder)
     except NotAnFmu as e:
@@ -159,6 +162,7 @@ def fmu_dir(args: argparse.Namespace) -> Path:
     except OSError as e:
         raise EnvironmentProblem(f"cannot build the FMUs ({e}); give --fmu-dir or RPIC_FMU_DIR a writable "
                                  f"folder") from None
+    max_archive_bytes()  # a bad RPIC_MAX_ARCHIVE_BYTES is said as it is, not as an FMU to rebuild
     for name, path in paths.items():  # before any run: a broken FMU is refused, never run into errors
         try:
             read_fmu_description(path, str(path), name, whole=True)

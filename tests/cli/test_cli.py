@@ -181,3 +181,18 @@ def test_an_unknown_option_points_at_the_commands_help(capsys):
         main(["run", "--start", "1"])
     err = capsys.readouterr().err
     assert e.value.code == 2 and "unrecognized arguments: --start 1 (see rpic run --help)" in err, err
+
+
+def test_a_bad_environment_limit_and_a_file_for_the_fmus_folder_say_what_to_fix(capsys, tmp_path, monkeypatch, fmu_dir):
+    """RPIC_MAX_ARCHIVE_BYTES=abc ended in 'rebuild it: rpic build-fmus', which cannot help, and
+    --fmu-dir naming a file in '[Errno 17] File exists' (an outside README battery)."""
+    monkeypatch.setenv("RPIC_MAX_ARCHIVE_BYTES", "abc")
+    err = one_line_error(capsys, main(["run", "--fmu-dir", str(fmu_dir), "--out", str(tmp_path / "a")]),
+                         EXIT_BAD_INPUT, "RPIC_MAX_ARCHIVE_BYTES must be a positive number of bytes, got 'abc'")
+    assert "rebuild" not in err
+    monkeypatch.delenv("RPIC_MAX_ARCHIVE_BYTES")
+    afile = tmp_path / "notes.txt"
+    afile.write_text("mine\n")
+    one_line_error(capsys, main(["run", "--fmu-dir", str(afile), "--out", str(tmp_path / "b")]), EXIT_ENVIRONMENT,
+                   f"cannot build the FMUs in {str(afile)!r} (a file, not a folder)")
+    assert afile.read_text() == "mine\n" and not (tmp_path / "b").exists()
