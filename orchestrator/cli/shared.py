@@ -25,13 +25,13 @@ FMU_DIR_HELP = "use or build the FMUs in this folder (default: a cache per sourc
 
 
 class _Once(argparse._StoreAction):
-    """An option that takes a value, given at most once: argparse keeps the last of two without a
+    """An option that takes a value, given once (or twice the same): argparse keeps the last of two without a
     word (`--out a --out b` wrote only to b; `--scenario A --scenario B` dropped A), which is a
     typo or a script's mistake, refused as --set and --grid given twice are."""
 
     def __call__(self, parser, namespace, values, option_string=None) -> None:
         given = namespace.__dict__.setdefault("_rpic_given", {})
-        if self.dest in given:
+        if self.dest in given and given[self.dest] != values:  # the same value twice is one setting, as in --set
             parser.error(f"{option_string} is given twice ({given[self.dest]!r}, then {values!r}); give it once")
         given[self.dest] = values
         super().__call__(parser, namespace, values, option_string)

@@ -15,7 +15,7 @@ import time
 from typing import Callable, Iterator, Optional, Sequence
 
 from orchestrator.errors import BadInput, EnvironmentProblem
-from orchestrator.interrupt import STOP, interrupted
+from orchestrator.interrupt import STOP, interrupted, signals_deferred
 from orchestrator.runs.scenario import Scenario
 from orchestrator.study.task import STATUS_ERROR, STATUS_LOST, FmuBundle, RunOutcome, Task, execute_run, \
     failed_outcome, warm_up
@@ -230,22 +230,44 @@ def _close_client(client, timeout: float) -> None:
         pass
 
 
-def _local_cluster(**kw):
-    """A LocalCluster whose worker processes ignore SIGINT (they inherit the ignoring from their
-    start): Ctrl-C in a terminal reaches the whole process group, and the sweep, not each worker
-    with a traceback of its own, handles it by closing the cluster."""
+@contextlib.contextmanager
+def _local_cluster(**kw) -> Iterator[object]:
+    """Context: a LocalCluster whose worker processes ignore SIGINT: Ctrl-C in a terminal reaches
+    the whole process group, and the sweep, not each worker with a traceback of its own, handles
+    it by closing the cluster. The workers are forked by multiprocessing's fork server, started
+    here with SIGINT ignored, which it hands on to every process it forks. The sweep itself
+    ignored SIGINT while the cluster started, for its workers to inherit that, and so lost a
+    Ctrl-C of those 2 s (an outside battery: the sweep then ran to its end); a SIGTERM there
+    broke into the cluster's start and left a traceback. A signal in the start is now held
+    (signals_deferred) and raised once the cluster is up, which is then closed."""
+    import multiprocessing.forkserver
     import signal
     import threading
 
     from distributed import LocalCluster
 
     if threading.current_thread() is not threading.main_thread():
-        return LocalCluster(**kw)
+        with LocalCluster(**kw) as cluster:
+            yield cluster
+        return
     previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
-    try:
-        return LocalCluster(**kw)
+    try:  # milliseconds: the server's fork and exec, which keep the ignoring
+        multiprocessing.forkserver.ensure_running()
     finally:
         signal.signal(signal.SIGINT, previous)
+    cluster = None
+    try:
+        try:
+            with signals_deferred():
+                cluster = LocalCluster(**kw)
+        except Exception:
+            if STOP.is_set():  # a SIGTERM to the process group killed the starting workers too
+                raise interrupted() from None
+            raise
+        yield cluster
+    finally:
+        if cluster is not None:
+            cluster.close()
 
 
 #: The local cluster's settings: one retry for a run whose worker died; and as little as possible
@@ -255,6 +277,8 @@ def _local_cluster(**kw):
 #: the run (every 20 ms for the tick alone by default).
 LOCAL_CLUSTER_CONFIG = {
     "distributed.scheduler.allowed-failures": 1,
+    # workers forked by the fork server that _local_cluster starts ignoring SIGINT
+    "distributed.worker.multiprocessing-method": "forkserver",
     # one run per worker thread, the others in the scheduler's queue (DaskExecutor.map)
     "distributed.scheduler.worker-saturation": 1.0,
     "distributed.worker.profile.enabled": False,
@@ -312,6 +336,15 @@ def dask_client(scheduler: Optional[str] = None, workers: Optional[int] = None,
         # else a local cluster logs at ERROR is its shutdown racing a busy worker (Ctrl-C: a
         # worker still inside a run fails its heartbeat to the closed scheduler and logs a
         # traceback, seen once in a fresh-clone CI run), which would break the one-line report
-        with _local_cluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=":0",
-                          silence_logs=logging.CRITICAL) as cluster, Client(cluster) as client:
-            yield client
+        # asyncio's own logger too: a SIGTERM to the process group (a CI runner's, `timeout`'s) ends
+        # the workers with the sweep, and the connections they leave log "Future exception was never
+        # retrieved" with a traceback after the sweep's one line
+        quiet = logging.getLogger("asyncio")
+        level = quiet.level
+        quiet.setLevel(logging.CRITICAL)
+        try:
+            with _local_cluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=":0",
+                                silence_logs=logging.CRITICAL) as cluster, Client(cluster) as client:
+                yield client
+        finally:
+            quiet.setLevel(level)

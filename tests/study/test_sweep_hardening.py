@@ -205,6 +205,55 @@ def test_a_tls_scheduler_without_a_tls_configuration_is_one_line(tmp_path, fmu_d
     assert code == EXIT_BAD_INPUT and len(err.strip().splitlines()) == 1 and "distributed.comm.tls" in err, err
 
 
+def _children(pid: int) -> list[int]:
+    try:
+        return [int(c) for c in Path(f"/proc/{pid}/task/{pid}/children").read_text().split()]
+    except OSError:  # gone meanwhile
+        return []
+
+
+def _a_worker_started(pid: int) -> bool:
+    """A Dask worker process exists below the sweep: spawned by it (multiprocessing's spawn) or
+    forked by its fork server (a grandchild)."""
+    for child in _children(pid):
+        try:
+            spawned = b"spawn_main" in Path(f"/proc/{child}/cmdline").read_bytes()
+        except OSError:
+            continue
+        if spawned or _children(child):
+            return True
+    return False
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="signals and /proc as on Linux")
+@pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM], ids=["ctrl-c", "sigterm"])
+def test_a_signal_while_the_local_cluster_starts_stops_the_sweep_in_one_line(tmp_path, fmu_dir, signum):
+    """The sweep ignored SIGINT while its cluster started (for the workers to inherit that), so a
+    Ctrl-C of those 2 s was lost and the sweep ran to its end; a SIGTERM there left a traceback
+    (an outside README battery). Signalled, as a terminal does, the moment the first worker process
+    exists: the cluster is still starting (its workers register a second or two later)."""
+    out = tmp_path / "out"
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(filter(None, [str(ROOT), os.environ.get("PYTHONPATH")]))}
+    argv = [sys.executable, "-m", "orchestrator.cli", "sweep", "--workers", "2", "--out", str(out), "--fmu-dir",
+            str(fmu_dir), *TINY]
+    proc = subprocess.Popen(argv, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=tmp_path,
+                            start_new_session=True)
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline and not _a_worker_started(proc.pid) and proc.poll() is None:
+        time.sleep(0.005)
+    assert proc.poll() is None, proc.communicate()
+    os.killpg(proc.pid, signum)
+    try:
+        stdout, stderr = proc.communicate(timeout=60)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        raise
+    name = signal.Signals(signum).name
+    assert proc.returncode == 128 + signum and stderr.strip() == f"rpic: interrupted ({name}): 0 runs stored; " \
+        f"rerun to continue", stderr
+    assert not list((out / "runs").glob("*.npz")) if (out / "runs").exists() else True
+
+
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="signals as on Linux")
 @pytest.mark.parametrize("where", [["--workers", "1"], ["--in-process"]])
 def test_ctrl_c_during_a_sweep_stops_it_in_one_line_and_keeps_the_store(tmp_path, fmu_dir, capsys, where):
