@@ -40,11 +40,15 @@ def source_files() -> list[Path]:
 
 def build_fmus(out_dir: Path) -> dict[str, Path]:
     """Write every FMU of SLAVES (ArmWall, ImpedanceController, PassivityLayer) into out_dir;
-    returns name -> path."""
+    returns name -> path. Each is built whole in a private folder beside them and renamed into
+    place at the end, so that a build cut short (Ctrl-C, a full disk) leaves the FMUs that were
+    there as they were: it left pythonfmu's intermediate file under an FMU's name, without the
+    status shim, which a folder without a marker then served as it was (an outside battery)."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    built: dict[str, Path] = {}
-    with tempfile.TemporaryDirectory(prefix="rpic_shim_") as tmp:
+    staged: dict[str, Path] = {}
+    with tempfile.TemporaryDirectory(prefix="rpic_shim_") as tmp, \
+            tempfile.TemporaryDirectory(prefix=".rpic-build-", dir=out_dir) as stage:
         shim = compile_status_shim(Path(tmp))  # None (with a warning) without a C compiler
         libraries = {name: compile_shipped_library(name, Path(tmp)) for name in SHIPPED_LIBRARIES}  # likewise
         for name, script in SLAVES.items():
@@ -52,13 +56,16 @@ def build_fmus(out_dir: Path) -> dict[str, Path]:
             files = PROJECT_FILES[name] + ([library] if library else [])
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")
-                path = Path(FmuBuilder.build_FMU(script, dest=out_dir / f"{name}.fmu", project_files=files))
+                path = Path(FmuBuilder.build_FMU(script, dest=Path(stage) / f"{name}.fmu", project_files=files))
             sys.modules.pop(script.stem, None)
             vendor_namespace(path)
             if shim is not None:
                 install_status_shim(path, shim)  # compiles this FMU's own shim (its variable table)
             path.chmod(0o644)
-            built[name] = path
+            staged[name] = path
+        built = {name: out_dir / f"{name}.fmu" for name in staged}
+        for name, path in staged.items():  # all built: three renames, not three builds, between old and new
+            os.replace(path, built[name])
     return built
 
 

@@ -58,3 +58,26 @@ def test_four_concurrent_first_builds_all_get_one_whole_entry(tmp_path):
     folders = {out.strip() for out, _ in results}
     assert len(folders) == 1
     assert native.verify_entry(Path(folders.pop()), build.FMU_FILES)
+
+
+def test_a_build_cut_short_leaves_the_fmus_that_were_there(fmu_dir, tmp_path, monkeypatch):
+    """An interrupted `rpic build-fmus` left pythonfmu's intermediate ArmWall.fmu (no status
+    shim, mode 0600) over the good one, which a folder without a marker then served as it was
+    (an outside battery). The FMUs are built in a private folder and renamed in at the end."""
+    import shutil
+
+    folder = tmp_path / "fmus"
+    shutil.copytree(fmu_dir, folder)
+    before = {p.name: p.read_bytes() for p in folder.iterdir()}
+    real, calls = build.vendor_namespace, []
+
+    def cut_short(path):
+        calls.append(path)
+        if len(calls) == 2:  # the second FMU: the first is built, whole, in the private folder
+            raise KeyboardInterrupt
+        return real(path)
+
+    monkeypatch.setattr(build, "vendor_namespace", cut_short)
+    with pytest.raises(KeyboardInterrupt):
+        build.build_fmus(folder)
+    assert {p.name: p.read_bytes() for p in folder.iterdir()} == before  # and no private folder left
