@@ -239,7 +239,15 @@ class Study:
         combos = [tuple(zip(names, vals)) for vals in itertools.product(*(v for _, v in self.grid))]
         if self.couplings == ("zoh",):
             return combos
-        return [((COUPLING_AXIS, c),) + combo for c in self.couplings for combo in combos]
+        out: list[tuple[tuple[str, float], ...]] = []
+        for c in self.couplings:  # a coupling without the layer has no layer axes: one group, not one per value
+            has_layer = LAYER in COUPLINGS[c].simulators
+            for combo in combos:
+                group = ((COUPLING_AXIS, c),) + tuple((n, v) for n, v in combo
+                                                      if has_layer or not n.startswith(f"{LAYER}."))
+                if group not in out:
+                    out.append(group)
+        return out
 
     def scenario(self, case: str, algorithm: str, step: float, axes: Sequence[tuple[str, float]],
                  phase: float = 0.0) -> Scenario:

@@ -204,6 +204,14 @@ def test_a_coupling_axis_and_the_layers_parameters():
     st = study_from(p.parse_args(["sweep", "--couplings", "layer", "--grid", "layer.inertia_bound=0.1,0.3",
                                   "--cases", "rpic", "--algorithms", "jacobi", "--steps", "1e-3"]))
     assert sorted({r.scenario.layer["inertia_bound"] for r in st.runs() if r.role == "grid"}) == [0.1, 0.3]
+    # a coupling without the layer is one group, not one per value of a layer axis (the summary
+    # showed zoh twice, labelled with values its runs do not have; an outside README battery)
+    st = study_from(p.parse_args(["sweep", "--couplings", "zoh,layer", "--grid", "layer.inertia_bound=0.1,0.3",
+                                  "--grid", "controller.gamma=20,50", "--cases", "rpic", "--algorithms", "jacobi",
+                                  "--steps", "1e-3"]))
+    axes = [dict(ax) for _, _, ax in st.groups()]
+    assert [a for a in axes if a["coupling"] == "zoh"] == [{"coupling": "zoh", "controller.gamma": g} for g in (20.0, 50.0)]
+    assert len([a for a in axes if a["coupling"] == "layer"]) == 4
 
 
 def test_a_study_files_layer_table_reaches_the_layers_groups(tmp_path):
