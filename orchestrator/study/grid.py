@@ -316,7 +316,7 @@ def check_members(items: Sequence[str], known: Iterable[str], what: str) -> None
         if it not in known:
             raise StudyError(f"unknown {what} {it!r}; choose from {', '.join(known)}")
     if len(set(items)) != len(items):
-        raise StudyError(f"a {what} is given twice: {list(items)}")
+        raise StudyError(f"{'an' if what[0] in 'aeiou' else 'a'} {what} is given twice: {list(items)}")
 
 
 def check_parameters(study: Study) -> None:
