@@ -86,7 +86,7 @@ def register(sub: "argparse._SubParsersAction") -> None:
     r.set_defaults(func=cmd_run)
 
     rep = sub.add_parser("reproduce", help="the paper's Section 5: three cases and IC, CSVs, figures, table")
-    add_scenario_options(rep, case=False)
+    add_scenario_options(rep, case=False, phase=True)
     rep.add_argument("--out", type=named("--out"), default="results/reproduce", help="output folder (default: %(default)s)")
     rep.add_argument("--workers", type=whole("--workers", 1), default=None,
                      help="worker processes (default: one per core)")

@@ -196,3 +196,12 @@ def test_a_bad_environment_limit_and_a_file_for_the_fmus_folder_say_what_to_fix(
     one_line_error(capsys, main(["run", "--fmu-dir", str(afile), "--out", str(tmp_path / "b")]), EXIT_ENVIRONMENT,
                    f"cannot build the FMUs in {str(afile)!r} (a file, not a folder)")
     assert afile.read_text() == "mine\n" and not (tmp_path / "b").exists()
+
+
+def test_reproduce_takes_the_phase_its_scenario_file_could_give():
+    """A scenario file's phase applied to reproduce, which had no --phase (an outside README battery)."""
+    from orchestrator.cli.main import build_parser
+    from orchestrator.cli.shared import scenario_from
+
+    args = build_parser().parse_args(["reproduce", "--phase", "0.5"])
+    assert scenario_from(args, {"case": "reproduce runs every case"}).phase == 0.5
