@@ -212,6 +212,12 @@ def test_a_coupling_axis_and_the_layers_parameters():
     axes = [dict(ax) for _, _, ax in st.groups()]
     assert [a for a in axes if a["coupling"] == "zoh"] == [{"coupling": "zoh", "controller.gamma": g} for g in (20.0, 50.0)]
     assert len([a for a in axes if a["coupling"] == "layer"]) == 4
+    from orchestrator.study.pipeline import _row
+
+    layered = next(g for g in st.groups() if dict(g[2])["coupling"] == "layer")
+    ref, grid = _row("k", st.reference(layered), {}), _row("k", st.at_step(layered, 1e-3, "grid")[0], {})
+    assert "layer.inertia_bound" not in ref and ref["coupling"] == "zoh"  # the zoh run it is, no layer value
+    assert grid["layer.inertia_bound"] == 0.1 and grid["coupling"] == "layer"
 
 
 def test_a_study_files_layer_table_reaches_the_layers_groups(tmp_path):
