@@ -113,8 +113,7 @@ def model_description(slave, root: Element) -> Element:
         if real is not None and by_name[name].start is not None:
             # pythonfmu writes 16 digits; a double needs up to 17 to read back as itself (pi/2)
             real.set("start", repr(float(by_name[name].start)))
-        # the table's range, for a tool to show and check before it runs the FMU (the FMU checks
-        # it again: a lower end that is excluded, a mass > 0, is declared as min and refused there)
+        # the table's range, for a tool to show and check before it runs the FMU (which checks it again)
         typed = real if real is not None else sv.find("Integer")
         for key, bound in (("min", by_name[name].minimum), ("max", by_name[name].maximum)):
             if bound is not None and typed is not None:
@@ -187,7 +186,10 @@ class ContractSlave(Fmi2Slave):
         """A Var per row of ``parameters``, read from and written to ``par``."""
         return [Var(name, "parameter", p.unit, p.description, start=p.default, integer=p.integer,
                     getter=(lambda n=name: self.par[n]), setter=(lambda v, n=name: self._set_par(n, v)),
-                    minimum=min(p.choices) if p.integer else p.minimum if math.isfinite(p.minimum) else None,
+                    # an excluded lower end (a mass > 0): the least double above it, the inclusive min
+                    # FMI means (a tool offering min=0 got an fmi2Error; an outside battery)
+                    minimum=(min(p.choices) if p.integer else None if not math.isfinite(p.minimum)
+                             else math.nextafter(p.minimum, math.inf) if p.exclusive else p.minimum),
                     maximum=max(p.choices) if p.integer else p.maximum if math.isfinite(p.maximum) else None)
                 for name, p in self.parameters.items()]
 

@@ -151,13 +151,15 @@ def test_every_parameter_declares_its_range_and_the_fmu_holds_to_it(fmu_dir, nam
     for pname, p in table.items():
         typed = declared[pname]
         lo, hi = (min(p.choices), max(p.choices)) if p.integer else (p.minimum, p.maximum)
+        if p.exclusive:  # FMI's min is inclusive: the least double above the excluded end
+            lo = math.nextafter(lo, math.inf)
         assert (typed.tag == "Integer") == p.integer, pname
         assert float(typed.get("min")) == lo and float(typed.get("max")) == hi, (pname, typed.attrib)
         assert lo <= float(typed.get("start")) <= hi
     # the FMU holds to what it declares (Parameter.check, the one copy of each range check, serves
     # every row): just outside either end of its first Real parameter is refused, naming it
     pname, p = next((n, p) for n, p in table.items() if not p.integer)
-    for value in (math.nextafter(p.maximum, math.inf), math.nextafter(p.minimum, -math.inf)):
+    for value in (math.nextafter(p.maximum, math.inf), math.nextafter(float(declared[pname].get("min")), -math.inf)):
         sim = open_sim(fmu_dir, name, {pname: value})
         try:
             with pytest.raises(FmuError) as e:
