@@ -145,7 +145,7 @@ def fmu_dir(args: argparse.Namespace) -> Path:
     """The folder of the FMUs, built there (or in the cache) when missing."""
     from fmus.build import FMU_FILES, NotAnFmu, ensure_fmus, given_folder
 
-    from orchestrator.master.simulator import max_archive_bytes, read_fmu_description
+    from orchestrator.master.simulator import TooLarge, max_archive_bytes, read_fmu_description
 
     folder = given_folder(Path(args.fmu_dir) if getattr(args, "fmu_dir", None) else None)  # None: the cache
     said = _marker(folder) if folder is not None else []
@@ -166,6 +166,8 @@ def fmu_dir(args: argparse.Namespace) -> Path:
     for name, path in paths.items():  # before any run: a broken FMU is refused, never run into errors
         try:
             read_fmu_description(path, str(path), name, whole=True)
+        except TooLarge:  # rebuilding cannot help: the limit is what to change
+            raise
         except BadInput as e:
             raise BadInput(f"{e}; rebuild it: rpic build-fmus --out {str(path.parent)!r}") from None
     return next(iter(paths.values())).parent

@@ -51,8 +51,12 @@ def max_archive_bytes() -> int:
     return environment_limit("RPIC_MAX_ARCHIVE_BYTES", DEFAULT_MAX_ARCHIVE_BYTES, "a positive number of bytes", int)
 
 
-def size_refused(what: str, size: int, limit: int) -> BadInput:
-    return BadInput(f"{what} is {size} bytes, above the limit of {limit} bytes; if it is genuine, raise "
+class TooLarge(BadInput):
+    """An archive above RPIC_MAX_ARCHIVE_BYTES: the limit is what to change, not the file."""
+
+
+def size_refused(what: str, size: int, limit: int) -> TooLarge:
+    return TooLarge(f"{what} is {size} bytes, above the limit of {limit} bytes; if it is genuine, raise "
                     f"RPIC_MAX_ARCHIVE_BYTES")
 
 

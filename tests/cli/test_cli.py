@@ -190,6 +190,10 @@ def test_a_bad_environment_limit_and_a_file_for_the_fmus_folder_say_what_to_fix(
     err = one_line_error(capsys, main(["run", "--fmu-dir", str(fmu_dir), "--out", str(tmp_path / "a")]),
                          EXIT_BAD_INPUT, "RPIC_MAX_ARCHIVE_BYTES must be a positive number of bytes, got 'abc'")
     assert "rebuild" not in err
+    monkeypatch.setenv("RPIC_MAX_ARCHIVE_BYTES", "1000")  # below every FMU: the limit is what to raise
+    err = one_line_error(capsys, main(["run", "--fmu-dir", str(fmu_dir), "--out", str(tmp_path / "a")]),
+                         EXIT_BAD_INPUT, "above the limit of 1000 bytes", "raise RPIC_MAX_ARCHIVE_BYTES")
+    assert "rebuild" not in err
     monkeypatch.delenv("RPIC_MAX_ARCHIVE_BYTES")
     afile = tmp_path / "notes.txt"
     afile.write_text("mine\n")
