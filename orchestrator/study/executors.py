@@ -260,14 +260,31 @@ def _local_cluster(**kw) -> Iterator[object]:
         try:
             with signals_deferred():
                 cluster = LocalCluster(**kw)
-        except Exception:
+        except Exception as e:
             if STOP.is_set():  # a SIGTERM to the process group killed the starting workers too
                 raise interrupted() from None
+            cause = _machine_cause(e)
+            if cause is not None:  # Dask wraps it: "Cluster failed to start: [Errno 1] ..."
+                raise EnvironmentProblem(f"the local Dask cluster did not start ({cause}); check the folder "
+                                         f"DASK_TEMPORARY_DIRECTORY names, free memory and ports, or run "
+                                         f"--in-process") from None
             raise
         yield cluster
     finally:
         if cluster is not None:
             cluster.close()
+
+
+def _machine_cause(e: BaseException) -> Optional[BaseException]:
+    """The OSError or TimeoutError (the machine's) that ``e`` was raised from, if any: what makes a
+    failed cluster start a broken environment rather than a bug."""
+    seen = set()
+    while e is not None and id(e) not in seen:
+        if isinstance(e, (OSError, TimeoutError)):
+            return e
+        seen.add(id(e))
+        e = e.__cause__ or e.__context__
+    return None
 
 
 #: The local cluster's settings: one retry for a run whose worker died; and as little as possible

@@ -205,6 +205,22 @@ def test_a_tls_scheduler_without_a_tls_configuration_is_one_line(tmp_path, fmu_d
     assert code == EXIT_BAD_INPUT and len(err.strip().splitlines()) == 1 and "distributed.comm.tls" in err, err
 
 
+def test_a_local_cluster_the_machine_cannot_start_is_one_line_and_exit_4(tmp_path, fmu_dir, capsys):
+    """Dask's 'RuntimeError: Cluster failed to start: [Errno ...]' was a traceback and exit 1 (an
+    outside re-check, 2026-12-21): its scratch folder under a file here."""
+    afile = tmp_path / "afile"
+    afile.write_text("")
+    import dask
+
+    # DASK_TEMPORARY_DIRECTORY, as Dask reads it at import: its configuration's key
+    with dask.config.set({"temporary-directory": str(afile / "scratch")}):
+        code = main(["sweep", "--workers", "1", "--out", str(tmp_path / "out"), "--fmu-dir", str(fmu_dir), *TINY])
+    err = capsys.readouterr().err
+    assert code == EXIT_ENVIRONMENT and err.count("\n") == 1, err
+    assert "the local Dask cluster did not start" in err and "Not a directory" in err and "--in-process" in err
+    assert not list((tmp_path / "out").glob("runs/*.npz")) if (tmp_path / "out").exists() else True
+
+
 def _children(pid: int) -> list[int]:
     try:
         return [int(c) for c in Path(f"/proc/{pid}/task/{pid}/children").read_text().split()]
