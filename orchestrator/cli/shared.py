@@ -14,7 +14,7 @@ from typing import Callable, Iterator, Mapping
 from orchestrator.errors import EXIT_BAD_INPUT, BadInput, EnvironmentProblem
 from orchestrator.master.algorithms import ALGORITHMS
 from orchestrator.runs.coupling import COUPLINGS
-from orchestrator.runs.scenario import CASES, Scenario, load_toml, parse_assignments
+from orchestrator.runs.scenario import CASES, Scenario, ScenarioError, load_toml, parse_assignments
 
 CASE_HELP = "pic_exact (default), pic_mass1.8, rpic or ic"
 SET_HELP = ("override an FMU parameter, e.g. controller.gamma=50, plant.wall_point[1]=0.57 or (with "
@@ -180,11 +180,22 @@ def scenario_from(args: argparse.Namespace, unused: Mapping[str, str] = {}, **ca
     ``unused``: the scenario file's keys the command takes elsewhere (load_toml refuses them)."""
     fields = {k: getattr(args, k) for k in ("case", "step", "stop", "algorithm", "phase", "coupling")
               if getattr(args, k, None) is not None}
-    if getattr(args, "scenario", None):  # the file's tables checked with the options on top, not before
-        scenario = load_toml(Path(args.scenario), unused, under=carriers, over=fields)
-    else:
-        scenario = Scenario(**{**carriers, **fields})
-    return scenario.with_overrides(parse_assignments(getattr(args, "set", None) or []))
+    if not getattr(args, "scenario", None):
+        return Scenario(**{**carriers, **fields}).with_overrides(parse_assignments(getattr(args, "set", None) or []))
+    path = Path(args.scenario)
+    # the file's tables checked with the options on top, not before
+    scenario = load_toml(path, unused, under=carriers, over=fields).with_overrides(
+        parse_assignments(getattr(args, "set", None) or []))
+    try:  # its values, as the run will check them
+        scenario.effective_parameters()
+    except ScenarioError as e:
+        try:  # the same refusal from the file's values alone: the file is what to fix, so name it
+            load_toml(path, unused, under=carriers).effective_parameters()
+        except ScenarioError as alone:
+            if str(alone) == str(e):
+                raise ScenarioError(f"scenario file {str(path)!r}: {e}") from None
+        raise
+    return scenario
 
 
 #: the file in an output folder that says which command's results it holds (and locks it)

@@ -2,9 +2,11 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import sys
 from dataclasses import replace
 from pathlib import Path
+from typing import Callable, Iterator
 
 from orchestrator.cli.shared import FMU_DIR_HELP, SET_HELP, claimed, fmu_dir, named, positive, whole, writing
 from orchestrator.errors import BadInput
@@ -55,12 +57,21 @@ def study_from(args: argparse.Namespace) -> Study:
         kw["phases"] = args.phases
     if args.verify is not None:
         kw["verify"] = args.verify
-    try:
+    with naming_the_file(args, lambda study: None):
         return Study(base=base, **kw)
+
+
+@contextlib.contextmanager
+def naming_the_file(args: argparse.Namespace, check: Callable[[Study], None]) -> Iterator[None]:
+    """Context: a refusal inside that the study file's values alone give as well (a Study of the
+    file, with ``check`` applied) names the file: the file is what to fix."""
+    try:
+        yield
     except ScenarioError as e:
-        if args.study:  # the same refusal from the file alone: the file is what to fix, so name it
+        if args.study:
+            couplings = parse_list(args.couplings, "--couplings") if args.couplings is not None else None
             try:
-                Study(**load_study(Path(args.study), couplings))
+                check(Study(**load_study(Path(args.study), couplings)))
             except ScenarioError as alone:
                 if str(alone) == str(e):
                     raise StudyError(f"study file {str(args.study)!r}: {e}") from None
@@ -104,7 +115,8 @@ def cmd_sweep(args: argparse.Namespace) -> int:
                        "starts a local cluster: drop --connect-timeout or give --scheduler")
     study = study_from(args)  # every bad value is refused here, before any run
     fmus = fmu_dir(args)
-    check_parameters(study)
+    with naming_the_file(args, check_parameters):
+        check_parameters(study)
     out = Path(args.out)
     with writing(out), claimed(out, "sweep"):
         if args.in_process:

@@ -68,6 +68,13 @@ def test_malformed_and_missing_scenario_files(capsys, tmp_path):
     err = one_line_error(capsys, main(["run", "--scenario", str(late), "--stop", "1.5"]),
                          EXIT_BAD_INPUT, "stop (1.5) must be after start (2.0)")
     assert "scenario file" not in err
+    table = tmp_path / "table.toml"  # a table's value the file gets wrong, as the run checks it: the file named
+    table.write_text("[plant]\nm1 = -1\n")
+    one_line_error(capsys, main(["run", "--scenario", str(table)]), EXIT_BAD_INPUT,
+                   f"scenario file {str(table)!r}: plant.m1 must be at least")
+    assert main(["run", "--scenario", str(table), "--set", "plant.m1=4", "--stop", "0.05",
+                 "--out", str(tmp_path / "m1")]) == 0  # --set over the file's value: nothing to refuse
+    capsys.readouterr()
     # TOML's true is a bool, which Python counts as 1: no step of 1 s
     truth = tmp_path / "truth.toml"
     truth.write_text("stop = 3.0\nstep = true\n")

@@ -136,7 +136,9 @@ def test_study_file(tmp_path, fmu_dir, capsys):
                         # a value the file gets wrong names the file (an outside README battery)
                         ("stop = -1\n", [f"study file {str(f)!r}: stop (-1.0) must be after start"]),
                         ("phases = 0\n", [f"study file {str(f)!r}: phases must be"]),
-                        ("steps = [2e-3, 1e-3]\n", [f"study file {str(f)!r}: steps must be sorted"])]:
+                        ("steps = [2e-3, 1e-3]\n", [f"study file {str(f)!r}: steps must be sorted"]),
+                        ("[grid]\n\"plant.m1\" = [1, -1]\n", [f"study file {str(f)!r}: plant.m1 must be"]),
+                        ("[plant]\nm1 = -1\n", [f"study file {str(f)!r}: plant.m1 must be"])]:
         f.write_text(text)
         code = main(_sweep(tmp_path, fmu_dir, "--study", str(f)))
         err = capsys.readouterr().err
