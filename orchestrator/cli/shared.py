@@ -183,19 +183,19 @@ def scenario_from(args: argparse.Namespace, unused: Mapping[str, str] = {}, **ca
     if not getattr(args, "scenario", None):
         return Scenario(**{**carriers, **fields}).with_overrides(parse_assignments(getattr(args, "set", None) or []))
     path = Path(args.scenario)
-    # the file's tables checked with the options on top, not before
-    scenario = load_toml(path, unused, under=carriers, over=fields).with_overrides(
-        parse_assignments(getattr(args, "set", None) or []))
-    try:  # its values, as the run will check them
+    try:  # the file's values with the options on top, checked as the run will check them
+        scenario = load_toml(path, unused, under=carriers, over=fields).with_overrides(
+            parse_assignments(getattr(args, "set", None) or []))
         scenario.effective_parameters()
+        return scenario
     except ScenarioError as e:
-        try:  # the same refusal from the file's values alone: the file is what to fix, so name it
-            load_toml(path, unused, under=carriers).effective_parameters()
-        except ScenarioError as alone:
-            if str(alone) == str(e):
-                raise ScenarioError(f"scenario file {str(path)!r}: {e}") from None
+        if not str(e).startswith("scenario file"):  # the refusal not yet said of the file
+            try:  # the same refusal from the file's values alone: the file is what to fix, so name it
+                load_toml(path, unused, under=carriers).effective_parameters()
+            except ScenarioError as alone:
+                if str(alone) == str(e):
+                    raise ScenarioError(f"scenario file {str(path)!r}: {e}") from None
         raise
-    return scenario
 
 
 #: the file in an output folder that says which command's results it holds (and locks it)

@@ -295,13 +295,4 @@ def load_toml(path: Path, unused: Mapping[str, str] = {}, under: Mapping[str, ob
                 raise ScenarioError(f"scenario file {str(path)!r}: {who}.{k} = {v!r} is not a number")
         tables[who] = {k: float(v) for k, v in table.items()}
     mine = {k: data[k] for k in top if k in data and k not in over}  # the file's values the run takes
-    try:
-        return Scenario(plant=tables[PLANT], controller=tables[CONTROLLER], layer=tables[LAYER],
-                        **{**under, **mine, **over})
-    except ScenarioError as e:
-        try:  # the same refusal from the file's values alone: the file is what to fix, so name it
-            Scenario(plant=tables[PLANT], controller=tables[CONTROLLER], layer=tables[LAYER], **{**under, **mine})
-        except ScenarioError as alone:
-            if str(alone) == str(e):
-                raise ScenarioError(f"scenario file {str(path)!r}: {e}") from None
-        raise
+    return Scenario(plant=tables[PLANT], controller=tables[CONTROLLER], layer=tables[LAYER], **{**under, **mine, **over})
