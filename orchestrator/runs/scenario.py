@@ -10,7 +10,7 @@ import re
 import tomllib
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Iterable, Mapping, Sequence
+from typing import Iterable, Mapping, Optional, Sequence
 
 from controller.centre import MAX_SUBSTEP as CONTROLLER_SUBSTEP
 from controller.params import CONTROLLER_PARAMETERS, ControllerParams
@@ -252,9 +252,11 @@ def parse_assignments(texts: Sequence[str]) -> dict[str, dict[str, float]]:
     return out
 
 
-def read_toml(path: Path, what: str, known: set[str], error: type[ScenarioError] = ScenarioError) -> dict:
+def read_toml(path: Path, what: str, known: set[str], error: type[ScenarioError] = ScenarioError,
+              taken: Optional[set[str]] = None) -> dict:
     """The top-level table of a TOML file (``what``: "scenario file", "study file", ...), with
-    a missing file, bad TOML or an unknown key reported as ``error`` naming the file."""
+    a missing file, bad TOML or an unknown key reported as ``error`` naming the file, and the
+    keys the command takes (``taken``, default: all it knows) as what to write instead."""
     path = Path(path)
     try:
         data = tomllib.loads(path.read_text())
@@ -268,7 +270,7 @@ def read_toml(path: Path, what: str, known: set[str], error: type[ScenarioError]
         raise error(f"{what} {str(path)!r} is not valid TOML: {e}") from None
     extra = set(data) - known
     if extra:
-        raise error(f"{what} {str(path)!r}: unknown key(s) {sorted(extra)}; known: {sorted(known)}")
+        raise error(f"{what} {str(path)!r}: unknown key(s) {sorted(extra)}; known: {sorted(known if taken is None else taken)}")
     return data
 
 
@@ -280,7 +282,8 @@ def load_toml(path: Path, unused: Mapping[str, str] = {}, under: Mapping[str, ob
     below the file's and above them (the command line's), applied before the Scenario is made, so
     that its tables are checked against the case and coupling the run has."""
     top = ("case", "step", "stop", "start", "algorithm", "phase", "coupling")
-    data = read_toml(path, "scenario file", {*top, PLANT, CONTROLLER, LAYER})
+    known = {*top, PLANT, CONTROLLER, LAYER}  # the keys this command replaces are known, and refused below
+    data = read_toml(path, "scenario file", known, taken=known - set(unused))
     for key, instead in unused.items():
         if key in data:
             raise ScenarioError(f"scenario file {str(path)!r}: {key} = {data[key]!r} would not be used ({instead}); "

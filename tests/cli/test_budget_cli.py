@@ -74,6 +74,10 @@ def test_a_scenario_files_key_the_command_takes_elsewhere_is_refused(capsys, tmp
     err = capsys.readouterr().err
     assert code == EXIT_BAD_INPUT and err.count("\n") == 1 and f"{key} = " in err and "would not be used" in err, err
     assert not (tmp_path / "out").exists()
+    f.write_text("stpe = 1\n")  # a typo: what to write instead is what this command takes, not the key refused above
+    assert main([command, "--scenario", str(f), "--out", str(tmp_path / "out")]) == EXIT_BAD_INPUT
+    err = capsys.readouterr().err
+    assert "unknown key(s) ['stpe']; known: [" in err and f"'{key}'" not in err.split("known:")[1], err
 
 
 def test_a_signal_while_the_figures_are_drawn_says_all_is_written(capsys, tmp_path, monkeypatch):
