@@ -183,18 +183,29 @@ def scenario_from(args: argparse.Namespace, unused: Mapping[str, str] = {}, **ca
     if not getattr(args, "scenario", None):
         return Scenario(**{**carriers, **fields}).with_overrides(parse_assignments(getattr(args, "set", None) or []))
     path = Path(args.scenario)
-    try:  # the file's values with the options on top, checked as the run will check them
+    with naming_the_file("scenario file", path, lambda: load_toml(path, unused, under=carriers).effective_parameters()):
+        # the file's values with the options on top, checked as the run will check them
         scenario = load_toml(path, unused, under=carriers, over=fields).with_overrides(
             parse_assignments(getattr(args, "set", None) or []))
         scenario.effective_parameters()
-        return scenario
+    return scenario
+
+
+@contextlib.contextmanager
+def naming_the_file(what: str, path: "Path | str | None", alone: Callable[[], object],
+                    error: type[ScenarioError] = ScenarioError) -> Iterator[None]:
+    """Context: a refusal inside that ``alone`` (the file's values alone, checked the same way)
+    gives as well is said of the file, ``what`` at ``path``: the file is what to fix. A refusal
+    of the command line's values, or of them together with the file's, goes on as it is."""
+    try:
+        yield
     except ScenarioError as e:
-        if not str(e).startswith("scenario file"):  # the refusal not yet said of the file
-            try:  # the same refusal from the file's values alone: the file is what to fix, so name it
-                load_toml(path, unused, under=carriers).effective_parameters()
-            except ScenarioError as alone:
-                if str(alone) == str(e):
-                    raise ScenarioError(f"scenario file {str(path)!r}: {e}") from None
+        if path and not str(e).startswith(what):  # not yet said of the file
+            try:
+                alone()
+            except ScenarioError as refusal:
+                if str(refusal) == str(e):
+                    raise error(f"{what} {str(path)!r}: {e}") from None
         raise
 
 

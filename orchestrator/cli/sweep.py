@@ -2,17 +2,16 @@
 from __future__ import annotations
 
 import argparse
-import contextlib
 import sys
 from dataclasses import replace
 from pathlib import Path
-from typing import Callable, Iterator
 
-from orchestrator.cli.shared import FMU_DIR_HELP, SET_HELP, claimed, fmu_dir, named, positive, whole, writing
+from orchestrator.cli.shared import FMU_DIR_HELP, SET_HELP, claimed, fmu_dir, named, naming_the_file, positive, whole, \
+    writing
 from orchestrator.errors import BadInput
 from orchestrator.interrupt import interrupted
 from orchestrator.runs.coupling import COUPLINGS, LAYER
-from orchestrator.runs.scenario import CASES, Scenario, ScenarioError, parse_assignments
+from orchestrator.runs.scenario import CASES, Scenario, parse_assignments
 from orchestrator.study.grid import DEFAULT_PHASES, DEFAULT_REFINE_ROUNDS, DEFAULT_VERIFY_STEPS, REFERENCE_DIVISOR, Study, \
     STUDY_KEYS, STUDY_TABLES, StudyError, check_parameters, layer_carrier, load_study, parse_axis, parse_list, parse_steps
 
@@ -57,25 +56,15 @@ def study_from(args: argparse.Namespace) -> Study:
         kw["phases"] = args.phases
     if args.verify is not None:
         kw["verify"] = args.verify
-    with naming_the_file(args, lambda study: None):
+    with naming_the_file("study file", args.study, lambda: study_file_alone(args), StudyError):
         return Study(base=base, **kw)
 
 
-@contextlib.contextmanager
-def naming_the_file(args: argparse.Namespace, check: Callable[[Study], None]) -> Iterator[None]:
-    """Context: a refusal inside that the study file's values alone give as well (a Study of the
-    file, with ``check`` applied) names the file: the file is what to fix."""
-    try:
-        yield
-    except ScenarioError as e:
-        if args.study:
-            couplings = parse_list(args.couplings, "--couplings") if args.couplings is not None else None
-            try:
-                check(Study(**load_study(Path(args.study), couplings)))
-            except ScenarioError as alone:
-                if str(alone) == str(e):
-                    raise StudyError(f"study file {str(args.study)!r}: {e}") from None
-        raise
+def study_file_alone(args: argparse.Namespace) -> Study:
+    """The study of the file's values alone (with the command line's couplings, which its [layer]
+    is checked against): what ``naming_the_file`` compares a refusal with."""
+    couplings = parse_list(args.couplings, "--couplings") if args.couplings is not None else None
+    return Study(**load_study(Path(args.study), couplings))
 
 
 def interruptible(command):
@@ -115,7 +104,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
                        "starts a local cluster: drop --connect-timeout or give --scheduler")
     study = study_from(args)  # every bad value is refused here, before any run
     fmus = fmu_dir(args)
-    with naming_the_file(args, check_parameters):
+    with naming_the_file("study file", args.study, lambda: check_parameters(study_file_alone(args)), StudyError):
         check_parameters(study)
     out = Path(args.out)
     with writing(out), claimed(out, "sweep"):

@@ -81,6 +81,12 @@ def layer_carrier(names: Sequence[str], couplings: Sequence[str]) -> Optional[st
     return next((c for c in couplings if LAYER in COUPLINGS[c].simulators), None)
 
 
+def axes_of(coupling: str, axes: Sequence[tuple[str, float]]) -> tuple[tuple[str, float], ...]:
+    """The grid axes a run of ``coupling`` has: one without the layer has none of the layer's."""
+    has_layer = LAYER in COUPLINGS[coupling].simulators
+    return tuple((n, v) for n, v in axes if has_layer or not n.startswith(f"{LAYER}."))
+
+
 def round_sig(x: float, digits: int = 3) -> float:
     """x rounded to ``digits`` significant digits (steps that read well and hash stably)."""
     return float(f"{x:.{digits - 1}e}")
@@ -241,10 +247,8 @@ class Study:
             return combos
         out: list[tuple[tuple[str, float], ...]] = []
         for c in self.couplings:  # a coupling without the layer has no layer axes: one group, not one per value
-            has_layer = LAYER in COUPLINGS[c].simulators
             for combo in combos:
-                group = ((COUPLING_AXIS, c),) + tuple((n, v) for n, v in combo
-                                                      if has_layer or not n.startswith(f"{LAYER}."))
+                group = ((COUPLING_AXIS, c),) + axes_of(c, combo)
                 if group not in out:
                     out.append(group)
         return out
@@ -389,16 +393,13 @@ def load_study(path: Path, couplings: Optional[Sequence[str]] = None) -> dict:
     timing = {k: _num(data[k], where, k) for k in ("stop", "start") if k in data}
     first = (out.get("cases") or ("",))[0]  # [controller] is checked against a case the study runs
     # the layer's parameters: the base is given the coupling of the study's that has the layer
-    try:
+    try:  # every value here is the file's (the couplings aside, which [layer] is checked against)
         carrier = layer_carrier([f"{LAYER}.{n}" for n in base[LAYER]], couplings or out.get("couplings") or ("zoh",)) \
             if base[LAYER] else None
-    except StudyError as e:
-        raise StudyError(f"{where}: {e}") from None
-    try:  # every value here is the file's
         out["base"] = Scenario(plant=base[PLANT], controller=base[CONTROLLER], layer=base[LAYER], **timing,
                                **({"case": first} if first in CASES else {}),
                                **({"coupling": carrier} if carrier else {}))
-    except ScenarioError as e:
+    except ScenarioError as e:  # a StudyError too
         raise StudyError(f"{where}: {e}") from None
     if "reference_step" in data:
         out["reference_step"] = _num(data["reference_step"], where, "reference_step")

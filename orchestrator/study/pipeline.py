@@ -8,12 +8,11 @@ from pathlib import Path
 from typing import Protocol, Sequence
 
 from orchestrator.runs.analysis import R_TOLERANCE_FRACTION
-from orchestrator.runs.coupling import COUPLINGS, LAYER
 from orchestrator.runs.scenario import DEFAULTS_OF, Scenario
 from orchestrator.study import convergence as cv
 from orchestrator.study import plots, report
 from orchestrator.study.grid import COUPLING_AXIS, ROLE_GRID, ROLE_REFERENCE, ROLE_REFINE, ROLE_VERIFY, RunSpec, \
-    Study, check_parameters
+    Study, axes_of, check_parameters
 from orchestrator.study.outcome import GroupResult, StudyOutcome
 from orchestrator.study.executors import OnDone, Progress
 from orchestrator.study.store import RunStore
@@ -245,8 +244,7 @@ def _row(key: str, spec: RunSpec, record: dict) -> dict:
     sc = spec.scenario
     row = {"key": key, "role": spec.role, "case": sc.case, "algorithm": sc.algorithm, "step": sc.step,
            "phase": sc.phase, "stop": sc.stop, "start": sc.start}
-    has_layer = LAYER in COUPLINGS[sc.coupling].simulators  # a run without the layer has no layer values
-    row.update({name: value for name, value in spec.axes if has_layer or not name.startswith(f"{LAYER}.")})
+    row.update(axes_of(sc.coupling, spec.axes))  # a run without the layer has no layer values
     if COUPLING_AXIS in row:  # what the run ran: a group's reference is the zoh run, whatever its group's coupling
         row[COUPLING_AXIS] = sc.coupling
     row.update({"status": "missing", "completed": False, "error": "", "passive": False})
