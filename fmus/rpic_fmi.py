@@ -100,6 +100,17 @@ def shim_library(slave) -> Optional[Path]:
     return path if path.is_file() else None
 
 
+def _declared_range(p) -> dict[str, Optional[float]]:
+    """A table row's range as modelDescription's min and max (None: unbounded that way): an
+    Integer's choices' ends; an excluded lower end (a gain > 0) as the least double above it,
+    since FMI's min is inclusive (a tool offering min=0 got an fmi2Error; an outside battery)."""
+    if p.integer:
+        return {"minimum": min(p.choices), "maximum": max(p.choices)}
+    low = math.nextafter(p.minimum, math.inf) if p.exclusive else p.minimum
+    return {"minimum": low if math.isfinite(low) else None,
+            "maximum": p.maximum if math.isfinite(p.maximum) else None}
+
+
 def model_description(slave, root: Element) -> Element:
     """Complete pythonfmu's XML: units, <UnitDefinitions>, a full <ModelStructure>."""
     by_name = {v.name: v for v in slave._rpic_vars}
@@ -186,11 +197,7 @@ class ContractSlave(Fmi2Slave):
         """A Var per row of ``parameters``, read from and written to ``par``."""
         return [Var(name, "parameter", p.unit, p.description, start=p.default, integer=p.integer,
                     getter=(lambda n=name: self.par[n]), setter=(lambda v, n=name: self._set_par(n, v)),
-                    # an excluded lower end (a mass > 0): the least double above it, the inclusive min
-                    # FMI means (a tool offering min=0 got an fmi2Error; an outside battery)
-                    minimum=(min(p.choices) if p.integer else None if not math.isfinite(p.minimum)
-                             else math.nextafter(p.minimum, math.inf) if p.exclusive else p.minimum),
-                    maximum=max(p.choices) if p.integer else p.maximum if math.isfinite(p.maximum) else None)
+                    **_declared_range(p))
                 for name, p in self.parameters.items()]
 
     def declare(self, variables: Sequence[Var]) -> None:
