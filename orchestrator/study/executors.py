@@ -234,12 +234,10 @@ def _close_client(client, timeout: float) -> None:
 def _local_cluster(**kw) -> Iterator[object]:
     """Context: a LocalCluster whose worker processes ignore SIGINT: Ctrl-C in a terminal reaches
     the whole process group, and the sweep, not each worker with a traceback of its own, handles
-    it by closing the cluster. The workers are forked by multiprocessing's fork server, started
-    here with SIGINT ignored, which it hands on to every process it forks. The sweep itself
-    ignored SIGINT while the cluster started, for its workers to inherit that, and so lost a
-    Ctrl-C of those 2 s (an outside battery: the sweep then ran to its end); a SIGTERM there
-    broke into the cluster's start and left a traceback. A signal in the start is now held
-    (signals_deferred) and raised once the cluster is up, which is then closed."""
+    it by closing the cluster. The workers get the ignoring from multiprocessing's fork server,
+    started here with SIGINT ignored, so the sweep itself hears a signal during the start (held
+    by signals_deferred, raised once the cluster is up, which is then closed; design.md,
+    Hardening)."""
     import multiprocessing.forkserver
     import signal
     import threading
