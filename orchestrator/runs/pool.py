@@ -49,6 +49,7 @@ def process_pool(workers: int) -> Iterator[ProcessPoolExecutor]:
         # the processes as the pool knows them (a private attribute since Python 3.2, still in
         # 3.13): shutdown(wait=False) alone leaves the running ones to finish their run
         processes = list(getattr(pool, "_processes", {}).values())
+        results = getattr(pool, "_result_queue", None)  # shutdown forgets it
         pool.shutdown(wait=False, cancel_futures=True)
         for p in processes:
             p.terminate()
@@ -57,8 +58,20 @@ def process_pool(workers: int) -> Iterator[ProcessPoolExecutor]:
             if p.is_alive():  # a worker that does not stop on SIGTERM
                 p.kill()
                 p.join(timeout=5)
+        _end_a_cut_result(results)
         raise
     pool.shutdown(wait=True)
+
+
+def _end_a_cut_result(results) -> None:
+    """A worker terminated while it sent its result (a case's arrays are tens of MB) leaves the
+    pool's thread waiting for the rest of that message for ever, since this process holds the
+    pipe's other end too, and Python's exit waits for that thread: the command hung after its
+    line instead of exiting. This process never writes to the pipe, so its end is closed: the
+    read ends (EOF, the pool counts itself broken) once every worker is gone."""
+    writer = getattr(results, "_writer", None)
+    if writer is not None:
+        writer.close()
 
 
 def as_they_end(futures: Iterable[Future], poll: float = 0.25) -> Iterator[Future]:

@@ -1,0 +1,48 @@
+"""The worker pool of reproduce and budget (orchestrator/runs/pool.py) on the way out of an
+interruption: a worker terminated halfway through sending its result must not keep the command
+from exiting. The child process below is the command; a hang is the defect."""
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[2]
+
+CHILD = r'''
+import struct, sys, time
+from pathlib import Path
+from orchestrator.runs.pool import process_pool
+
+def half_a_result(ready):
+    """What a worker terminated while it sends a case's arrays leaves in the pipe: the header of
+    a 1 MB message and 10 of its bytes (written as Connection.send_bytes writes them)."""
+    frame = sys._getframe()
+    while "result_queue" not in frame.f_locals:  # concurrent.futures' _process_worker holds it
+        frame = frame.f_back
+    frame.f_locals["result_queue"]._writer._send(struct.pack("!i", 1 << 20) + b"x" * 10)
+    Path(ready).touch()
+    time.sleep(60)
+
+if __name__ == "__main__":
+    ready = Path(sys.argv[1])
+    try:
+        with process_pool(1) as pool:
+            pool.submit(half_a_result, str(ready))
+            while not ready.exists():
+                time.sleep(0.01)
+            time.sleep(0.2)  # the pool's thread is reading the rest
+            raise KeyboardInterrupt
+    except KeyboardInterrupt:
+        print("out of the pool")
+'''
+
+
+def test_a_worker_terminated_while_it_sends_its_result_does_not_hang_the_exit(tmp_path):
+    script = tmp_path / "child.py"
+    script.write_text(CHILD)
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(filter(None, [str(ROOT), os.environ.get("PYTHONPATH")]))}
+    done = subprocess.run([sys.executable, str(script), str(tmp_path / "ready")], env=env, cwd=tmp_path,
+                          capture_output=True, text=True, timeout=30)  # it hung for ever before the fix
+    assert done.returncode == 0 and done.stdout.strip() == "out of the pool", done.stderr
