@@ -33,14 +33,22 @@ def _child_env() -> dict:
     return {**os.environ, "PYTHONPATH": os.pathsep.join(filter(None, [str(ROOT), os.environ.get("PYTHONPATH")]))}
 
 
-def signalled(argv: list[str], cwd: Path, sig: int, after: float, group: bool) -> tuple[int, str]:
-    """Run ``rpic argv``, send ``sig`` after ``after`` s (to the whole process group, as a
-    terminal's Ctrl-C does, or to the command alone, as kill does); its exit code and stderr,
-    once no process of its session is left."""
+def signalled(argv: list[str], cwd: Path, sig: int, after: float | str, group: bool) -> tuple[int, str]:
+    """Run ``rpic argv``, send ``sig`` (to the whole process group, as a terminal's Ctrl-C does, or
+    to the command alone, as kill does) after ``after`` s, or, if ``after`` is a pattern, as soon
+    as a line of stderr matches it (an event, so that a fast machine cannot finish the work first);
+    its exit code and stderr, once no process of its session is left."""
     env = _child_env()
     proc = subprocess.Popen([sys.executable, "-m", "orchestrator.cli", *argv], env=env, cwd=cwd, text=True,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True)
-    time.sleep(after)
+    heard = ""
+    if isinstance(after, str):
+        while not re.match(after, line := proc.stderr.readline()):
+            assert line, f"the command ended before a line matched {after!r}: {heard}"
+            heard += line
+        heard += line
+    else:
+        time.sleep(after)
     assert proc.poll() is None, proc.communicate()
     (os.killpg if group else os.kill)(proc.pid, sig)
     try:
@@ -52,7 +60,7 @@ def signalled(argv: list[str], cwd: Path, sig: int, after: float, group: bool) -
     while time.monotonic() < deadline and _session_alive(proc.pid):
         time.sleep(0.1)
     assert not _session_alive(proc.pid), "a process of the command is left behind"
-    return proc.returncode, err
+    return proc.returncode, heard + err
 
 
 def _session_alive(sid: int) -> bool:
@@ -116,22 +124,21 @@ def test_an_interrupted_reproduce_stops_its_workers_and_writes_what_ended(tmp_pa
     out.mkdir()
     (out / "ic.csv").write_text("an earlier reproduce's\n")  # a set is of one run: it goes once a case ends
     code, err = signalled(["reproduce", "--fmu-dir", str(fmu_dir), "--stop", "8", "--step", "1e-4", "--workers", "2",
-                           "--out", str(out)], tmp_path, signal.SIGTERM, 4.5, group=False)
+                           "--out", str(out)], tmp_path, signal.SIGTERM, r"\[1/4\] ", group=False)
     line = last_line(err)
     assert code == 143, err
     m = re.fullmatch(r"rpic: interrupted \(SIGTERM\): (\d) of 4 cases written to '(.+)'(?: \((.+)\) with their "
                      r"summary)?; not run to the end: (.+)", line)
     assert m, line
-    written = m.group(3).split(", ") if m.group(3) else []
-    assert int(m.group(1)) == len(written) < 4
+    assert m.group(3), line
+    written = m.group(3).split(", ")
+    assert 1 <= int(m.group(1)) == len(written) < 4  # signalled as the first case ended
     names = {p.name for p in out.iterdir()}
     assert not [n for n in names if n.startswith(".") and n != MARKER], names  # no half-written file
-    # the earlier set goes as the first case of this one ends, not before
-    earlier = set() if written else {"ic.csv"}
-    assert {n for n in names if n.endswith(".csv") and not n.startswith("summary")} == {f"{c}.csv" for c in written} | earlier
-    if written:
-        with (out / "summary.csv").open() as fh:
-            assert len(list(csv.DictReader(fh))) == len(written)
+    # the earlier set went as the first case of this one ended
+    assert {n for n in names if n.endswith(".csv") and not n.startswith("summary")} == {f"{c}.csv" for c in written}
+    with (out / "summary.csv").open() as fh:
+        assert len(list(csv.DictReader(fh))) == len(written)
 
 
 def test_a_reproduce_killed_outright_leaves_no_worker_behind(tmp_path, fmu_dir):
@@ -141,8 +148,10 @@ def test_a_reproduce_killed_outright_leaves_no_worker_behind(tmp_path, fmu_dir):
     out = tmp_path / "out"
     proc = subprocess.Popen([sys.executable, "-m", "orchestrator.cli", "reproduce", "--fmu-dir", str(fmu_dir),
                              "--stop", "8", "--step", "1e-4", "--workers", "2", "--out", str(out)], env=env,
-                            cwd=tmp_path, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
-    time.sleep(3.0)
+                            cwd=tmp_path, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+                            start_new_session=True)
+    while not proc.stderr.readline().startswith("[1/4] "):  # killed as it works, however fast the machine
+        assert proc.poll() is None, "reproduce ended before its first case"
     proc.kill()
     proc.wait(timeout=30)
     deadline = time.monotonic() + 10
@@ -158,19 +167,17 @@ def test_an_interrupted_budget_writes_the_runs_that_ended(tmp_path, fmu_dir):
     out = tmp_path / "out"
     code, err = signalled(["budget", "--fmu-dir", str(fmu_dir), "--cases", "pic_exact,rpic", "--algorithms",
                            "gauss-seidel", "--steps", "1e-4,2e-4", "--trace-step", "2e-4", "--stop", "4", "--workers",
-                           "2", "--out", str(out)], tmp_path, signal.SIGINT, 4.0, group=True)
+                           "2", "--out", str(out)], tmp_path, signal.SIGINT, r"\[1/4\] ", group=True)
     line = last_line(err)
     assert code == 130, err
-    m = re.fullmatch(r"rpic: interrupted \(SIGINT\): (?:budget\.csv holds the (\d) of 4 runs that ended, the figures "
-                     r"are not drawn|no run had ended, nothing written); not run to the end: (.+)", line)
+    m = re.fullmatch(r"rpic: interrupted \(SIGINT\): budget\.csv holds the (\d) of 4 runs that ended, the figures "
+                     r"are not drawn; not run to the end: (.+)", line)
     assert m, line
+    ended = int(m.group(1))  # signalled as the first ended: the runs of 1e-4 s take twice as long
     rest = m.group(2).split(", ")  # named as the progress lines name a run
-    assert len(rest) == 4 - int(m.group(1) or 0) and all(re.fullmatch(r"(pic_exact|rpic) gauss-seidel zoh h = "
-                                                                       r"0\.000[12] s", r) for r in rest), rest
-    if m.group(1):
-        assert whole_rows(out / "budget.csv") == int(m.group(1)) and not (out / "budget.png").exists()
-    else:
-        assert not (out / "budget.csv").exists()
+    assert 1 <= ended < 4 and len(rest) == 4 - ended and all(
+        re.fullmatch(r"(pic_exact|rpic) gauss-seidel zoh h = 0\.000[12] s", r) for r in rest), rest
+    assert whole_rows(out / "budget.csv") == ended and not (out / "budget.png").exists()
 
 
 def test_a_full_disk_leaves_the_csv_at_its_last_whole_row_and_says_how_far(tmp_path, monkeypatch):
