@@ -9,7 +9,7 @@ from pathlib import Path
 from orchestrator.cli.shared import FMU_DIR_HELP, SET_HELP, claimed, fmu_dir, named, naming_the_file, positive, whole, \
     writing
 from orchestrator.errors import BadInput
-from orchestrator.interrupt import interrupted
+from orchestrator.interrupt import Interrupted, interrupted
 from orchestrator.runs.coupling import COUPLINGS, LAYER
 from orchestrator.runs.scenario import CASES, Scenario, parse_assignments
 from orchestrator.study.grid import DEFAULT_PHASES, DEFAULT_REFINE_ROUNDS, DEFAULT_VERIFY_STEPS, REFERENCE_DIVISOR, Study, \
@@ -78,7 +78,9 @@ def interruptible(command):
     def run(args: argparse.Namespace) -> int:
         try:
             return command(args)
-        except KeyboardInterrupt:
+        except KeyboardInterrupt as e:
+            if isinstance(e, Interrupted) and e.kept:  # the study said what it kept: every run and its outputs
+                raise
             runs = Path(args.out) / "runs"
             stored = len(list(runs.glob("[!.]*.npz"))) if runs.is_dir() else 0
             raise interrupted(f"{stored} runs stored; rerun to continue") from None

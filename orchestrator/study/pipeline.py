@@ -17,7 +17,7 @@ from orchestrator.study.outcome import GroupResult, StudyOutcome
 from orchestrator.study.executors import OnDone, Progress
 from orchestrator.study.store import RunStore
 from orchestrator.errors import EnvironmentProblem
-from orchestrator.interrupt import signals_deferred
+from orchestrator.interrupt import interrupted, signals_deferred
 from orchestrator.study.task import STATUS_ENVIRONMENT, STATUS_OK, FmuBundle, run_key
 
 
@@ -230,9 +230,13 @@ def run_study(study: Study, fmu_dir: Path, out_dir: Path, executor: Executor, pr
     outcome = StudyOutcome(study, rows, groups, runner.computed, runner.failed)
     if write_outputs:
         # written as one: an interruption here is heard once every table and figure is of this study
-        with signals_deferred():
-            outcome.outputs.update(report.write_tables(outcome, out_dir))
-            outcome.outputs.update(plots.write_plots(outcome, out_dir))
+        try:
+            with signals_deferred():
+                outcome.outputs.update(report.write_tables(outcome, out_dir))
+                outcome.outputs.update(plots.write_plots(outcome, out_dir))
+        except KeyboardInterrupt:  # nothing is left to continue: the line says so
+            raise interrupted(f"all {len(rows)} runs stored, and their {len(outcome.outputs)} tables and figures "
+                              f"written to {str(out_dir)!r}") from None
     return outcome
 
 

@@ -307,3 +307,26 @@ def test_ctrl_c_during_a_sweep_stops_it_in_one_line_and_keeps_the_store(tmp_path
     assert all(r is not None and r["status"] == STATUS_OK for r in records), records  # whole, and results
     assert main(["sweep", "--in-process", *argv[argv.index("--out"):]]) == 0  # continues where it stopped
     assert f"4 runs ({4 - len(stored)} computed now" in capsys.readouterr().out
+
+
+def test_a_signal_while_the_outputs_are_written_says_all_is_written(tmp_path, fmu_dir, capsys, monkeypatch):
+    """The signal is heard once every table and figure is written; the line said "rerun to
+    continue", with nothing left to continue."""
+    from orchestrator.study import plots
+
+    draw = plots.write_plots
+
+    def signalled(*a, **k):
+        os.kill(os.getpid(), signal.SIGTERM)
+        return draw(*a, **k)
+
+    monkeypatch.setattr(plots, "write_plots", signalled)
+    out = tmp_path / "out"
+    code = main(["sweep", "--in-process", "--out", str(out), "--fmu-dir", str(fmu_dir), *TINY])
+    err = capsys.readouterr().err.strip().splitlines()[-1]
+    runs = len(list((out / "runs").glob("*.npz")))
+    assert code == 143 and err == f"rpic: interrupted (SIGTERM): all {runs} runs stored, and their 8 tables and " \
+        f"figures written to '{out}'", err
+    assert runs == 3 and all((out / n).stat().st_size > 0 for n in ("convergence.csv", "errors.png", "passivity.png",
+                                                                   "phase.png", "runs.csv", "runs.parquet",
+                                                                   "summary.md", "wall_time.png"))
