@@ -2,12 +2,15 @@
 from __future__ import annotations
 
 import ast
+import contextlib
 import os
+import shutil
 import sys
 import tempfile
+import time
 import warnings
 from pathlib import Path
-from typing import NamedTuple
+from typing import Iterator, NamedTuple
 
 from pythonfmu import FmuBuilder
 
@@ -47,8 +50,7 @@ def build_fmus(out_dir: Path) -> dict[str, Path]:
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     staged: dict[str, Path] = {}
-    with tempfile.TemporaryDirectory(prefix="rpic_shim_") as tmp, \
-            tempfile.TemporaryDirectory(prefix=".rpic-build-", dir=out_dir) as stage:
+    with tempfile.TemporaryDirectory(prefix="rpic_shim_") as tmp, _stage(out_dir) as stage:
         shim = compile_status_shim(Path(tmp))  # None (with a warning) without a C compiler
         libraries = {name: compile_shipped_library(name, Path(tmp)) for name in SHIPPED_LIBRARIES}  # likewise
         for name, script in SLAVES.items():
@@ -67,6 +69,53 @@ def build_fmus(out_dir: Path) -> dict[str, Path]:
         for name, path in staged.items():  # all built: three renames, not three builds, between old and new
             os.replace(path, built[name])
     return built
+
+
+#: the private folders builds work in, beside the FMUs
+STAGE_PREFIX = ".rpic-build-"
+#: a private folder no build holds (its build was killed outright) is removed by a later build
+#: once it is this old: one just made is not locked yet
+STALE_STAGE = 60.0  # s
+
+
+@contextlib.contextmanager
+def _stage(out_dir: Path) -> Iterator[Path]:
+    """A private folder in ``out_dir`` to build in, locked (flock) while this build runs and
+    removed on the way out. A build killed outright (SIGKILL, no cleanup) left its folder, with a
+    half-built FMU, for good; such folders go at the next build."""
+    import fcntl
+
+    _remove_stale_stages(out_dir)
+    stage = Path(tempfile.mkdtemp(prefix=STAGE_PREFIX, dir=out_dir))
+    held = os.open(stage, os.O_RDONLY | os.O_DIRECTORY)
+    try:
+        fcntl.flock(held, fcntl.LOCK_EX)
+        yield stage
+    finally:
+        shutil.rmtree(stage, ignore_errors=True)
+        os.close(held)
+
+
+def _remove_stale_stages(out_dir: Path) -> None:
+    """The private folders of builds that are gone: old enough, and locked by no build."""
+    import fcntl
+
+    now = time.time()
+    for old in out_dir.glob(f"{STAGE_PREFIX}*"):
+        try:
+            if now - old.stat().st_mtime < STALE_STAGE:
+                continue
+            fd = os.open(old, os.O_RDONLY | os.O_DIRECTORY)
+        except OSError:  # gone meanwhile, or not a folder: not ours to remove
+            continue
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:  # a build works in it
+            continue
+        else:
+            shutil.rmtree(old, ignore_errors=True)
+        finally:
+            os.close(fd)
 
 
 class ShippedLibrary(NamedTuple):

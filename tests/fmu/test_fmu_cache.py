@@ -81,3 +81,33 @@ def test_a_build_cut_short_leaves_the_fmus_that_were_there(fmu_dir, tmp_path, mo
     with pytest.raises(KeyboardInterrupt):
         build.build_fmus(folder)
     assert {p.name: p.read_bytes() for p in folder.iterdir()} == before  # and no private folder left
+
+
+def test_a_build_killed_outright_leaves_a_folder_the_next_build_removes(tmp_path):
+    """SIGKILL runs no cleanup: the build's private folder, with its half-built FMU, stayed for
+    good (the re-check). The next build removes it: unlocked and old. A folder a running build
+    holds, or one just made (not locked yet), stays."""
+    import fcntl
+    import time
+
+    def stage(name: str, age: float) -> Path:
+        folder = tmp_path / f"{build.STAGE_PREFIX}{name}"
+        folder.mkdir()
+        (folder / "ArmWall.fmu").write_bytes(b"half")
+        os.utime(folder, (time.time() - age,) * 2)
+        return folder
+
+    killed, running, young = stage("killed", 2 * build.STALE_STAGE), stage("running", 2 * build.STALE_STAGE), \
+        stage("young", build.STALE_STAGE / 2)
+    held = os.open(running, os.O_RDONLY | os.O_DIRECTORY)
+    fcntl.flock(held, fcntl.LOCK_EX)  # as the build working in it holds it
+    try:
+        with build._stage(tmp_path) as mine:
+            assert mine.name.startswith(build.STAGE_PREFIX) and mine.is_dir()
+            assert {p.name for p in tmp_path.iterdir()} == {running.name, young.name, mine.name}
+            os.utime(mine, (time.time() - 2 * build.STALE_STAGE,) * 2)  # a long build: its lock keeps it
+            with build._stage(tmp_path):  # another build meanwhile
+                assert mine.is_dir()
+        assert {p.name for p in tmp_path.iterdir()} == {running.name, young.name}
+    finally:
+        os.close(held)
