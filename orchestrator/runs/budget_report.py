@@ -16,7 +16,7 @@ import numpy as np
 from orchestrator.interrupt import interrupted, signals_deferred
 from orchestrator.runs.budget import PART_NAMES, PARTS, budget, budget_row
 from orchestrator.runs.coupling import COUPLINGS, LAYER
-from orchestrator.runs.pool import as_they_end, process_pool
+from orchestrator.runs.pool import as_they_end, ended_unheard, process_pool
 from orchestrator.runs.runner import run_scenario
 from orchestrator.runs.scenario import CASE_LABELS, Scenario
 
@@ -51,17 +51,26 @@ def run_budget(out_dir: Path, fmu_dir: Path, base: Scenario = Scenario(), cases:
     workers = workers or min(len(scenarios), os.cpu_count() or 1)
     ended: dict[int, dict] = {}  # the rows by the scenario's index, as the runs end
     traces = {}
+    index: dict = {}
+    heard: set = set()
+
+    def done(f) -> None:
+        sc, (row, trace) = scenarios[index[f]], f.result()
+        ended[index[f]] = row
+        if sc.step == trace_step:
+            traces[(sc.case, sc.algorithm, sc.coupling)] = trace
+        print(f"[{len(ended)}/{len(scenarios)}] {sc.case} {sc.algorithm} {sc.coupling} h = {sc.step:g} s: "
+              f"max R = {row['max_R']:.3g} J", file=sys.stderr, flush=True)
+        heard.add(f)  # last: a run cut short here is heard again below
+
     try:
         with process_pool(workers) as pool:
-            index = {pool.submit(_one, sc, fmu_dir): i for i, sc in enumerate(scenarios)}
+            index.update({pool.submit(_one, sc, fmu_dir): i for i, sc in enumerate(scenarios)})
             for f in as_they_end(index):
-                sc, (row, trace) = scenarios[index[f]], f.result()
-                ended[index[f]] = row
-                if sc.step == trace_step:
-                    traces[(sc.case, sc.algorithm, sc.coupling)] = trace
-                print(f"[{len(ended)}/{len(scenarios)}] {sc.case} {sc.algorithm} {sc.coupling} h = {sc.step:g} s: "
-                      f"max R = {row['max_R']:.3g} J", file=sys.stderr, flush=True)
+                done(f)
     except KeyboardInterrupt:
+        for f in ended_unheard(index, heard):
+            done(f)
         rows = [ended[i] for i in sorted(ended)]
         if rows:  # this budget's rows, and no figure of an earlier one beside them
             with signals_deferred():

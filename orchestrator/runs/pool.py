@@ -82,3 +82,9 @@ def as_they_end(futures: Iterable[Future], poll: float = 0.25) -> Iterator[Futur
     while pending:
         done, pending = wait(pending, timeout=poll, return_when=FIRST_COMPLETED)
         yield from done
+
+
+def ended_unheard(futures: Iterable[Future], heard: set) -> list[Future]:
+    """The futures among ``futures`` not in ``heard`` that ended with a result: runs that ended
+    before an interruption was heard count all the same."""
+    return [f for f in futures if f not in heard and f.done() and not f.cancelled() and f.exception() is None]

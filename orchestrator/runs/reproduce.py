@@ -10,7 +10,7 @@ from typing import Sequence
 
 from orchestrator.interrupt import interrupted, signals_deferred
 from orchestrator.runs import analysis, figures, report
-from orchestrator.runs.pool import as_they_end, process_pool
+from orchestrator.runs.pool import as_they_end, ended_unheard, process_pool
 from orchestrator.runs.runner import RunResult, run_scenario
 from orchestrator.runs.scenario import CASES, Scenario
 
@@ -90,9 +90,8 @@ def reproduce(out_dir: Path, fmu_dir: Path, base: Scenario = Scenario(),
             for s in scenarios:
                 done(run_case(s, fmu_dir, out_dir, progress=True))
     except KeyboardInterrupt:
-        for f in futures:  # cases that ended before the interruption was heard count all the same
-            if f not in heard and f.done() and not f.cancelled() and f.exception() is None:
-                done(f.result())
+        for f in ended_unheard(futures, heard):
+            done(f.result())
         remove_parts(out_dir)
         finished = [o.summary.case for o in outcomes]
         if outcomes:

@@ -124,3 +124,25 @@ def test_a_scenario_files_tables_are_checked_with_the_options_on_top(capsys, tmp
         assert main(["budget", *argv, "--out", str(tmp_path / "d")]) == EXIT_BAD_INPUT
         err = capsys.readouterr().err
         assert err.count("\n") == 1 and words in err, err
+
+
+def test_runs_that_ended_before_the_interruption_was_heard_count(capsys, tmp_path, monkeypatch):
+    """A run may end between the last wake of the wait and the signal: reproduce counted such
+    cases, budget wrote 'no run had ended'."""
+    from concurrent.futures import wait
+
+    from orchestrator.runs import budget_report
+
+    def interrupted_once_all_ended(futures, poll=0.25):
+        wait(list(futures))
+        raise KeyboardInterrupt
+        yield  # a generator, as as_they_end is
+
+    monkeypatch.setattr(budget_report, "as_they_end", interrupted_once_all_ended)
+    code = main(["budget", "--cases", "rpic", "--algorithms", "jacobi", "--steps", "1e-2", "--trace-step", "2e-2",
+                 "--stop", "0.05", "--out", str(tmp_path), "--workers", "1"])
+    err = capsys.readouterr().err.strip()
+    assert code == 130 and err.splitlines()[-1] == "rpic: interrupted (SIGINT): budget.csv holds the 2 of 2 runs " \
+        "that ended, the figures are not drawn", err
+    with (tmp_path / "budget.csv").open() as fh:
+        assert len(fh.readlines()) == 3
