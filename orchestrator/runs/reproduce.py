@@ -98,6 +98,8 @@ def reproduce(out_dir: Path, fmu_dir: Path, base: Scenario = Scenario(),
             with signals_deferred():
                 write_summary(outcomes, cases, out_dir)
         rest = [c for c in cases if c not in finished]
+        if not rest:  # every case had ended (the signal came as the pool closed): the set is whole
+            raise interrupted(_all_written(outcomes, out_dir)) from None
         raise interrupted(f"{len(outcomes)} of {len(cases)} cases written to {str(out_dir)!r}"
                           + (f" ({', '.join(finished)}) with their summary" if finished else "")
                           + f"; not run to the end: {', '.join(rest)}") from None
@@ -108,8 +110,12 @@ def reproduce(out_dir: Path, fmu_dir: Path, base: Scenario = Scenario(),
         with signals_deferred():  # drawn whole: an interruption now is heard once the set is written
             write_summary(outcomes, cases, out_dir)
     except KeyboardInterrupt:
-        raise interrupted(f"all {len(outcomes)} cases and their summary written to {str(out_dir)!r}") from None
+        raise interrupted(_all_written(outcomes, out_dir)) from None
     return outcomes
+
+
+def _all_written(outcomes: list[CaseOutcome], out_dir: Path) -> str:
+    return f"all {len(outcomes)} cases and their summary written to {str(out_dir)!r}"
 
 
 def write_summary(outcomes: list[CaseOutcome], cases: Sequence[str], out_dir: Path) -> None:

@@ -214,3 +214,25 @@ def test_a_full_disk_leaves_the_csv_at_its_last_whole_row_and_says_how_far(tmp_p
 class _NoColumns:
     def columns(self) -> dict:
         return {}
+
+
+def test_a_reproduce_interrupted_once_every_case_ended_says_all_is_written(tmp_path, fmu_dir, capsys, monkeypatch):
+    """The signal came as the pool closed, every case ended: the line said '4 of 4 cases written
+    ...; not run to the end: ' with nothing after it (an outside signal battery)."""
+    from concurrent.futures import wait
+
+    from orchestrator.cli.main import main
+    from orchestrator.runs import reproduce
+
+    def interrupted_once_all_ended(futures, poll=0.25):
+        wait(list(futures))
+        raise KeyboardInterrupt
+        yield  # a generator, as as_they_end is
+
+    monkeypatch.setattr(reproduce, "as_they_end", interrupted_once_all_ended)
+    out = tmp_path / "out"
+    code = main(["reproduce", "--fmu-dir", str(fmu_dir), "--stop", "0.05", "--workers", "2", "--out", str(out)])
+    err = capsys.readouterr().err.strip().splitlines()[-1]
+    assert code == 130 and err == f"rpic: interrupted (SIGINT): all 4 cases and their summary written to '{out}'", err
+    assert {p.name for p in out.iterdir() if p.suffix == ".csv"} == {"pic_exact.csv", "pic_mass1.8.csv", "rpic.csv",
+                                                                    "ic.csv", "summary.csv"}
