@@ -15,7 +15,9 @@ user signalled.
 from __future__ import annotations
 
 import contextlib
+import os
 import signal
+import sys
 import threading
 from typing import Iterator
 
@@ -76,10 +78,11 @@ def _in_main_thread() -> bool:
 
 
 @contextlib.contextmanager
-def stopping_on_signals() -> Iterator[None]:
+def stopping_on_signals(restore: bool = True) -> Iterator[None]:
     """Context: the first SIGINT or SIGTERM raises Interrupted and sets STOP; the handlers of
-    before come back on the way out. Outside the main thread (where Python runs no signal
-    handler) it does nothing."""
+    before come back on the way out (``restore``; the command line's own process instead goes on
+    to ``exit_on_late_signals``). Outside the main thread (where Python runs no signal handler)
+    it does nothing."""
     if not _in_main_thread():
         yield
         return
@@ -99,7 +102,28 @@ def stopping_on_signals() -> Iterator[None]:
         yield
     finally:
         for s, handler in previous.items():
-            signal.signal(s, handler)
+            if restore:
+                signal.signal(s, handler)
+
+
+def exit_on_late_signals(code: int) -> None:
+    """For the command line's own process once its command has ended and said what it had to:
+    a signal while Python shuts down (threads joined, temporary folders removed, a few tenths of
+    a second) undoes nothing the command did, so it ends the process at once with the command's
+    exit code. Python's own handlers killed the process by the signal, without a line, even a
+    second signal after the first one's line."""
+
+    def late(signum, frame):
+        for stream in (sys.stdout, sys.stderr):
+            try:
+                stream.flush()
+            except Exception:  # a closed pipe, or a write this signal cut: nothing more to say
+                pass
+        os._exit(code)
+
+    if _in_main_thread():
+        for s in SIGNALS:
+            signal.signal(s, late)
 
 
 @contextlib.contextmanager

@@ -13,7 +13,7 @@ import warnings
 from typing import TYPE_CHECKING, Optional, Sequence
 
 from orchestrator.errors import RpicError, show_warning_in_one_line
-from orchestrator.interrupt import Interrupted, interrupted, stopping_on_signals
+from orchestrator.interrupt import Interrupted, exit_on_late_signals, interrupted, stopping_on_signals
 
 if TYPE_CHECKING:
     from orchestrator.cli.shared import OneLineParser
@@ -32,18 +32,31 @@ def build_parser() -> "OneLineParser":
 
 
 def main(argv: Optional[Sequence[str]] = None) -> int:
-    # The handlers go in before the commands are imported (0.2 s): a SIGTERM there would end the
-    # process without a line, and a Ctrl-C with a traceback.
-    with warnings.catch_warnings(), stopping_on_signals():
-        warnings.showwarning = show_warning_in_one_line
-        try:
-            args = build_parser().parse_args(argv)
-            return args.func(args)
-        except RpicError as e:
-            print(f"rpic: error: {e}", file=sys.stderr)
-            return e.exit_code
-        except KeyboardInterrupt as e:  # the command said what it kept, or it had nothing to keep
-            return _stopped(e)
+    """The command of ``argv`` (the process's own command line when None: then a signal after
+    the command has ended exits with its code, ``exit_on_late_signals``)."""
+    code: Optional[int] = None
+    try:
+        # The handlers go in before the commands are imported (0.2 s): a SIGTERM there would end
+        # the process without a line, and a Ctrl-C with a traceback.
+        with warnings.catch_warnings(), stopping_on_signals(restore=argv is not None):
+            warnings.showwarning = show_warning_in_one_line
+            try:
+                args = build_parser().parse_args(argv)
+                code = args.func(args)
+            except RpicError as e:
+                print(f"rpic: error: {e}", file=sys.stderr)
+                code = e.exit_code
+            except KeyboardInterrupt as e:  # the command said what it kept, or it had nothing to keep
+                code = _stopped(e)
+    except KeyboardInterrupt as e:  # the signal came as the command returned: it undoes nothing
+        code = _stopped(e) if code is None else code
+    except SystemExit as e:  # argparse's --help or usage error
+        code = e.code if isinstance(e.code, int) else int(e.code is not None)
+        raise
+    finally:
+        if argv is None and code is not None:
+            exit_on_late_signals(code)
+    return code
 
 
 def _stopped(e: KeyboardInterrupt) -> int:

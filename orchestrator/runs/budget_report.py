@@ -60,7 +60,7 @@ def run_budget(out_dir: Path, fmu_dir: Path, base: Scenario = Scenario(), cases:
         if sc.step == trace_step:
             traces[(sc.case, sc.algorithm, sc.coupling)] = trace
         print(f"[{len(ended)}/{len(scenarios)}] {sc.case} {sc.algorithm} {sc.coupling} h = {sc.step:g} s: "
-              f"max R = {row['max_R']:.3g} J", file=sys.stderr, flush=True)
+              f"max R = {row['max_R']:.3g} J\n", end="", file=sys.stderr, flush=True)  # one write, as reproduce's
         heard.add(f)  # last: a run cut short here is heard again below
 
     try:

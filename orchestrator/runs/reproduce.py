@@ -69,14 +69,16 @@ def reproduce(out_dir: Path, fmu_dir: Path, base: Scenario = Scenario(),
     outcomes: list[CaseOutcome] = []
 
     def done(o: CaseOutcome) -> None:
-        if not outcomes:  # the set of an earlier reproduce here goes: what the folder holds is of one run
-            for name in [f"{c}.{ext}" for c in CASES for ext in ("csv", "png")] + list(SET_FILES):
-                (out_dir / name).unlink(missing_ok=True)
-        _into_place(o)
-        outcomes.append(o)
+        with signals_deferred():  # a case is in place and counted, or neither (its two renames were cut)
+            if not outcomes:  # the set of an earlier reproduce here goes: what the folder holds is of one run
+                for name in [f"{c}.{ext}" for c in CASES for ext in ("csv", "png")] + list(SET_FILES):
+                    (out_dir / name).unlink(missing_ok=True)
+            _into_place(o)
+            outcomes.append(o)
         end = "completed" if o.result.completed else f"stopped at {o.result.stopped_at:.3f} s"
+        # one write, its newline in it: a signal between two writes glued the command's last line to this one
         print(f"[{len(outcomes)}/{len(scenarios)}] {o.summary.case}: {end} "
-              f"({o.result.steps} steps, {o.result.wall_time:.2f} s)", file=sys.stderr, flush=True)
+              f"({o.result.steps} steps, {o.result.wall_time:.2f} s)\n", end="", file=sys.stderr, flush=True)
 
     futures, heard = [], set()
     try:
