@@ -10,9 +10,11 @@ from __future__ import annotations
 import contextlib
 import os
 import shutil
+import signal
 import subprocess
 import sys
 import sysconfig
+import time
 import warnings
 from pathlib import Path
 from typing import Callable, Iterator
@@ -59,14 +61,49 @@ def compile_c_library(source: Path, out: Path, libs: tuple[str, ...] = (),
     cmd = [*compiler, "-std=c99", "-O2", "-fPIC", "-shared", "-Wall", "-Wextra", *flags, str(source), "-o", str(out),
            *libs]
     try:
-        proc = subprocess.run(cmd, capture_output=True, text=True, check=False)
+        returncode, stderr = _compiled(cmd)
     except OSError as exc:
         give_up(f"Compiling {name} could not run ({exc})")
         return None
-    if proc.returncode != 0 or not out.is_file():
-        give_up(f"Compiling {name} failed: {proc.stderr.strip()}")
+    if returncode != 0 or not out.is_file():
+        give_up(f"Compiling {name} failed: {stderr.strip()}")
         return None
     return out
+
+
+def _compiled(cmd: list[str]) -> tuple[int, str]:
+    """Run the compiler in a process group of its own; its exit code and stderr. Interrupted
+    (Ctrl-C, SIGTERM, any exception), the whole group is stopped: the driver alone was killed,
+    and its cc1 went on running after the command had exited, leaving its temporary files (an
+    outside signal battery). SIGTERM first, which lets the driver remove them."""
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    try:
+        _, stderr = proc.communicate()
+    except BaseException:
+        _stop_group(proc)
+        raise
+    return proc.returncode, stderr
+
+
+def _stop_group(proc: subprocess.Popen) -> None:
+    """SIGTERM to the compiler's group, SIGKILL if the driver is still there after 5 s; then a
+    moment for the rest of the group (cc1, as) to be gone, so none outlives the command."""
+    for sig, wait in ((signal.SIGTERM, 5.0), (signal.SIGKILL, None)):
+        try:
+            os.killpg(proc.pid, sig)
+            proc.wait(timeout=wait)
+            break
+        except ProcessLookupError:  # the group is gone
+            return
+        except subprocess.TimeoutExpired:
+            continue
+    deadline = time.monotonic() + 2.0
+    while time.monotonic() < deadline:
+        try:
+            os.killpg(proc.pid, 0)
+        except ProcessLookupError:
+            return
+        time.sleep(0.01)
 
 
 # -- the hash-checked cache ---------------------------------------------------------------------

@@ -170,3 +170,48 @@ def test_an_fmu_without_its_compiled_library_gives_the_same_outputs(name, fmu_di
     if name == "PassivityLayer":  # the compiled kernel reads and steps without entering Python at all
         assert [runs[v]["python_calls"] for v in ("as built", "first", "altered", "second")] == [0] * 4
         assert min(runs[v]["python_calls"] for v in ("none", "foreign")) > 3000  # the Python kernel
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="process groups as on Linux")
+def test_an_interrupted_compile_stops_the_compilers_own_processes(tmp_path, monkeypatch):
+    """SIGTERM to build-fmus killed the compiler's driver alone: its cc1 went on after the command
+    had exited, with its temporary files (an outside signal battery). A stand-in compiler starts
+    a process of its own, as the driver starts cc1; the interruption stops both."""
+    import signal
+    import threading
+    import time
+
+    from fmus import native
+
+    pid_file = tmp_path / "cc1.pid"
+    driver = tmp_path / "cc.py"
+    driver.write_text("import subprocess, sys, time\n"
+                      "cc1 = subprocess.Popen([sys.executable, '-c', 'import time; time.sleep(60)'])\n"
+                      f"open({str(pid_file)!r}, 'w').write(str(cc1.pid))\n"
+                      "cc1.wait()\n")
+    monkeypatch.setattr(native, "find_compiler", lambda: [sys.executable, str(driver)])
+
+    main = threading.main_thread().ident
+
+    def interrupt_once_cc1_runs():
+        deadline = time.monotonic() + 30
+        while not (pid_file.exists() and pid_file.read_text()) and time.monotonic() < deadline:
+            time.sleep(0.01)
+        signal.pthread_kill(main, signal.SIGINT)  # Ctrl-C, to the main thread waiting for the compiler
+
+    threading.Thread(target=interrupt_once_cc1_runs, daemon=True).start()
+    with pytest.raises(KeyboardInterrupt):
+        native.compile_c_library(tmp_path / "x.c", tmp_path / "x.so")
+    cc1 = int(pid_file.read_text())
+    deadline = time.monotonic() + 10
+    while time.monotonic() < deadline and _running(cc1):
+        time.sleep(0.05)
+    assert not _running(cc1), "the compiler's own process outlived the interruption"
+
+
+def _running(pid: int) -> bool:
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except (FileNotFoundError, ProcessLookupError):
+        return False
+    return state != "Z"
