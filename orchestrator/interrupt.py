@@ -147,7 +147,34 @@ def signals_deferred() -> Iterator[None]:
 
 def ignore_interrupts() -> None:
     """For worker processes: Ctrl-C in a terminal reaches the whole process group, and the
-    command, not each worker with a traceback of its own, decides what stops; SIGTERM, which the
-    command sends to stop a worker, stops it (a forked worker inherits the command's handler)."""
+    command, not each worker with a traceback of its own, decides what stops. SIGTERM, which the
+    command sends to stop a worker, stops it: at once between tasks, and inside one
+    (``stopped_on_sigterm``) as an interruption, so that the run closes its FMUs and removes
+    their unpacked folders on the way out (killed by the signal, a worker left them in the
+    temporary folder, about 1 MB per FMU)."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    signal.signal(signal.SIGTERM, _worker_sigterm)
+
+
+#: whether this worker process is inside a task (``stopped_on_sigterm``)
+_IN_TASK = threading.Event()
+
+
+def _worker_sigterm(signum, frame):
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)  # one stop: the cleanup is not cut short
+    if not _IN_TASK.is_set():
+        os._exit(128 + signum)
+    STOP.request(signum)  # an FMU turns the exception into its error: the run asks STOP
+    raise Interrupted(signum)
+
+
+def stopped_on_sigterm(fn, *args, **kwargs):
+    """Run a task in a worker (``ignore_interrupts``): a SIGTERM inside it raises there, the
+    task's own cleanup runs, and the worker exits with 143 before anything is sent back."""
+    _IN_TASK.set()
+    try:
+        return fn(*args, **kwargs)
+    finally:
+        _IN_TASK.clear()
+        if STOP.is_set():
+            os._exit(128 + STOP.signum)

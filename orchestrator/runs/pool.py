@@ -10,7 +10,7 @@ from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wai
 from typing import Iterable, Iterator
 
 from orchestrator.errors import warnings_in_one_line
-from orchestrator.interrupt import ignore_interrupts
+from orchestrator.interrupt import ignore_interrupts, stopped_on_sigterm
 
 
 def _worker_setup() -> None:
@@ -38,11 +38,18 @@ def _die_with_the_command() -> None:
         os._exit(1)
 
 
+class _Pool(ProcessPoolExecutor):
+    """Every task runs ``stopped_on_sigterm``: a worker terminated in a run cleans up after it."""
+
+    def submit(self, fn, /, *args, **kwargs) -> Future:
+        return super().submit(stopped_on_sigterm, fn, *args, **kwargs)
+
+
 @contextlib.contextmanager
 def process_pool(workers: int) -> Iterator[ProcessPoolExecutor]:
     """Context: a pool of ``workers`` processes, shut down on the way out; at once on an error
     or an interruption."""
-    pool = ProcessPoolExecutor(max_workers=workers, initializer=_worker_setup)
+    pool = _Pool(max_workers=workers, initializer=_worker_setup)
     try:
         yield pool
     except BaseException:

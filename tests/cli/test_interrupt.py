@@ -33,12 +33,14 @@ def _child_env() -> dict:
     return {**os.environ, "PYTHONPATH": os.pathsep.join(filter(None, [str(ROOT), os.environ.get("PYTHONPATH")]))}
 
 
-def signalled(argv: list[str], cwd: Path, sig: int, after: float | str, group: bool) -> tuple[int, str]:
+def signalled(argv: list[str], cwd: Path, sig: int, after: float | str, group: bool,
+              tmp: Path | None = None) -> tuple[int, str]:
     """Run ``rpic argv``, send ``sig`` (to the whole process group, as a terminal's Ctrl-C does, or
     to the command alone, as kill does) after ``after`` s, or, if ``after`` is a pattern, as soon
     as a line of stderr matches it (an event, so that a fast machine cannot finish the work first);
-    its exit code and stderr, once no process of its session is left."""
-    env = _child_env()
+    its exit code and stderr, once no process of its session is left. ``tmp``: its temporary
+    folder (TMPDIR), where fmpy unpacks the FMUs."""
+    env = _child_env() | ({"TMPDIR": str(tmp)} if tmp else {})
     proc = subprocess.Popen([sys.executable, "-m", "orchestrator.cli", *argv], env=env, cwd=cwd, text=True,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True)
     heard = ""
@@ -158,10 +160,13 @@ def test_an_interrupted_reproduce_stops_its_workers_and_writes_what_ended(tmp_pa
     out = tmp_path / "out"
     out.mkdir()
     (out / "ic.csv").write_text("an earlier reproduce's\n")  # a set is of one run: it goes once a case ends
+    tmp = tmp_path / "tmp"
+    tmp.mkdir()
     code, err = signalled(["reproduce", "--fmu-dir", str(fmu_dir), "--stop", "8", "--step", "1e-4", "--workers", "2",
-                           "--out", str(out)], tmp_path, signal.SIGTERM, r"\[1/4\] ", group=False)
+                           "--out", str(out)], tmp_path, signal.SIGTERM, r"\[1/4\] ", group=False, tmp=tmp)
     line = last_line(err)
     assert code == 143, err
+    assert not list(tmp.iterdir())  # a terminated worker closed its FMUs: it left their unpacked folders
     m = re.fullmatch(r"rpic: interrupted \(SIGTERM\): (\d) of 4 cases written to '(.+)'(?: \((.+)\) with their "
                      r"summary)?; not run to the end: (.+)", line)
     assert m, line
@@ -199,12 +204,14 @@ def test_a_reproduce_killed_outright_leaves_no_worker_behind(tmp_path, fmu_dir):
 
 
 def test_an_interrupted_budget_writes_the_runs_that_ended(tmp_path, fmu_dir):
-    out = tmp_path / "out"
+    out, tmp = tmp_path / "out", tmp_path / "tmp"
+    tmp.mkdir()
     code, err = signalled(["budget", "--fmu-dir", str(fmu_dir), "--cases", "pic_exact,rpic", "--algorithms",
                            "gauss-seidel", "--steps", "1e-4,2e-4", "--trace-step", "2e-4", "--stop", "4", "--workers",
-                           "2", "--out", str(out)], tmp_path, signal.SIGINT, r"\[1/4\] ", group=True)
+                           "2", "--out", str(out)], tmp_path, signal.SIGINT, r"\[1/4\] ", group=True, tmp=tmp)
     line = last_line(err)
     assert code == 130, err
+    assert not list(tmp.iterdir())  # the FMUs of the runs cut short closed, their folders removed
     m = re.fullmatch(r"rpic: interrupted \(SIGINT\): budget\.csv holds the (\d) of 4 runs that ended, the figures "
                      r"are not drawn; not run to the end: (.+)", line)
     assert m, line
