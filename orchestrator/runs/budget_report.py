@@ -71,6 +71,9 @@ def run_budget(out_dir: Path, fmu_dir: Path, base: Scenario = Scenario(), cases:
     except KeyboardInterrupt:
         for f in ended_unheard(index, heard):
             done(f)
+        if len(ended) == len(scenarios):  # every run had ended (the signal came as the pool closed)
+            _write_all(ended, traces, trace_step, out_dir)
+            raise interrupted(_all_written(ended, out_dir)) from None
         rows = [ended[i] for i in sorted(ended)]
         if rows:  # this budget's rows, and no figure of an earlier one beside them
             with signals_deferred():
@@ -82,16 +85,24 @@ def run_budget(out_dir: Path, fmu_dir: Path, base: Scenario = Scenario(), cases:
         raise interrupted((f"budget.csv holds the {len(rows)} of {len(scenarios)} runs that ended, the figures are "
                            f"not drawn" if rows else "no run had ended, nothing written")
                           + (f"; not run to the end: {', '.join(rest)}" if rest else "")) from None
-    rows = [ended[i] for i in sorted(ended)]  # in the order of the scenarios, as before
     try:
-        with signals_deferred():  # written whole: an interruption now is heard once they are
-            write_rows(rows, out_dir / "budget.csv")
-            budget_figure(rows, out_dir / "budget.png")
-            trace_figure(traces, trace_step, out_dir / "trace.png")
+        return _write_all(ended, traces, trace_step, out_dir)
     except KeyboardInterrupt:
-        raise interrupted(f"all {len(rows)} runs in budget.csv, and budget.png and trace.png, written to "
-                          f"{str(out_dir)!r}") from None
+        raise interrupted(_all_written(ended, out_dir)) from None
+
+
+def _write_all(ended: dict[int, dict], traces: dict, trace_step: float, out_dir: Path) -> list[dict]:
+    """budget.csv and both figures, written whole: an interruption meanwhile is heard once they are."""
+    rows = [ended[i] for i in sorted(ended)]  # in the order of the scenarios, as before
+    with signals_deferred():
+        write_rows(rows, out_dir / "budget.csv")
+        budget_figure(rows, out_dir / "budget.png")
+        trace_figure(traces, trace_step, out_dir / "trace.png")
     return rows
+
+
+def _all_written(ended: dict, out_dir: Path) -> str:
+    return f"all {len(ended)} runs in budget.csv, and budget.png and trace.png, written to {str(out_dir)!r}"
 
 
 def write_rows(rows: Sequence[dict], path: Path) -> Path:

@@ -128,7 +128,8 @@ def test_a_scenario_files_tables_are_checked_with_the_options_on_top(capsys, tmp
 
 def test_runs_that_ended_before_the_interruption_was_heard_count(capsys, tmp_path, monkeypatch):
     """A run may end between the last wake of the wait and the signal: reproduce counted such
-    cases, budget wrote 'no run had ended'."""
+    cases, budget wrote 'no run had ended'. Here every run has: all is written, the figures too
+    (they were left out, an outside signal battery)."""
     from concurrent.futures import wait
 
     from orchestrator.runs import budget_report
@@ -142,7 +143,8 @@ def test_runs_that_ended_before_the_interruption_was_heard_count(capsys, tmp_pat
     code = main(["budget", "--cases", "rpic", "--algorithms", "jacobi", "--steps", "1e-2", "--trace-step", "2e-2",
                  "--stop", "0.05", "--out", str(tmp_path), "--workers", "1"])
     err = capsys.readouterr().err.strip()
-    assert code == 130 and err.splitlines()[-1] == "rpic: interrupted (SIGINT): budget.csv holds the 2 of 2 runs " \
-        "that ended, the figures are not drawn", err
+    assert code == 130 and err.splitlines()[-1] == "rpic: interrupted (SIGINT): all 2 runs in budget.csv, and " \
+        f"budget.png and trace.png, written to '{tmp_path}'", err
     with (tmp_path / "budget.csv").open() as fh:
         assert len(fh.readlines()) == 3
+    assert (tmp_path / "budget.png").stat().st_size and (tmp_path / "trace.png").stat().st_size
