@@ -111,3 +111,41 @@ def test_a_build_killed_outright_leaves_a_folder_the_next_build_removes(tmp_path
         assert {p.name for p in tmp_path.iterdir()} == {running.name, young.name}
     finally:
         os.close(held)
+
+
+def test_an_interrupted_build_fmus_says_which_fmus_are_new(fmu_dir, tmp_path, monkeypatch, capsys):
+    """The line was a bare 'interrupted' (an outside signal battery): it says which FMUs the
+    build renamed in, as seen in the folder."""
+    import shutil
+
+    from orchestrator.cli.main import main
+
+    folder = tmp_path / "fmus"
+    shutil.copytree(fmu_dir, folder)
+    real, calls = build.vendor_namespace, []
+
+    def cut_short(path):
+        calls.append(path)
+        if len(calls) == 2:
+            raise KeyboardInterrupt
+        return real(path)
+
+    monkeypatch.setattr(build, "vendor_namespace", cut_short)
+    assert main(["build-fmus", "--out", str(folder)]) == 130
+    assert capsys.readouterr().err.strip().splitlines()[-1] == \
+        f"rpic: interrupted (SIGINT): 0 of 3 FMUs built into '{folder}'; the rest as they were"
+    # and cut between the renames at the end: the first FMU is the new one
+    monkeypatch.setattr(build, "vendor_namespace", real)
+    rename, renamed = os.replace, []
+
+    def cut_after_one(src, dst):
+        if Path(dst).parent == folder and Path(dst).suffix == ".fmu":
+            if renamed:
+                raise KeyboardInterrupt
+            renamed.append(dst)
+        return rename(src, dst)
+
+    monkeypatch.setattr(build.os, "replace", cut_after_one)
+    assert main(["build-fmus", "--out", str(folder)]) == 130
+    assert capsys.readouterr().err.strip().splitlines()[-1] == \
+        f"rpic: interrupted (SIGINT): 1 of 3 FMUs built into '{folder}' (ArmWall.fmu); the rest as they were"
