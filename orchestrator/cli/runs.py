@@ -4,8 +4,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from orchestrator.cli.shared import add_scenario_options, claimed, fmu_dir, named, positive, run_and_report, \
-    scenario_from, whole, writing
+from orchestrator.cli.shared import add_scenario_options, claimed, file_identity, fmu_dir, named, positive, \
+    run_and_report, scenario_from, whole, writing
 from orchestrator.errors import BadInput
 from orchestrator.interrupt import interrupted
 from orchestrator.runs.scenario import CASES
@@ -16,25 +16,16 @@ def cmd_build_fmus(args: argparse.Namespace) -> int:
 
     out = Path(args.out)
     with writing(out), claimed(out, "build-fmus"):  # not into another command's results
-        before = {n: _identity(out / f"{n}.fmu") for n in SLAVES}
+        before = {n: file_identity(out / f"{n}.fmu") for n in SLAVES}
         try:
             built = build_fmus(out)
         except KeyboardInterrupt:  # each FMU is renamed in whole: say which are new, as seen
-            new = [f"{n}.fmu" for n in SLAVES if _identity(out / f"{n}.fmu") not in (before[n], None)]
+            new = [f"{n}.fmu" for n in SLAVES if file_identity(out / f"{n}.fmu") not in (before[n], None)]
             raise interrupted(f"{len(new)} of {len(SLAVES)} FMUs built into {str(out)!r}"
                               + (f" ({', '.join(new)})" if new else "") + "; the rest as they were") from None
     for name, path in built.items():
         print(f"{name}: {path}")
     return 0
-
-
-def _identity(path: Path) -> tuple[int, int] | None:
-    """The file's device and inode: a rename puts another file under the name."""
-    try:
-        st = path.stat()
-    except FileNotFoundError:
-        return None
-    return st.st_dev, st.st_ino
 
 
 def cmd_run(args: argparse.Namespace) -> int:

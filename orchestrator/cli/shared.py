@@ -213,6 +213,15 @@ def naming_the_file(what: str, path: "Path | str | None", alone: Callable[[], ob
 MARKER = ".rpic"
 
 
+def file_identity(path: Path) -> tuple[int, int] | None:
+    """The file's device and inode: a rename puts another file under the name."""
+    try:
+        st = path.stat()
+    except FileNotFoundError:
+        return None
+    return st.st_dev, st.st_ino
+
+
 @contextlib.contextmanager
 def claimed(out: Path, command: str) -> Iterator[None]:
     """Context: the output folder ``out`` is ``rpic command``'s while it runs. A second command

@@ -10,7 +10,9 @@ from dataclasses import replace
 import tempfile
 from pathlib import Path
 
-from orchestrator.cli.shared import add_scenario_options, claimed, fmu_dir, named, run_and_report, scenario_from, writing
+from orchestrator.cli.shared import add_scenario_options, claimed, file_identity, fmu_dir, named, run_and_report, \
+    scenario_from, writing
+from orchestrator.interrupt import interrupted
 from orchestrator.runs.coupling import COUPLINGS, LAYER
 from orchestrator.runs.scenario import ScenarioError, parse_assignments
 
@@ -23,8 +25,15 @@ def cmd_export_ssp(args: argparse.Namespace) -> int:
         raise ScenarioError(f"a package has no grid phase, and the scenario file's is {scenario.phase!r}: drop it "
                             f"from the file and give it to the run instead (rpic run --ssp FILE --phase THETA)")
     fmus = fmu_dir(args)
-    with writing(Path(args.out)):
-        path = write_ssp(scenario, fmus, Path(args.out))
+    out = Path(args.out)
+    with writing(out):
+        before = file_identity(out)
+        try:
+            path = write_ssp(scenario, fmus, out)
+        except KeyboardInterrupt:  # the package is renamed in whole: say whether it was, as seen
+            now = file_identity(out)
+            raise interrupted(f"{str(out)!r} written" if now not in (before, None) else
+                              f"{str(out)!r} not written" + (", the file there as it was" if now else "")) from None
     print(f"wrote {path}: case {scenario.case}, h = {scenario.step:g} s, stop = {scenario.stop:g} s, "
           f"{scenario.algorithm} (libcosim: CosimExecution.from_ssp_file({str(path)!r}))")
     return 0

@@ -164,9 +164,17 @@ class Execution:
                 obs.simulation_ended(self, error)
 
     def close(self) -> None:
-        """Terminate and free every instance (called on every path, errors included)."""
+        """Terminate and free every instance (called on every path, errors included): each one,
+        though closing another raised (an interruption landing in it); then the first of those
+        goes on."""
+        raised: BaseException | None = None
         for sim in self.simulators:
-            sim.close()
+            try:
+                sim.close()
+            except BaseException as e:  # noqa: BLE001 - raised below, once every instance is closed
+                raised = raised or e
+        if raised is not None:
+            raise raised
 
     def __enter__(self) -> "Execution":
         return self

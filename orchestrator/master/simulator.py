@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import ctypes
 import shutil
+import tempfile
 import zipfile
 import zlib
 from dataclasses import dataclass
@@ -186,7 +187,10 @@ class Simulator:
         self._unzip_dir: Optional[str] = None
         try:
             try:
-                self._unzip_dir = extract(str(self.fmu_path))  # a fresh private folder (mode 0700)
+                # a fresh private folder (mode 0700), ours before anything goes into it: an
+                # interruption inside fmpy's extract left its folder, half-filled, unknown to close
+                self._unzip_dir = tempfile.mkdtemp()
+                extract(str(self.fmu_path), self._unzip_dir)
             except (zipfile.BadZipFile, zlib.error) as e:  # a damaged member
                 raise BadInput(f"{instance_name}: {self.fmu_path} is not a readable FMU ({e})") from None
             self._setup()
@@ -262,18 +266,20 @@ class Simulator:
     def close(self) -> None:
         """Terminate and free the instance; safe to call on every path, errors included."""
         fmu, self._fmu = self._fmu, None
-        if fmu is not None:
-            try:
-                fmu.terminate()
-            except Exception:  # noqa: BLE001 - a failed instance may refuse to terminate; free it anyway
-                pass
-            try:
-                fmu.freeInstance()
-            except Exception:  # noqa: BLE001
-                pass
-        if self._unzip_dir is not None:
-            shutil.rmtree(self._unzip_dir, ignore_errors=True)
-            self._unzip_dir = None
+        try:
+            if fmu is not None:
+                try:
+                    fmu.terminate()
+                except Exception:  # noqa: BLE001 - a failed instance may refuse to terminate; free it anyway
+                    pass
+                try:
+                    fmu.freeInstance()
+                except Exception:  # noqa: BLE001
+                    pass
+        finally:  # an interruption that lands in the calls above still removes the unpacked FMU
+            if self._unzip_dir is not None:
+                shutil.rmtree(self._unzip_dir, ignore_errors=True)
+                self._unzip_dir = None
 
     # -- the hot path -------------------------------------------------------------------------
     def read_outputs(self) -> None:

@@ -112,3 +112,26 @@ def test_a_package_without_our_annotation_gets_the_case_of_its_mode(package, tmp
         '<ssv:Integer value="1" />', '<ssv:Integer value="0" />', 1))
     s = read_ssp(bad).scenario()
     assert s.case == "ic" and s.parameters()["controller"]["mode"] == 0
+
+
+def test_an_interrupted_export_says_whether_the_package_was_written(fmu_dir, tmp_path, capsys, monkeypatch):
+    """The line was a bare 'interrupted' (an outside signal battery): the package is renamed in
+    whole, so the command says what the folder shows."""
+    from orchestrator.interop import ssp
+
+    real = ssp.write_ssp
+    out = tmp_path / "x.ssp"
+
+    def export(after: bool) -> str:
+        def cut(*a, **k):
+            if after:
+                real(*a, **k)
+            raise KeyboardInterrupt
+
+        monkeypatch.setattr(ssp, "write_ssp", cut)
+        assert main(["export-ssp", "--fmu-dir", str(fmu_dir), "--out", str(out)]) == 130
+        return capsys.readouterr().err.strip().splitlines()[-1].removeprefix("rpic: interrupted (SIGINT): ")
+
+    assert export(after=False) == f"'{out}' not written" and not out.exists()
+    assert export(after=True) == f"'{out}' written" and zipfile.is_zipfile(out)
+    assert export(after=False) == f"'{out}' not written, the file there as it was"
