@@ -17,7 +17,6 @@ from __future__ import annotations
 import contextlib
 import os
 import signal
-import sys
 import threading
 from typing import Iterator
 
@@ -50,6 +49,7 @@ class Stop:
         self.signum = int(signal.SIGINT)
         self.deferring = 0
         self.pending = False
+        self.ended = False  # the command has ended (``ignore_late_signals``)
 
     def request(self, signum: int) -> None:
         self.signum = int(signum)
@@ -61,7 +61,7 @@ class Stop:
     def clear(self) -> None:
         self._event.clear()
         self.signum = int(signal.SIGINT)
-        self.deferring, self.pending = 0, False
+        self.deferring, self.pending, self.ended = 0, False, False
 
 
 STOP = Stop()
@@ -81,13 +81,15 @@ def _in_main_thread() -> bool:
 def stopping_on_signals(restore: bool = True) -> Iterator[None]:
     """Context: the first SIGINT or SIGTERM raises Interrupted and sets STOP; the handlers of
     before come back on the way out (``restore``; the command line's own process instead goes on
-    to ``exit_on_late_signals``). Outside the main thread (where Python runs no signal handler)
+    to ``ignore_late_signals``). Outside the main thread (where Python runs no signal handler)
     it does nothing."""
     if not _in_main_thread():
         yield
         return
 
     def first(signum, frame):
+        if STOP.ended:  # the command has its exit code: nothing is left to stop
+            return
         for s in SIGNALS:
             signal.signal(s, signal.SIG_IGN)
         STOP.request(signum)
@@ -106,24 +108,17 @@ def stopping_on_signals(restore: bool = True) -> Iterator[None]:
                 signal.signal(s, handler)
 
 
-def exit_on_late_signals(code: int) -> None:
+def ignore_late_signals() -> None:
     """For the command line's own process once its command has ended and said what it had to:
-    a signal while Python shuts down (threads joined, temporary folders removed, a few tenths of
-    a second) undoes nothing the command did, so it ends the process at once with the command's
-    exit code. Python's own handlers killed the process by the signal, without a line, even a
-    second signal after the first one's line."""
-
-    def late(signum, frame):
-        for stream in (sys.stdout, sys.stderr):
-            try:
-                stream.flush()
-            except Exception:  # a closed pipe, or a write this signal cut: nothing more to say
-                pass
-        os._exit(code)
-
+    a signal while Python shuts down (threads joined, temporary folders removed, 40-160 ms)
+    undoes nothing the command did, so it is ignored and the process exits with the command's
+    code. Python's own handlers killed the process by the signal, without a line, even a second
+    signal after the first one's line. SIG_IGN, not a handler of ours: Python puts SIG_DFL back
+    in place of its handlers early in its shutdown, but leaves an ignored signal ignored."""
+    STOP.ended = True  # the handler of ``stopping_on_signals`` raises no more
     if _in_main_thread():
         for s in SIGNALS:
-            signal.signal(s, late)
+            signal.signal(s, signal.SIG_IGN)
 
 
 @contextlib.contextmanager

@@ -13,7 +13,7 @@ import warnings
 from typing import TYPE_CHECKING, Optional, Sequence
 
 from orchestrator.errors import RpicError, show_warning_in_one_line
-from orchestrator.interrupt import Interrupted, exit_on_late_signals, interrupted, stopping_on_signals
+from orchestrator.interrupt import STOP, Interrupted, ignore_late_signals, interrupted, stopping_on_signals
 
 if TYPE_CHECKING:
     from orchestrator.cli.shared import OneLineParser
@@ -33,7 +33,7 @@ def build_parser() -> "OneLineParser":
 
 def main(argv: Optional[Sequence[str]] = None) -> int:
     """The command of ``argv`` (the process's own command line when None: then a signal after
-    the command has ended exits with its code, ``exit_on_late_signals``)."""
+    the command has ended is ignored, and the process exits with its code: ``ignore_late_signals``)."""
     code: Optional[int] = None
     try:
         # The handlers go in before the commands are imported (0.2 s): a SIGTERM there would end
@@ -48,6 +48,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
                 code = e.exit_code
             except KeyboardInterrupt as e:  # the command said what it kept, or it had nothing to keep
                 code = _stopped(e)
+            STOP.ended = True  # from here a signal finds the exit code decided
     except KeyboardInterrupt as e:  # the signal came as the command returned: it undoes nothing
         code = _stopped(e) if code is None else code
     except SystemExit as e:  # argparse's --help or usage error
@@ -55,7 +56,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         raise
     finally:
         if argv is None and code is not None:
-            exit_on_late_signals(code)
+            ignore_late_signals()
     return code
 
 

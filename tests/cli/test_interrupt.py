@@ -122,38 +122,63 @@ def test_a_signal_while_the_commands_are_imported_is_one_line(tmp_path, sig):
 
 
 LATE = """
-import argparse, atexit, os, signal, sys, time
+import argparse, os, signal, sys, time
 import orchestrator.cli.main as m
-late, during = sys.argv[1], sys.argv[2]
+
+
+class Late:
+    \"\"\"Alive until Python clears the modules, after it has taken its signal handlers out.\"\"\"
+
+    def __del__(self):
+        print("finalizing", flush=True)
+        end = time.perf_counter() + 2.0
+        while time.perf_counter() < end:
+            pass
+
+
+late = Late()
+during = sys.argv[1]
+
 
 def command(args):
     if during != "none":  # the command is stopped and says so
         os.kill(os.getpid(), getattr(signal, during))
         time.sleep(5)
-    print("done")
+    print("done", flush=True)
     return 0
+
 
 class Parser:
     def parse_args(self, argv):
         return argparse.Namespace(func=command)
 
+
 m.build_parser = Parser
-atexit.register(lambda: os.kill(os.getpid(), getattr(signal, late)))  # while Python shuts down
 sys.exit(m.main())
 """
 
 
-@pytest.mark.parametrize("late, during, code, line", [("SIGTERM", "none", 0, "done"),
-                                                      ("SIGINT", "none", 0, "done"),
-                                                      ("SIGINT", "SIGTERM", 143, "rpic: interrupted (SIGTERM)")])
-def test_a_signal_while_the_process_exits_keeps_the_commands_exit_code(tmp_path, late, during, code, line):
-    """After the results were printed, Python's own handlers were back: a signal then killed the
-    process by the signal, without a line, and a second signal after the first one's line did
-    the same (an outside signal battery: every command, in the last 0.05-0.5 s of its life)."""
-    done = subprocess.run([sys.executable, "-c", LATE, late, during], env=_child_env(), cwd=tmp_path,
-                          capture_output=True, text=True, timeout=60)
-    assert done.returncode == code, (done.returncode, done.stderr)
-    assert "Traceback" not in done.stderr and (done.stdout + done.stderr).strip().splitlines()[-1] == line, done
+@pytest.mark.parametrize("late, during, code", [("SIGTERM", "none", 0), ("SIGINT", "none", 0),
+                                                ("SIGINT", "SIGTERM", 143)])
+def test_a_signal_while_the_process_exits_keeps_the_commands_exit_code(tmp_path, late, during, code):
+    """After the results were printed, Python's own shutdown put SIG_DFL back: a signal in the
+    last 40-160 ms killed the process by the signal without a line, and a second signal after
+    the first one's line did the same (an outside signal battery, and its re-check: a handler of
+    ours is taken out with Python's). Signalled once Python is clearing its modules."""
+    proc = subprocess.Popen([sys.executable, "-c", LATE, during], env=_child_env(), cwd=tmp_path, text=True,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    out = ""
+    while (line := proc.stdout.readline()) and line.strip() != "finalizing":
+        out += line
+    assert line, out
+    proc.send_signal(getattr(signal, late))
+    rest, err = proc.communicate(timeout=60)
+    assert proc.returncode == code, (proc.returncode, err)
+    assert "Traceback" not in err, err
+    if code:  # the first signal's line, and the second signal did not kill the process
+        assert err.strip().splitlines()[-1] == "rpic: interrupted (SIGTERM)" and not out
+    else:
+        assert out.strip() == "done"
 
 
 def test_an_interrupted_reproduce_stops_its_workers_and_writes_what_ended(tmp_path, fmu_dir):
