@@ -18,9 +18,10 @@ import contextlib
 import os
 import signal
 import threading
-from typing import Iterator
+from typing import Any, Callable, Iterator, TypeVar
 
 SIGNALS = (signal.SIGINT, signal.SIGTERM)
+T = TypeVar("T")
 
 
 class Interrupted(KeyboardInterrupt):
@@ -163,7 +164,7 @@ def _worker_sigterm(signum, frame):
     raise Interrupted(signum)
 
 
-def stopped_on_sigterm(fn, *args, **kwargs):
+def stopped_on_sigterm(fn: Callable[..., T], *args: Any, **kwargs: Any) -> T:
     """Run a task in a worker (``ignore_interrupts``): a SIGTERM inside it raises there, the
     task's own cleanup runs, and the worker exits with 143 before anything is sent back."""
     _IN_TASK.set()

@@ -119,6 +119,7 @@ def run_scenario(scenario: Scenario, fmu_dir: Path, progress: bool = False,
     size = min(block if sink is not None else 1 << 16, ex.steps_to(scenario.stop) + 1)
     recorder = TimeSeriesRecorder(block=size, sink=chunks)
     ex.add_observer(recorder)
+    ex.add_observer(_StopWhenAsked())
     if progress:
         ex.add_observer(ProgressBar(label=scenario.case))
     for obs in observers:
@@ -155,6 +156,18 @@ def run_scenario(scenario: Scenario, fmu_dir: Path, progress: bool = False,
     return RunResult(scenario, recorder.time.copy(), columns, params, error is None, error, wall, steps,
                      last.message, last.category, chunks.rows if chunks else 0,
                      chunks.end if chunks else float("nan"))
+
+
+class _StopWhenAsked(Observer):
+    """Ends the run at the step after a stop was requested (STOP), however the signal's own
+    exception fared. Raised inside an FMU it becomes the FMU's error, which the run then reads
+    as the stop; but one that lands in a callback Python runs on its own (a weakref's, a
+    finalizer) is printed and dropped, and the run went on to its end: a worker then outlived
+    its 5 s to stop, was killed, and left its FMUs unpacked (the interrupt tests, under load)."""
+
+    def step_complete(self, execution: Execution) -> None:
+        if STOP.is_set():
+            raise interrupted()
 
 
 class _Chunks:
