@@ -81,8 +81,8 @@ def _in_main_thread() -> bool:
 @contextlib.contextmanager
 def stopping_on_signals(restore: bool = True) -> Iterator[None]:
     """Context: the first SIGINT or SIGTERM raises Interrupted and sets STOP; the handlers of
-    before come back on the way out (``restore``; the command line's own process instead goes on
-    to ``ignore_late_signals``). Outside the main thread (where Python runs no signal handler)
+    before come back on the way out and STOP is cleared (``restore``; the command line's own
+    process instead goes on to ``ignore_late_signals``). Outside the main thread (where Python runs no signal handler)
     it does nothing."""
     if not _in_main_thread():
         yield
@@ -104,9 +104,10 @@ def stopping_on_signals(restore: bool = True) -> Iterator[None]:
     try:
         yield
     finally:
-        for s, handler in previous.items():
-            if restore:
+        if restore:  # and the stop was this context's: a run after it, in this process, is not stopped
+            for s, handler in previous.items():
                 signal.signal(s, handler)
+            STOP.clear()
 
 
 def ignore_late_signals() -> None:

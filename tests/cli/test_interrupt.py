@@ -303,3 +303,31 @@ def test_a_reproduce_interrupted_once_every_case_ended_says_all_is_written(tmp_p
     assert code == 130 and err == f"rpic: interrupted (SIGINT): all 4 cases and their summary written to '{out}'", err
     assert {p.name for p in out.iterdir() if p.suffix == ".csv"} == {"pic_exact.csv", "pic_mass1.8.csv", "rpic.csv",
                                                                     "ic.csv", "summary.csv"}
+
+
+def test_a_run_after_an_interrupted_command_in_the_same_process_is_not_stopped(tmp_path, fmu_dir, monkeypatch,
+                                                                               capsys):
+    """STOP outlived the command it stopped: every later run in the process (a library user's, a
+    test's) ended at its first step, interrupted, since runs end at the step after a stop."""
+    import argparse
+
+    import orchestrator.cli.main as cli_main
+    from orchestrator.runs.runner import run_scenario
+
+    def command(args):
+        os.kill(os.getpid(), signal.SIGTERM)
+        time.sleep(5)
+        return 0
+
+    class Parser:
+        def parse_args(self, argv):
+            return argparse.Namespace(func=command)
+
+    monkeypatch.setattr(cli_main, "build_parser", Parser)
+    assert cli_main.main([]) == 143
+    assert capsys.readouterr().err.strip() == "rpic: interrupted (SIGTERM)"
+    try:
+        result = run_scenario(Scenario(stop=0.05), fmu_dir)
+    except KeyboardInterrupt as e:  # a failure of this test, not the end of the session
+        pytest.fail(f"the run was stopped by the earlier command's signal: {e!r}")
+    assert result.completed and result.steps == 50
