@@ -55,7 +55,7 @@ CONTROLLER_PARAMETERS: dict[str, Parameter] = table((
               "damping at the joints (q_gain, qd_gain) and the q, qd they are taken at (q_ref, qd_ref), for a plant "
               "that applies them inside its steps", 0, choices={0: "off", 1: "on"}),
     Parameter("tank_allowance", "1", "with coupling_tank = 1: the share of E0 + S0 the loop may create before the "
-              "tank pays (the passivity criterion allows 0.05)", 0.04, 0.0, 1.0),
+              "tank pays (the passivity criterion allows 0.05)", 0.04, 0.0, 1.0, needs=("coupling_tank", 1)),
 ))
 #: Switches added after the first release: the FMU declares them last (value references stay).
 LATER_SWITCHES = ("coupling_tank", "fe_feedthrough", "motion_feedthrough")

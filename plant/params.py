@@ -30,6 +30,9 @@ class Parameter:
     choices: Optional[Mapping[int, str]] = None
     #: why the lower bound is where it is, said when a value falls below it
     minimum_reason: str = ""
+    #: (switch, value): the parameter has an effect only while that parameter of the same FMU
+    #: has that value (tank_allowance: coupling_tank = 1); a run that sets it otherwise is refused
+    needs: Optional[tuple[str, int]] = None
 
     @property
     def integer(self) -> bool:

@@ -8,6 +8,7 @@ from orchestrator.cli.shared import add_scenario_options, claimed, file_identity
     run_and_report, scenario_from, whole, writing
 from orchestrator.errors import BadInput
 from orchestrator.interrupt import interrupted
+from orchestrator.runs.coupling import COUPLINGS
 from orchestrator.runs.scenario import CASES
 
 
@@ -54,23 +55,20 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
 def cmd_budget(args: argparse.Namespace) -> int:
     from orchestrator.runs.budget_report import DEFAULT_CASES, DEFAULT_STEPS, run_budget
     from orchestrator.master.algorithms import ALGORITHMS
-    from orchestrator.runs.coupling import LAYER
-    from orchestrator.runs.scenario import parse_assignments
-    from orchestrator.study.grid import check_members, layer_carrier, parse_list, parse_steps
+    from orchestrator.study.grid import check_members, parse_list, parse_steps
 
     cases = parse_list(args.cases, "--cases") if args.cases is not None else DEFAULT_CASES
     algorithms = parse_list(args.algorithms, "--algorithms") if args.algorithms is not None else tuple(ALGORITHMS)
     couplings = parse_list(args.couplings, "--couplings") if args.couplings is not None else None
     check_members(cases, CASES, "case")
     check_members(algorithms, ALGORITHMS, "algorithm")
-    # the couplings checked, and the layer's parameters (--set or the file's) carried by a layer coupling it runs
-    layer = parse_assignments(args.set or []).get(LAYER, {})
-    carrier = layer_carrier([f"{LAYER}.{n}" for n in layer], couplings) if couplings else None
+    if couplings:
+        check_members(couplings, COUPLINGS, "coupling")
     if couplings and args.coupling:
         raise BadInput(f"--coupling {args.coupling} and --couplings {args.couplings}: give one of them")
     replaced = {"case": "budget runs --cases", "step": "budget runs --steps", "algorithm": "budget runs --algorithms",
                 **({"coupling": "budget runs --couplings"} if couplings else {})}
-    base = scenario_from(args, replaced, case=cases[0], **({"coupling": carrier} if carrier else {}))
+    base = scenario_from(args, replaced, couplings, case=cases[0])  # an element's parameters need one of couplings
     out, fmus, couplings = Path(args.out), fmu_dir(args), couplings or (base.coupling,)
     steps = parse_steps(args.steps) if args.steps is not None else DEFAULT_STEPS
     if len(set(steps)) != len(steps):  # the table has one row per step: a repeat is a typo, not two runs

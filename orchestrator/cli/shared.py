@@ -9,12 +9,13 @@ import os
 import re
 import sys
 from pathlib import Path
-from typing import Callable, Iterator, Mapping
+from typing import Callable, Iterator, Mapping, Optional, Sequence
 
 from orchestrator.errors import EXIT_BAD_INPUT, BadInput, EnvironmentProblem
 from orchestrator.master.algorithms import ALGORITHMS
 from orchestrator.runs.coupling import COUPLINGS
-from orchestrator.runs.scenario import CASES, Scenario, ScenarioError, load_toml, parse_assignments
+from orchestrator.runs.scenario import CASES, Scenario, ScenarioError, check_runs, check_use, load_toml, \
+    parse_assignments
 
 CASE_HELP = "pic_exact (default), pic_mass1.8, rpic or ic"
 SET_HELP = ("override an FMU parameter, e.g. controller.gamma=50, plant.wall_point[1]=0.57 or (with "
@@ -173,21 +174,25 @@ def fmu_dir(args: argparse.Namespace) -> Path:
     return next(iter(paths.values())).parent
 
 
-def scenario_from(args: argparse.Namespace, unused: Mapping[str, str] = {}, **carriers: str) -> Scenario:
+def scenario_from(args: argparse.Namespace, unused: Mapping[str, str] = {}, couplings: Optional[Sequence[str]] = None,
+                  **carriers: str) -> Scenario:
     """The scenario file (if any), then --case, --step, --stop, --algorithm and --set on top.
     ``carriers`` (case, coupling) stand in for options the command does not have, so that --set is
-    checked against a case and a coupling it will run (a command of many cases: its first);
+    checked against a case it will run (a command of many cases: its first); ``couplings``: those
+    of a command that runs many (budget's --couplings), which an element's parameter needs one of;
     ``unused``: the scenario file's keys the command takes elsewhere (load_toml refuses them)."""
     fields = {k: getattr(args, k) for k in ("case", "step", "stop", "algorithm", "phase", "coupling")
               if getattr(args, k, None) is not None}
+    assignments = parse_assignments(getattr(args, "set", None) or [])
     if not getattr(args, "scenario", None):
-        return Scenario(**{**carriers, **fields}).with_overrides(parse_assignments(getattr(args, "set", None) or []))
+        scenario = Scenario(**{**carriers, **fields}).with_overrides(assignments)
+        check_use(scenario.overrides(), couplings or (scenario.coupling,), "--couplings" if couplings else "--coupling")
+        return scenario
     path = Path(args.scenario)
-    with naming_the_file("scenario file", path, lambda: load_toml(path, unused, under=carriers).effective_parameters()):
-        # the file's values with the options on top, checked as the run will check them
-        scenario = load_toml(path, unused, under=carriers, over=fields).with_overrides(
-            parse_assignments(getattr(args, "set", None) or []))
-        scenario.effective_parameters()
+    with naming_the_file("scenario file", path, lambda: check_runs(load_toml(path, unused, under=carriers), couplings)):
+        # the file's values with the options on top, checked as the runs will check them
+        scenario = load_toml(path, unused, under=carriers, over=fields).with_overrides(assignments)
+        check_runs(scenario, couplings)
     return scenario
 
 

@@ -13,8 +13,7 @@ from pathlib import Path
 from orchestrator.cli.shared import add_scenario_options, claimed, file_identity, fmu_dir, named, run_and_report, \
     scenario_from, writing
 from orchestrator.interrupt import interrupted
-from orchestrator.runs.coupling import COUPLINGS, LAYER
-from orchestrator.runs.scenario import ScenarioError, parse_assignments
+from orchestrator.runs.scenario import PARAMETERS_OF, ScenarioError, parse_assignments, uses, what_uses
 
 
 def cmd_export_ssp(args: argparse.Namespace) -> int:
@@ -55,11 +54,12 @@ def cmd_run_ssp(args: argparse.Namespace) -> int:
     if args.phase is not None:  # the master's grid, not the package's: ours to set
         scenario = replace(scenario, phase=args.phase)
     overrides = parse_assignments(args.set or [])
-    if overrides.get(LAYER) and LAYER not in COUPLINGS[system.coupling].simulators:  # not --coupling: see above
-        raise ScenarioError(f"{LAYER}.{next(iter(overrides[LAYER]))} is a parameter of PassivityLayer.fmu, which "
-                            f"{args.ssp} (coupled by {system.coupling!r}) does not hold: export the package again "
-                            f"with --coupling layer")
     scenario = scenario.with_overrides(overrides)
+    unused = [(w, n) for w, n in scenario.overrides() if n in PARAMETERS_OF[w] and not uses(system.coupling, w, n)]
+    if unused:  # the remedy is another package, not --coupling: see above
+        what, owners = what_uses(*unused[0])
+        raise ScenarioError(f"{what}, and {args.ssp} is coupled by {system.coupling!r}: export the package again "
+                            f"with --coupling {' or '.join(owners)}")
     with tempfile.TemporaryDirectory(prefix="rpic_ssp_") as tmp, claimed(Path(args.out), "run"):
         # the FMUs in a private folder (0700), removed on every path
         return run_and_report(scenario, system.extract_fmus(Path(tmp)), Path(args.out), f" from {args.ssp}")

@@ -10,10 +10,10 @@ from orchestrator.cli.shared import FMU_DIR_HELP, SET_HELP, claimed, fmu_dir, na
     writing
 from orchestrator.errors import BadInput
 from orchestrator.interrupt import Interrupted, interrupted
-from orchestrator.runs.coupling import COUPLINGS, LAYER
+from orchestrator.runs.coupling import COUPLINGS
 from orchestrator.runs.scenario import CASES, Scenario, parse_assignments
 from orchestrator.study.grid import DEFAULT_PHASES, DEFAULT_REFINE_ROUNDS, DEFAULT_VERIFY_STEPS, REFERENCE_DIVISOR, Study, \
-    STUDY_KEYS, STUDY_TABLES, StudyError, check_parameters, layer_carrier, load_study, parse_axis, parse_list, parse_steps
+    STUDY_KEYS, STUDY_TABLES, StudyError, check_parameters, load_study, parse_axis, parse_list, parse_steps
 
 
 def study_from(args: argparse.Namespace) -> Study:
@@ -27,15 +27,11 @@ def study_from(args: argparse.Namespace) -> Study:
         kw["cases"] = parse_list(args.cases, "--cases")
     if couplings is not None:
         kw["couplings"] = couplings
-    assignments = parse_assignments(args.set or [])
-    layer = assignments.pop(LAYER, {})
     cases = kw.get("cases", tuple(CASES))
     # --set is checked against a case the study runs (its first; Study checks them all), not the default's
     base = replace(base, case=cases[0]) if cases and cases[0] in CASES else base
-    base = base.with_overrides(assignments)
-    if layer:  # PassivityLayer's parameters: the layer's groups get them, the base carries them
-        carrier = layer_carrier([f"{LAYER}.{n}" for n in layer], kw.get("couplings") or (base.coupling,))
-        base = replace(base, coupling=carrier, layer={**base.layer, **layer})  # --set over the file's [layer]
+    # over the file's tables; an element's parameters go to the groups whose coupling uses them (Study)
+    base = base.with_overrides(parse_assignments(args.set or []))
     if args.steps is not None:
         kw["steps"] = parse_steps(args.steps)
     if args.algorithms is not None:

@@ -15,7 +15,6 @@ import numpy as np
 
 from orchestrator.interrupt import interrupted, signals_deferred
 from orchestrator.runs.budget import PART_NAMES, PARTS, budget, budget_row
-from orchestrator.runs.coupling import COUPLINGS, LAYER
 from orchestrator.runs.pool import as_they_end, ended_unheard, process_pool
 from orchestrator.runs.runner import run_scenario
 from orchestrator.runs.scenario import CASE_LABELS, Scenario
@@ -40,9 +39,8 @@ def run_budget(out_dir: Path, fmu_dir: Path, base: Scenario = Scenario(), cases:
     """Run every combination, write budget.csv, budget.png and trace.png under ``out_dir``; the rows."""
     steps = sorted(set(steps) | {trace_step})
     # every name and value checked by Scenario before anything is written or run
-    # the layer's parameters go to the runs that have the layer
-    scenarios = [replace(base, case=c, algorithm=a, coupling=k, step=h,
-                         layer=base.layer if LAYER in COUPLINGS[k].simulators else {})
+    # an element's parameters go to the runs whose coupling uses them
+    scenarios = [replace(base, case=c, algorithm=a, coupling=k, step=h).only_used()
                  for c, a, k, h in itertools.product(cases, algorithms, couplings, steps)]
     for sc in scenarios:  # and what only the whole run's values show (a step longer than the run, the work)
         sc.effective_parameters()
@@ -82,8 +80,10 @@ def run_budget(out_dir: Path, fmu_dir: Path, base: Scenario = Scenario(), cases:
                 write_rows(rows, out_dir / "budget.csv")
         rest = [f"{sc.case} {sc.algorithm} {sc.coupling} h = {sc.step:g} s" for i, sc in enumerate(scenarios)
                 if i not in ended]
+        earlier = [n for n in ("budget.csv", "budget.png", "trace.png") if (out_dir / n).exists()]
         raise interrupted((f"budget.csv holds the {len(rows)} of {len(scenarios)} runs that ended, the figures are "
-                           f"not drawn" if rows else "no run had ended, nothing written")
+                           f"not drawn" if rows else "no run had ended, nothing written"
+                           + (f" ({', '.join(earlier)} there as they were)" if earlier else ""))
                           + (f"; not run to the end: {', '.join(rest)}" if rest else "")) from None
     try:
         return _write_all(ended, traces, trace_step, out_dir)

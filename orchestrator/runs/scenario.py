@@ -110,8 +110,9 @@ class Scenario:
         self._check_coupling()
 
     def _check_coupling(self) -> None:
-        """A known coupling; its own parameters set by it, not by overrides; layer overrides only
-        with the layer."""
+        """A known coupling; its own parameters set by it, not by overrides. (Whether the coupling
+        uses an element's parameters is the run's check, ``effective_parameters``: a study's base
+        scenario holds those of every coupling it runs.)"""
         if self.coupling not in COUPLINGS:
             raise ScenarioError(f"unknown coupling {self.coupling!r}; choose one of {', '.join(COUPLINGS)}")
         for who, name in COUPLING_PARAMETERS:
@@ -120,9 +121,6 @@ class Scenario:
                 raise ScenarioError(f"{who}.{name} is set by the coupling: choose coupling "
                                     f"{' or '.join(c.name for c in owner) or 'zoh'} (--coupling; --couplings in a "
                                     f"sweep) instead of setting it")
-        if self.layer and LAYER not in COUPLINGS[self.coupling].simulators:
-            raise ScenarioError(f"layer.{next(iter(self.layer))} is a parameter of PassivityLayer.fmu, which "
-                                f"coupling {self.coupling!r} does not use; add --coupling layer")
 
     def _check_case_parameters(self) -> None:
         """The case is the controller's mode: a ``mode`` override that contradicts it is refused
@@ -167,10 +165,25 @@ class Scenario:
             out[LAYER] = {**own.get(LAYER, {}), **self.layer}
         return out
 
+    def overrides(self) -> list[tuple[str, str]]:
+        """(simulator, name) of every override, in the order given."""
+        return [(who, n) for who in (PLANT, CONTROLLER, LAYER) for n in getattr(self, who)]
+
+    def only_used(self) -> "Scenario":
+        """This scenario without the overrides its coupling does not use (``uses``): what a
+        study or a budget gives each of its couplings' runs from one base."""
+        keep = {who: {n: v for n, v in getattr(self, who).items() if uses(self.coupling, who, n)}
+                for who in (PLANT, CONTROLLER, LAYER)}
+        return replace(self, **keep)
+
     def effective_parameters(self) -> dict[str, dict[str, float]]:
         """Every parameter's value for the run, by simulator: the defaults, then the case's and
-        the overrides. Raises ScenarioError naming an unknown parameter, a value out of its range
-        or values the FMU refuses together (its own settings' checks: a zero wall normal)."""
+        the overrides. Raises ScenarioError naming an unknown parameter, one the coupling does not
+        use (``uses``), a value out of its range or values the FMU refuses together (its own
+        settings' checks: a zero wall normal)."""
+        for who in (PLANT, CONTROLLER, LAYER):
+            check_names(who, getattr(self, who))
+        check_use(self.overrides(), (self.coupling,))
         out = {}
         for who, values in self.parameters().items():
             check_names(who, values)
@@ -212,6 +225,55 @@ class Scenario:
             controller={**self.controller, **assignments.get(CONTROLLER, {})},
             layer={**self.layer, **assignments.get(LAYER, {})},
         )
+
+
+def uses(coupling: str, who: str, name: str) -> bool:
+    """Whether a run of ``coupling`` uses parameter ``who.name``: an FMU's only when the coupling
+    has that FMU (the layer's), and one that needs a switch (the table's ``needs``: tank_allowance,
+    coupling_tank = 1) only when the coupling sets it. A name no table has counts as used (check_names
+    refuses it)."""
+    c = COUPLINGS[coupling]
+    if who not in c.simulators:
+        return False
+    p = PARAMETERS_OF[who].get(name)
+    if p is None or p.needs is None:
+        return True
+    switch, value = p.needs
+    return c.parameters.get(who, {}).get(switch, DEFAULTS_OF[who][switch]) == value
+
+
+def what_uses(who: str, name: str) -> tuple[str, list[str]]:
+    """("who.name is <what it belongs to>", the couplings that use it), for a refusal of a
+    parameter the run's coupling does not use."""
+    p = PARAMETERS_OF[who][name]
+    owners = [c for c in COUPLINGS if uses(c, who, name)]
+    what = (f"a parameter of {FMU_OF[who]}.fmu" if p.needs is None else
+            f"used only with {who}.{p.needs[0]} = {p.needs[1]}, which coupling {' or '.join(owners)} sets")
+    return f"{who}.{name} is {what}", owners
+
+
+def check_use(names: Sequence[tuple[str, str]], couplings: Sequence[str], option: str = "--coupling",
+              error: type[ScenarioError] = ScenarioError) -> None:
+    """Refuse the first (simulator, name) of ``names`` that no run of ``couplings`` uses: it would
+    change nothing. ``option`` is the command's (--coupling for one coupling, --couplings), and the
+    message names the couplings that use it."""
+    for who, name in names:
+        if any(uses(c, who, name) for c in couplings):
+            continue
+        what, owners = what_uses(who, name)
+        if option == "--coupling":
+            raise error(f"{what}; coupling {couplings[0]!r} does not use it: add --coupling {' or '.join(owners)}")
+        raise error(f"{what}; no coupling run here ({', '.join(couplings)}) uses it: add {' or '.join(owners)} to "
+                    f"{option}")
+
+
+def check_runs(scenario: Scenario, couplings: Optional[Sequence[str]] = None) -> None:
+    """What a command that runs ``scenario`` under each of ``couplings`` (None: its own, and the
+    option --coupling) refuses before any run: a parameter none of them uses, then each run's
+    values, as the run checks them (``effective_parameters``)."""
+    check_use(scenario.overrides(), couplings or (scenario.coupling,), "--couplings" if couplings else "--coupling")
+    for c in couplings or (scenario.coupling,):
+        replace(scenario, coupling=c).only_used().effective_parameters()
 
 
 def check_names(who: str, names: Iterable[str]) -> None:

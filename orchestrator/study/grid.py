@@ -28,11 +28,14 @@ from orchestrator.runs.scenario import (
     CASES,
     CONTROLLER,
     FMU_OF,
+    PARAMETERS_OF,
     PLANT,
     Scenario,
     ScenarioError,
+    check_use as check_parameter_use,
     parse_assignment,
     read_toml,
+    uses,
 )
 
 #: The default grid: 13 steps log-spaced from 1e-4 s to 2e-2 s (3 significant digits).
@@ -62,29 +65,19 @@ class StudyError(ScenarioError):
     """A study that cannot be run, with a message that names the bad value."""
 
 
-def check_layer_use(names: Sequence[str], couplings: Sequence[str]) -> None:
-    """PassivityLayer's parameters (``layer.NAME`` among ``names``) only in a study one of whose
-    ``couplings`` has the layer: elsewhere they would change nothing (``rpic run`` refuses them
-    likewise)."""
-    given = [n for n in names if n.startswith(f"{LAYER}.")]
+def check_use(names: Sequence[str], couplings: Sequence[str], option: str = "--couplings") -> None:
+    """An element's parameters (``layer.NAME``, ``controller.tank_allowance`` among ``names``) only
+    in a study one of whose ``couplings`` uses them: elsewhere they would change nothing (``rpic
+    run`` refuses them likewise; scenario.uses)."""
     check_members(tuple(couplings), COUPLINGS, "coupling")  # an unknown one is what to say first
-    if given and not any(LAYER in COUPLINGS[c].simulators for c in couplings):
-        raise StudyError(f"{given[0]} is a parameter of PassivityLayer.fmu, which no coupling of this study uses "
-                         f"({', '.join(couplings)}); add layer to --couplings")
-
-
-def layer_carrier(names: Sequence[str], couplings: Sequence[str]) -> Optional[str]:
-    """``check_layer_use``, then the coupling a study's base scenario is given so that it can hold
-    the layer's parameters (Scenario accepts them only with the layer): the first of ``couplings``
-    that has the layer, None when none has."""
-    check_layer_use(names, couplings)
-    return next((c for c in couplings if LAYER in COUPLINGS[c].simulators), None)
+    split = [tuple(n.split(".", 1)) for n in names if n.split(".", 1)[0] in FMU_OF]
+    check_parameter_use([(w, n) for w, n in split if n in PARAMETERS_OF[w]], couplings, option, StudyError)
 
 
 def axes_of(coupling: str, axes: Sequence[tuple[str, float]]) -> tuple[tuple[str, float], ...]:
-    """The grid axes a run of ``coupling`` has: one without the layer has none of the layer's."""
-    has_layer = LAYER in COUPLINGS[coupling].simulators
-    return tuple((n, v) for n, v in axes if has_layer or not n.startswith(f"{LAYER}."))
+    """The grid axes a run of ``coupling`` has: not those of parameters it does not use (the
+    layer's without the layer)."""
+    return tuple((n, v) for n, v in axes if n == COUPLING_AXIS or uses(coupling, *n.split(".", 1)))
 
 
 def round_sig(x: float, digits: int = 3) -> float:
@@ -215,8 +208,8 @@ class Study:
         if both:  # the axis would replace the override in every run: one of them is a mistake
             raise StudyError(f"{both[0]} is both set for every run (--set, or the study file's table) and a grid "
                              f"axis; give it one way")
-        check_layer_use([f"{LAYER}.{n}" for n in self.base.layer] + [n for n, _ in self.grid],
-                        self.couplings if self.couplings != ("zoh",) else (self.base.coupling,))  # no axis: the base's
+        check_use([f"{who}.{n}" for who, n in self.base.overrides()] + [n for n, _ in self.grid],
+                  self.couplings if self.couplings != ("zoh",) else (self.base.coupling,))  # no axis: the base's
         ref = self.ref_step
         if not (math.isfinite(ref) and 0.0 < ref < self.steps[0]):
             raise StudyError(f"reference step {ref!r} must be positive and below the smallest step {self.steps[0]!r}")
@@ -264,12 +257,11 @@ class Study:
                 continue
             who, _, pname = name.partition(".")
             over[who][pname] = value
-        # the layer's parameters go to the groups that have a layer (an axis over them is one of
-        # the layer's, and the other couplings of the study run without it)
-        layer = over[LAYER] if LAYER in COUPLINGS[coupling].simulators else {}
+        # an element's parameters go to the groups whose coupling uses them (an axis over them is
+        # one of those groups', and the other couplings of the study run without them)
         return Scenario(case=case, plant=over[PLANT], controller=over[CONTROLLER], step=step,
                         stop=self.base.stop, start=self.base.start, algorithm=algorithm, phase=phase,
-                        coupling=coupling, layer=layer)
+                        coupling=coupling, layer=over[LAYER]).only_used()
 
     def groups(self) -> list[tuple]:
         return [group_of(c, a, ax) for c in self.cases for a in self.algorithms for ax in self.combinations()]
@@ -279,7 +271,7 @@ class Study:
         (zoh) whatever the group's coupling: every element vanishes as h shrinks, so all couplings
         are measured against the same continuous-time limit (and share its run)."""
         case, algorithm, axes = group
-        truth = replace(self.scenario(case, algorithm, self.ref_step, axes), coupling="zoh", layer={})
+        truth = replace(self.scenario(case, algorithm, self.ref_step, axes), coupling="zoh").only_used()
         return RunSpec(truth, ROLE_REFERENCE, axes)
 
     def at_step(self, group: tuple, step: float, role: str, phases: Optional[Sequence[float]] = None) -> list[RunSpec]:
@@ -346,7 +338,8 @@ def load_study(path: Path, couplings: Optional[Sequence[str]] = None) -> dict:
     Study is made). Keys: steps (a list, or {min, max, count}), cases, algorithms, couplings, stop, start,
     reference_step, refine, phases, verify, [grid] (NAME = [values]), [plant], [controller] and
     [layer] (base overrides). ``couplings``: the command line's, which replace the file's, so
-    that [layer] is checked against the couplings the study runs.
+    that the tables are checked against the couplings the study runs (an element's parameters need
+    a coupling that uses them).
     """
     data = read_toml(path, "study file", set(STUDY_KEYS), StudyError)
     where = f"study file {str(Path(path))!r}"
@@ -392,13 +385,10 @@ def load_study(path: Path, couplings: Optional[Sequence[str]] = None) -> dict:
         base[who] = {k: _num(v, where, f"{who}.{k}") for k, v in table.items()}
     timing = {k: _num(data[k], where, k) for k in ("stop", "start") if k in data}
     first = (out.get("cases") or ("",))[0]  # [controller] is checked against a case the study runs
-    # the layer's parameters: the base is given the coupling of the study's that has the layer
-    try:  # every value here is the file's (the couplings aside, which [layer] is checked against)
-        carrier = layer_carrier([f"{LAYER}.{n}" for n in base[LAYER]], couplings or out.get("couplings") or ("zoh",)) \
-            if base[LAYER] else None
+    try:  # every value here is the file's (the couplings aside, which the tables are checked against)
         out["base"] = Scenario(plant=base[PLANT], controller=base[CONTROLLER], layer=base[LAYER], **timing,
-                               **({"case": first} if first in CASES else {}),
-                               **({"coupling": carrier} if carrier else {}))
+                               **({"case": first} if first in CASES else {}))
+        check_use([f"{who}.{n}" for who, n in out["base"].overrides()], couplings or out.get("couplings") or ("zoh",))
     except ScenarioError as e:  # a StudyError too
         raise StudyError(f"{where}: {e}") from None
     if "reference_step" in data:

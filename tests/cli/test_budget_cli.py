@@ -39,6 +39,8 @@ def test_budget_writes_its_table_and_figures(capsys, tmp_path):
     (["--steps", "1e-3,2e-3,1e-3"], "a step is given twice"),
     # what it would not use: the layer's parameters without the layer, a mode no case of it has
     (["--couplings", "zoh,guard", "--set", "layer.inertia_bound=0.1"], "add layer to --couplings"),
+    (["--couplings", "zoh,layer", "--set", "controller.tank_allowance=0.02"], "add tank to --couplings"),
+    (["--set", "controller.tank_allowance=0.02"], "add --coupling tank"),
     (["--cases", "pic_exact,rpic", "--set", "controller.mode=2"], "contradicts case 'pic_exact'"),
 ])
 def test_budget_refuses_bad_input_in_one_line(capsys, tmp_path, argv, word):

@@ -32,6 +32,27 @@ def test_bad_coupling_input_is_one_line_and_exit_2(capsys, tmp_path, argv, words
     assert not list(tmp_path.glob("*.csv"))
 
 
+@pytest.mark.parametrize("command", ["run", "reproduce", "export-ssp"])
+@pytest.mark.parametrize("from_file", [False, True])
+def test_the_tanks_allowance_without_the_tank_is_refused_by_every_command(capsys, tmp_path, command, from_file):
+    """It changed nothing, every call fmi2OK (a README battery took it for a real setting): now
+    one line naming the coupling that uses it, from --set or a scenario file, and nothing written;
+    with --coupling tank it is taken."""
+    given = ["--set", "controller.tank_allowance=0.02"]
+    if from_file:
+        (tmp_path / "s.toml").write_text("[controller]\ntank_allowance = 0.02\n")
+        given = ["--scenario", str(tmp_path / "s.toml")]
+    out = tmp_path / ("x.ssp" if command == "export-ssp" else "out")
+    code = main([command, "--out", str(out), "--stop", "0.01", *given])
+    err = capsys.readouterr().err.strip()
+    assert code == EXIT_BAD_INPUT and len(err.splitlines()) == 1, err
+    assert "controller.tank_allowance" in err and err.endswith("add --coupling tank"), err
+    assert not out.exists()
+    if command != "reproduce":  # reproduce's four cases: the run below stands for it
+        assert main([command, "--out", str(out), "--stop", "0.01", "--coupling", "tank", *given]) == 0
+        assert out.exists()
+
+
 @pytest.mark.parametrize("coupling,column", [("layer", "layer.generated_energy"), ("force", "fe_gain[1]")])
 def test_a_coupled_run_and_its_package(capsys, tmp_path, coupling, column):
     assert main(["run", "--coupling", coupling, "--stop", "0.2", "--out", str(tmp_path / "run")]) == 0

@@ -66,6 +66,11 @@ def test_run_ssp_takes_the_phase_and_refuses_another_coupling(package, fmu_dir, 
     assert err.count("\n") == 1 and "layer.inertia_bound" in err and "export the package again with --coupling layer" \
         in err, err
     assert not (tmp_path / "f").exists()
+    assert main(["run", "--ssp", str(package), "--set", "controller.tank_allowance=0.02", "--out",
+                 str(tmp_path / "f")]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "tank_allowance" in err and "export the package again with --coupling tank" in err
+    assert not (tmp_path / "f").exists()
 
 
 def test_export_ssp_refuses_a_phase_it_cannot_write(tmp_path, fmu_dir, capsys):

@@ -2,6 +2,8 @@
 each element is parameters and connections; a coupling's own parameters cannot be set by hand."""
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -37,7 +39,29 @@ def test_unknown_coupling_and_hand_set_coupling_parameters_are_refused():
     with pytest.raises(ScenarioError, match="coupling_tank is set by the coupling: choose coupling tank"):
         Scenario(controller={"coupling_tank": 1})
     with pytest.raises(ScenarioError, match="layer.inertia_bound .* add --coupling layer"):
-        Scenario().with_overrides(parse_assignments(["layer.inertia_bound=0.1"]))
+        Scenario().with_overrides(parse_assignments(["layer.inertia_bound=0.1"])).effective_parameters()
+
+
+@pytest.mark.parametrize("setting, users", [("layer.inertia_bound=0.1", ["layer"]),
+                                            ("controller.tank_allowance=0.02", ["tank"])])
+def test_an_elements_parameter_is_refused_by_every_run_whose_coupling_does_not_use_it(setting, users):
+    """A value that would change nothing is refused where the run's values are checked, naming
+    the couplings that use it; a run of one of those takes it; a study's base may hold it, and
+    only_used gives each coupling's runs what they use."""
+    given = Scenario().with_overrides(parse_assignments([setting]))
+    who, name = setting.split("=")[0].split(".")
+    for coupling in COUPLINGS:
+        sc = replace(given, coupling=coupling)
+        if coupling in users:
+            assert sc.effective_parameters()[who][name] == float(setting.split("=")[1])
+            assert sc.only_used() == sc
+        else:
+            with pytest.raises(ScenarioError) as e:
+                sc.effective_parameters()
+            assert f"{who}.{name} is " in str(e.value) and f"coupling {coupling!r} does not use it" in str(e.value)
+            assert str(e.value).endswith(f"add --coupling {' or '.join(users)}"), e.value
+            assert name not in getattr(sc.only_used(), who)
+            sc.only_used().effective_parameters()
 
 
 @pytest.mark.parametrize("algorithm, served", [("gauss-seidel", 1), ("jacobi", 2)])

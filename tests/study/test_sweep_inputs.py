@@ -147,6 +147,8 @@ def test_study_file(tmp_path, fmu_dir, capsys):
 
 @pytest.mark.parametrize("args,words", [
     (["--set", "layer.inertia_bound=0.1"], ["layer.inertia_bound", "(zoh)", "add layer to --couplings"]),
+    (["--grid", "controller.tank_allowance=0.01,0.02", "--couplings", "zoh,layer"],
+     ["controller.tank_allowance is used only with controller.coupling_tank = 1", "(zoh, layer)", "add tank to"]),
     (["--grid", "layer.inertia_bound=0.1,0.2", "--couplings", "zoh,guard"], ["(zoh, guard)", "--couplings"]),
     (["--grid", "controller.gamma=20,50", "--grid", "controller.gamma=30"], ["controller.gamma is given twice"]),
     (["--grid", "controller.gamma=20,50", "--set", "controller.gamma=30"], ["controller.gamma is both set"]),
@@ -303,3 +305,27 @@ def test_a_set_is_checked_against_the_studys_cases_not_the_default_one(tmp_path,
     capsys.readouterr()
     assert main(_sweep(tmp_path / "b", fmu_dir, "--cases", "rpic,pic_exact", *args)) == 2
     assert "contradicts case 'pic_exact'" in capsys.readouterr().err
+
+
+def test_a_study_gives_each_coupling_the_element_parameters_it_uses():
+    """The layer's and the tank's parameters in one study of zoh, layer and tank: each group gets
+    what its coupling uses (an axis over the tank's allowance is the tank's groups' alone), and the
+    shared zoh reference none of them. Before, the base had to be a coupling that takes them all."""
+    from orchestrator.cli.main import build_parser
+    from orchestrator.cli.sweep import study_from
+    from orchestrator.study.grid import check_parameters
+
+    args = build_parser().parse_args(["sweep", "--couplings", "zoh,layer,tank", "--cases", "pic_exact", "--algorithms",
+                                      "jacobi", "--steps", "1e-3,2e-3", "--set", "layer.inertia_bound=0.2",
+                                      "--grid", "controller.tank_allowance=0.01,0.03"])
+    study = study_from(args)
+    check_parameters(study)
+    runs = {}
+    for group in study.groups():
+        assert study.reference(group).scenario.only_used() == study.reference(group).scenario
+        ref = study.reference(group).scenario
+        assert (ref.coupling, ref.controller, ref.layer) == ("zoh", {}, {})
+        sc = study.at_step(group, 1e-3, "grid", (0.0,))[0].scenario
+        runs.setdefault(sc.coupling, []).append((dict(sc.controller), dict(sc.layer)))
+    assert runs == {"zoh": [({}, {})], "layer": [({}, {"inertia_bound": 0.2})],
+                    "tank": [({"tank_allowance": 0.01}, {}), ({"tank_allowance": 0.03}, {})]}
