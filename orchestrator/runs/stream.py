@@ -83,8 +83,9 @@ class CsvStream:
 
     def kept(self) -> str:
         """What the CSV holds, in words."""
-        if not self.rows:
-            return f"nothing was recorded yet, {str(self.path)!r} not written"
+        if not self.rows:  # the file is opened with the first rows: an earlier one is untouched
+            return (f"nothing was recorded yet, {str(self.path)!r} not written"
+                    + (", the file there as it was" if self._fh is None and self.path.exists() else ""))
         return f"{str(self.path)!r} keeps the {self.rows} rows recorded, to t = {self.end:.6g} s"
 
     def close(self) -> None:

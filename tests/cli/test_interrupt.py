@@ -331,3 +331,33 @@ def test_a_run_after_an_interrupted_command_in_the_same_process_is_not_stopped(t
     except KeyboardInterrupt as e:  # a failure of this test, not the end of the session
         pytest.fail(f"the run was stopped by the earlier command's signal: {e!r}")
     assert result.completed and result.steps == 50
+
+
+def test_an_interruption_that_wrote_nothing_says_the_earlier_results_are_as_they_were(tmp_path, fmu_dir, capsys,
+                                                                                      monkeypatch):
+    """'nothing written' left a user to guess what the folder's files were (a README battery): a
+    budget rerun into its folder and a run's CSV name the earlier files they left as they were."""
+    from orchestrator.cli.main import main
+    from orchestrator.runs import budget_report
+
+    out = tmp_path / "out"
+    argv = ["budget", "--fmu-dir", str(fmu_dir), "--cases", "pic_exact", "--algorithms", "jacobi", "--steps", "1e-2",
+            "--trace-step", "1e-2", "--stop", "0.05", "--workers", "1", "--out", str(out)]
+    assert main(argv) == 0
+    before = {p.name: p.read_bytes() for p in out.iterdir()}
+
+    def interrupted_at_once(futures, poll=0.25):
+        raise KeyboardInterrupt
+        yield  # a generator, as as_they_end is
+
+    monkeypatch.setattr(budget_report, "as_they_end", interrupted_at_once)
+    capsys.readouterr()
+    assert main(argv) == 130
+    err = capsys.readouterr().err.strip().splitlines()[-1]
+    assert "no run had ended, nothing written (budget.csv, budget.png, trace.png there as they were)" in err, err
+    assert {p.name: p.read_bytes() for p in out.iterdir()} == before
+    path = tmp_path / "run.csv"
+    assert stream_module.CsvStream(path).kept() == f"nothing was recorded yet, {str(path)!r} not written"
+    path.write_text("t\n0\n")
+    assert stream_module.CsvStream(path).kept() == (f"nothing was recorded yet, {str(path)!r} not written, the file "
+                                                    f"there as it was")
