@@ -83,7 +83,8 @@ def run_budget(out_dir: Path, fmu_dir: Path, base: Scenario = Scenario(), cases:
         earlier = [n for n in ("budget.csv", "budget.png", "trace.png") if (out_dir / n).exists()]
         raise interrupted((f"budget.csv holds the {len(rows)} of {len(scenarios)} runs that ended, the figures are "
                            f"not drawn" if rows else "no run had ended, nothing written"
-                           + (f" ({', '.join(earlier)} there as they were)" if earlier else ""))
+                           + (f" ({', '.join(earlier)} there as {'they were' if len(earlier) > 1 else 'it was'})"
+                              if earlier else ""))
                           + (f"; not run to the end: {', '.join(rest)}" if rest else "")) from None
     try:
         return _write_all(ended, traces, trace_step, out_dir)

@@ -231,7 +231,7 @@ def uses(coupling: str, who: str, name: str) -> bool:
     """Whether a run of ``coupling`` uses parameter ``who.name``: an FMU's only when the coupling
     has that FMU (the layer's), and one that needs a switch (the table's ``needs``: tank_allowance,
     coupling_tank = 1) only when the coupling sets it. A name no table has counts as used (check_names
-    refuses it)."""
+    and check_use refuse it)."""
     c = COUPLINGS[coupling]
     if who not in c.simulators:
         return False
@@ -255,9 +255,14 @@ def what_uses(who: str, name: str) -> tuple[str, list[str]]:
 def check_use(names: Sequence[tuple[str, str]], couplings: Sequence[str], option: str = "--coupling",
               error: type[ScenarioError] = ScenarioError) -> None:
     """Refuse the first (simulator, name) of ``names`` that no run of ``couplings`` uses: it would
-    change nothing. ``option`` is the command's (--coupling for one coupling, --couplings), and the
-    message names the couplings that use it."""
+    change nothing, or that no table has (check_names' refusal). ``option`` is the command's (--coupling
+    for one coupling, --couplings), and the message names the couplings that use it."""
     for who, name in names:
+        if name not in PARAMETERS_OF[who]:  # a typo is what to say, whichever coupling runs
+            try:
+                check_names(who, [name])
+            except ScenarioError as e:
+                raise error(str(e)) from None
         if any(uses(c, who, name) for c in couplings):
             continue
         what, owners = what_uses(who, name)

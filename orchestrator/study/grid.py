@@ -28,7 +28,6 @@ from orchestrator.runs.scenario import (
     CASES,
     CONTROLLER,
     FMU_OF,
-    PARAMETERS_OF,
     PLANT,
     Scenario,
     ScenarioError,
@@ -71,7 +70,7 @@ def check_use(names: Sequence[str], couplings: Sequence[str], option: str = "--c
     run`` refuses them likewise; scenario.uses)."""
     check_members(tuple(couplings), COUPLINGS, "coupling")  # an unknown one is what to say first
     split = [tuple(n.split(".", 1)) for n in names if n.split(".", 1)[0] in FMU_OF]
-    check_parameter_use([(w, n) for w, n in split if n in PARAMETERS_OF[w]], couplings, option, StudyError)
+    check_parameter_use(split, couplings, option, StudyError)
 
 
 def axes_of(coupling: str, axes: Sequence[tuple[str, float]]) -> tuple[tuple[str, float], ...]:

@@ -8,7 +8,7 @@ from pathlib import Path
 from typing import Protocol, Sequence
 
 from orchestrator.runs.analysis import R_TOLERANCE_FRACTION
-from orchestrator.runs.scenario import DEFAULTS_OF, Scenario
+from orchestrator.runs.scenario import DEFAULTS_OF, Scenario, uses
 from orchestrator.study import convergence as cv
 from orchestrator.study import plots, report
 from orchestrator.study.grid import COUPLING_AXIS, ROLE_GRID, ROLE_REFERENCE, ROLE_REFINE, ROLE_VERIFY, RunSpec, \
@@ -254,5 +254,6 @@ def _row(key: str, spec: RunSpec, record: dict) -> dict:
     row.update({"status": "missing", "completed": False, "error": "", "passive": False})
     row.update(record)
     for who, values in sc.parameters().items():  # as given: a value the FMU refused is that run's error
-        row.update({f"{who}.{k}": float(v) for k, v in {**DEFAULTS_OF[who], **values}.items()})
+        row.update({f"{who}.{k}": float(v) for k, v in {**DEFAULTS_OF[who], **values}.items()
+                    if uses(sc.coupling, who, k)})  # blank where it has no effect: the layer's without the layer
     return row

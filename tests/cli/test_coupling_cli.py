@@ -19,6 +19,9 @@ def fmus_here(fmu_dir, monkeypatch):
     (["--set", "plant.port_guard=1"], ["port_guard", "choose coupling guard or force+guard (--coupling;"]),
     (["--set", "controller.fe_feedthrough=1"], ["fe_feedthrough", "choose coupling force or"]),
     (["--set", "layer.inertia_bound=0.1"], ["layer.inertia_bound", "--coupling layer"]),
+    # a typo of the layer's, with no layer: its name, not a KeyError's traceback (an outside battery)
+    (["--set", "layer.inertia_bnd=0.1"], ["layer (PassivityLayer.fmu) has no parameter 'inertia_bnd'"]),
+    (["--coupling", "tank", "--set", "layer.inertia_bnd=0.1"], ["has no parameter 'inertia_bnd'"]),
 ])
 def test_bad_coupling_input_is_one_line_and_exit_2(capsys, tmp_path, argv, words):
     try:

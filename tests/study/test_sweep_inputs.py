@@ -147,6 +147,9 @@ def test_study_file(tmp_path, fmu_dir, capsys):
 
 @pytest.mark.parametrize("args,words", [
     (["--set", "layer.inertia_bound=0.1"], ["layer.inertia_bound", "(zoh)", "add layer to --couplings"]),
+    # a typo, with no layer among the couplings, ran and was dropped (an outside battery)
+    (["--set", "layer.inertia_bnd=0.1"], ["layer (PassivityLayer.fmu) has no parameter 'inertia_bnd'"]),
+    (["--couplings", "zoh,tank", "--grid", "layer.inertia_bnd=0.1,0.2"], ["has no parameter 'inertia_bnd'"]),
     (["--grid", "controller.tank_allowance=0.01,0.02", "--couplings", "zoh,layer"],
      ["controller.tank_allowance is used only with controller.coupling_tank = 1", "(zoh, layer)", "add tank to"]),
     (["--grid", "layer.inertia_bound=0.1,0.2", "--couplings", "zoh,guard"], ["(zoh, guard)", "--couplings"]),
@@ -294,6 +297,18 @@ def test_the_shared_reference_of_a_coupling_study_is_one_row_recorded_as_the_zoh
     assert 0.9 < orders["zoh"] < 1.2 and math.isnan(orders["guard"])  # the order is the zoh group's own
     summary = (tmp_path / "out" / "summary.md").read_text()
     assert summary.count(f"off by about {estimates['zoh']:.2g} m") == 2
+
+
+def test_runs_csv_leaves_an_elements_parameter_blank_in_the_runs_that_do_not_use_it(tmp_path, fmu_dir):
+    """zoh's rows showed the tank's default allowance, as if they had one (an outside battery):
+    blank, as the layer's were already, and the tank's rows the value they ran with."""
+    args = ["--stop", "0.05", "--cases", "rpic", "--algorithms", "jacobi", "--phases", "1", "--verify", "0",
+            "--steps", "5e-3,1e-2", "--couplings", "zoh,tank", "--set", "controller.tank_allowance=0.02"]
+    assert main(_sweep(tmp_path, fmu_dir, *args)) == 0
+    rows = list(csv.DictReader((tmp_path / "out" / "runs.csv").open()))
+    allowance = {(r["coupling"], r["controller.tank_allowance"]) for r in rows}
+    assert allowance == {("zoh", ""), ("tank", "0.02")}, allowance
+    assert {r["controller.gamma"] for r in rows} == {"50.0"}  # the others' defaults stay
 
 
 def test_a_set_is_checked_against_the_studys_cases_not_the_default_one(tmp_path, fmu_dir, capsys):
