@@ -35,8 +35,7 @@ def cmd_run(args: argparse.Namespace) -> int:
 
         return cmd_run_ssp(args)
     scenario, fmus = scenario_from(args), fmu_dir(args)
-    with claimed(Path(args.out), "run"):
-        return run_and_report(scenario, fmus, Path(args.out))
+    return run_and_report(scenario, fmus, Path(args.out))
 
 
 def cmd_reproduce(args: argparse.Namespace) -> int:

@@ -300,14 +300,18 @@ def writing(out: Path) -> Iterator[None]:
 
 
 def run_and_report(scenario: Scenario, fmus: Path, out: Path, source: str = "") -> int:
-    """Run a scenario writing its CSV as it goes, print its table row; 3 when it stopped early
-    or when the plant's integration is not resolved (its energy balance is off)."""
+    """Run a scenario writing its CSV as it goes into ``out``, claimed for ``rpic run``, print
+    its table row; 3 when it stopped early or when the plant's integration is not resolved (its
+    energy balance is off)."""
     from orchestrator.errors import EXIT_RUN_FAILED
+    # imported before the folder is claimed: half a second, in which a signal's line could
+    # not say what the folder holds (an outside battery)
     from orchestrator.runs.report import table
     from orchestrator.runs.stream import run_to_csv
 
     csv_path = Path(out) / f"{scenario.case}.csv"
-    result, summary = run_to_csv(scenario, fmus, csv_path, progress=True)
+    with claimed(Path(out), "run"):
+        result, summary = run_to_csv(scenario, fmus, csv_path, progress=True)
     print(table([summary]))
     print(f"wrote {csv_path} ({result.rows} rows, {result.wall_time:.2f} s wall time){source}")
     if not result.completed:

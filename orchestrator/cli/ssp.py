@@ -10,7 +10,7 @@ from dataclasses import replace
 import tempfile
 from pathlib import Path
 
-from orchestrator.cli.shared import add_scenario_options, claimed, file_identity, fmu_dir, named, run_and_report, \
+from orchestrator.cli.shared import add_scenario_options, file_identity, fmu_dir, named, run_and_report, \
     scenario_from, writing
 from orchestrator.interrupt import interrupted
 from orchestrator.runs.scenario import PARAMETERS_OF, ScenarioError, parse_assignments, uses, what_uses
@@ -60,7 +60,7 @@ def cmd_run_ssp(args: argparse.Namespace) -> int:
         what, owners = what_uses(*unused[0])
         raise ScenarioError(f"{what}, and {args.ssp} is coupled by {system.coupling!r}: export the package again "
                             f"with --coupling {' or '.join(owners)}")
-    with tempfile.TemporaryDirectory(prefix="rpic_ssp_") as tmp, claimed(Path(args.out), "run"):
+    with tempfile.TemporaryDirectory(prefix="rpic_ssp_") as tmp:
         # the FMUs in a private folder (0700), removed on every path
         return run_and_report(scenario, system.extract_fmus(Path(tmp)), Path(args.out), f" from {args.ssp}")
 

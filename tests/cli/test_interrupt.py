@@ -361,3 +361,21 @@ def test_an_interruption_that_wrote_nothing_says_the_earlier_results_are_as_they
     path.write_text("t\n0\n")
     assert stream_module.CsvStream(path).kept() == (f"nothing was recorded yet, {str(path)!r} not written, the file "
                                                     f"there as it was")
+
+
+def test_a_run_claims_its_folder_once_what_it_runs_with_is_imported(tmp_path, fmu_dir):
+    """The half second of imports after the claim was a window in which a signal's line could not
+    say what the folder held (2 of 36 tries of an outside battery): the claim now comes after them."""
+    probe = ("import sys\n"
+             "from orchestrator.cli import shared\n"
+             "real = shared.claimed\n"
+             "def claimed(out, command):\n"
+             "    assert 'orchestrator.runs.stream' in sys.modules, 'claimed before the imports'\n"
+             "    return real(out, command)\n"
+             "shared.claimed = claimed\n"
+             "from orchestrator.cli.main import main\n"
+             f"sys.exit(main(['run', '--fmu-dir', {str(fmu_dir)!r}, '--stop', '0.01', '--out', {str(tmp_path / 'o')!r}]))\n")
+    done = subprocess.run([sys.executable, "-c", probe], env=_child_env(), cwd=tmp_path, capture_output=True, text=True,
+                          timeout=120)
+    assert done.returncode == 0, done.stderr
+    assert (tmp_path / "o" / "pic_exact.csv").is_file()
