@@ -32,10 +32,26 @@ class _Once(argparse._StoreAction):
 
     def __call__(self, parser, namespace, values, option_string=None) -> None:
         given = namespace.__dict__.setdefault("_rpic_given", {})
-        if self.dest in given and given[self.dest] != values:  # the same value twice is one setting, as in --set
+        if self.dest in given and self._meaning(given[self.dest]) != self._meaning(values):
             parser.error(f"{option_string} is given twice ({given[self.dest]!r}, then {values!r}); give it once")
         given[self.dest] = values
         super().__call__(parser, namespace, values, option_string)
+
+    def _meaning(self, value: object) -> object:
+        """What a value says, so that the same setting twice is one, as in --set, however written:
+        a path as the same path (``out`` and ``out/``), a list as the same items and numbers
+        (``1e-3,2e-3`` and ``0.001, 0.002``; ``1e-3:2e-2:7``)."""
+        if not isinstance(value, str):
+            return value  # a number: its type made it one already
+        if getattr(self.type, "path", False):
+            return os.path.normpath(value)
+        items = []
+        for item in re.split(r"([,:])", value):
+            try:
+                items.append(float(item))
+            except ValueError:
+                items.append(item.strip())
+        return tuple(items)
 
 
 class OneLineParser(argparse.ArgumentParser):
@@ -113,6 +129,7 @@ def named(name: str) -> Callable[[str], str]:
             raise argparse.ArgumentTypeError(f"{name} is empty: give a path")
         return text
 
+    parse.path = True  # type: ignore[attr-defined]  # _Once compares paths as paths
     return parse
 
 

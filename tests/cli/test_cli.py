@@ -183,6 +183,28 @@ def test_an_option_given_twice_is_refused_not_the_last_taken(capsys, tmp_path, m
     assert f"see rpic {argv[0]} --help" in err and not list(tmp_path.iterdir())
 
 
+@pytest.mark.parametrize("argv", [["sweep", "--steps", "1e-3,2e-3", "--steps", "0.001, 0.002", "--stop", "x"],
+                                  ["sweep", "--steps", "1e-3:2e-2:7", "--steps", "0.001:0.02:7.0", "--stop", "x"],
+                                  ["budget", "--cases", "rpic,ic", "--cases", "rpic, ic", "--stop", "x"],
+                                  ["run", "--out", "res", "--out", "res/", "--stop", "x"],
+                                  ["run", "--out", "./res", "--out", "res", "--stop", "x"]], ids=" ".join)
+def test_the_same_setting_written_twice_two_ways_is_one(capsys, tmp_path, monkeypatch, argv):
+    """Refused as given twice, though both say the same (a re-check battery): now one setting,
+    as the same text twice is. The parse goes on to the next mistake, --stop's."""
+    monkeypatch.chdir(tmp_path)
+    with pytest.raises(SystemExit) as e:
+        main(argv)
+    err = capsys.readouterr().err
+    assert e.value.code == 2 and "given twice" not in err and "--stop" in err, err
+
+
+def test_a_path_and_a_number_are_not_read_as_the_same_setting(capsys, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    with pytest.raises(SystemExit) as e:
+        main(["run", "--out", "1", "--out", "1.0"])
+    assert e.value.code == 2 and "--out is given twice" in capsys.readouterr().err
+
+
 def test_an_unknown_option_points_at_the_commands_help(capsys):
     with pytest.raises(SystemExit) as e:
         main(["run", "--start", "1"])
