@@ -17,6 +17,7 @@ from __future__ import annotations
 import contextlib
 import os
 import signal
+import sys
 import threading
 from typing import Any, Callable, Iterator, TypeVar
 
@@ -151,6 +152,17 @@ def ignore_interrupts() -> None:
     temporary folder, about 1 MB per FMU)."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, _worker_sigterm)
+    sys.unraisablehook = _unraisable_but_the_stop
+
+
+def _unraisable_but_the_stop(unraisable: Any) -> None:
+    """A worker's sys.unraisablehook: the SIGTERM's exception, landing in a callback Python runs
+    on its own (a weakref's, a __del__), is dropped without Python's "Exception ignored in ..."
+    lines, since STOP, set first, ends the run at its next step all the same; anything else is
+    printed as Python prints it."""
+    if isinstance(unraisable.exc_value, Interrupted) and STOP.is_set():
+        return
+    sys.__unraisablehook__(unraisable)
 
 
 #: whether this worker process is inside a task (``stopped_on_sigterm``)

@@ -46,3 +46,26 @@ def test_a_worker_terminated_while_it_sends_its_result_does_not_hang_the_exit(tm
     done = subprocess.run([sys.executable, str(script), str(tmp_path / "ready")], env=env, cwd=tmp_path,
                           capture_output=True, text=True, timeout=30)  # it hung for ever before the fix
     assert done.returncode == 0 and done.stdout.strip() == "out of the pool", done.stderr
+
+
+def test_a_workers_stop_landing_in_a_weakref_callback_is_not_printed():
+    """The SIGTERM's exception, raised in a callback Python runs on its own, was printed as
+    "Exception ignored in ... Interrupted" before the command's line (an outside battery, 1 of 71):
+    a worker drops that one, since STOP ends the run at its next step, and prints any other."""
+    probe = ("import weakref\n"
+             "from orchestrator.interrupt import STOP, Interrupted, ignore_interrupts\n"
+             "ignore_interrupts()\n"
+             "class A: pass\n"
+             "def stop(_): raise Interrupted(15)\n"
+             "def bug(_): raise ValueError('a real one')\n"
+             "a, b = A(), A()\n"
+             "ra = weakref.ref(a, stop)\n"
+             "STOP.request(15)\n"
+             "del a\n"
+             "rb = weakref.ref(b, bug)\n"
+             "del b\n"
+             "print('went on')\n")
+    done = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, timeout=60,
+                          env={**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[2])})
+    assert done.returncode == 0 and done.stdout == "went on\n", done
+    assert "Interrupted" not in done.stderr and "ValueError: a real one" in done.stderr, done.stderr
