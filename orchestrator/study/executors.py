@@ -11,6 +11,7 @@ import contextlib
 import os
 import re
 import sys
+import tempfile
 import time
 from typing import Callable, Iterator, Optional, Sequence
 
@@ -242,10 +243,12 @@ def _local_cluster(**kw) -> Iterator[object]:
     import signal
     import threading
 
+    import dask
     from distributed import LocalCluster
 
     if threading.current_thread() is not threading.main_thread():
-        with LocalCluster(**kw) as cluster:
+        with _scratch_folder() as scratch, dask.config.set({"temporary-directory": scratch}), \
+                LocalCluster(local_directory=scratch, **kw) as cluster:
             yield cluster
         return
     previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
@@ -253,11 +256,13 @@ def _local_cluster(**kw) -> Iterator[object]:
         multiprocessing.forkserver.ensure_running()
     finally:
         signal.signal(signal.SIGINT, previous)
-    cluster = None
+    cluster, scratch = None, None
     try:
         try:
             with signals_deferred():
-                cluster = LocalCluster(**kw)
+                scratch = _scratch_folder()
+                with dask.config.set({"temporary-directory": scratch.name}):  # the scheduler's and the nannies' too
+                    cluster = LocalCluster(local_directory=scratch.name, **kw)
         except Exception as e:
             if STOP.is_set():  # a SIGTERM to the process group killed the starting workers too
                 raise interrupted() from None
@@ -271,6 +276,19 @@ def _local_cluster(**kw) -> Iterator[object]:
     finally:
         if cluster is not None:
             cluster.close()
+        if scratch is not None:
+            scratch.cleanup()
+
+
+def _scratch_folder() -> "tempfile.TemporaryDirectory[str]":
+    """The workers' scratch folder, one of the sweep's own in the folder Dask's configuration
+    names (temporary-directory, DASK_TEMPORARY_DIRECTORY; else the system's), removed after the
+    cluster: Dask's own, dask-scratch-space (the scheduler's, each nanny's and worker's), stayed
+    behind in it after every sweep."""
+    import dask
+
+    parent = dask.config.get("temporary-directory", None) or None
+    return tempfile.TemporaryDirectory(prefix="rpic-dask-", dir=parent, ignore_cleanup_errors=True)
 
 
 def _machine_cause(e: BaseException) -> Optional[BaseException]:

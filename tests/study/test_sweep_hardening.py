@@ -221,6 +221,18 @@ def test_a_local_cluster_the_machine_cannot_start_is_one_line_and_exit_4(tmp_pat
     assert not list((tmp_path / "out").glob("runs/*.npz")) if (tmp_path / "out").exists() else True
 
 
+def test_a_local_cluster_leaves_no_scratch_folder_behind(tmp_path, fmu_dir):
+    """Dask's dask-scratch-space (the scheduler's, the nannies' and workers') stayed in the
+    temporary folder after every sweep (an outside signal battery): the sweep's own is removed."""
+    import dask
+
+    scratch = tmp_path / "tmp"
+    scratch.mkdir()
+    with dask.config.set({"temporary-directory": str(scratch)}):
+        assert main(["sweep", "--workers", "1", "--out", str(tmp_path / "out"), "--fmu-dir", str(fmu_dir), *TINY]) == 0
+    assert not list(scratch.iterdir())
+
+
 def _children(pid: int) -> list[int]:
     try:
         return [int(c) for c in Path(f"/proc/{pid}/task/{pid}/children").read_text().split()]
