@@ -339,7 +339,8 @@ static int category_selected(const ShimInstance *s, const char *category, fmi2St
 /* Every message of an instance goes through here: it makes the call worse, is remembered when
    it is an error, and reaches the host when the host asked for logging (and selected its
    category), or when it is an error: fmi2Error and fmi2Fatal say why, whatever the host asked
-   for, as the Modelica Reference FMUs do (loggingOn is debug logging; an error is not). */
+   for (logging off, or a selection without logStatusError), as the Modelica Reference FMUs do
+   (loggingOn is debug logging; an error is not). */
 static void instance_emit(ShimInstance *s, fmi2Status status, const char *category, const char *text)
 {
     if (status != fmi2Pending && status > s->worst) {
@@ -352,7 +353,7 @@ static void instance_emit(ShimInstance *s, fmi2Status status, const char *catego
         category = category_for(status);
     }
     int error = status >= fmi2Error && status != fmi2Pending;
-    if (s->hostLoggingOn ? category_selected(s, category, status) : error) {
+    if (error || (s->hostLoggingOn && category_selected(s, category, status))) {
         host_emit(s->hostLogger, s->hostEnv, s->name, status, category, text);
     }
 }

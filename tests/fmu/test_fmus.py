@@ -209,7 +209,8 @@ def test_every_start_value_reads_back_as_the_fmus_own(fmu_dir, name, tmp_path):
 def test_every_declared_log_category_is_accepted_and_selects_its_messages(fmu_dir, tmp_path):
     """fmi2SetDebugLogging takes each category the model declares (the controller's own
     logSingularPose too), and a host that selects only that one, or only logStatusError (FMI
-    2.0: every message of an fmi2Error), gets the singular pose's message."""
+    2.0: every message of an fmi2Error), gets the singular pose's message; and so does one that
+    selects a category without errors (it hid them, where logging off delivered them)."""
     from fmpy import extract, read_model_description
     from fmpy_hosts import host_callbacks, instantiate
     for name in ("ArmWall", "ImpedanceController", "PassivityLayer"):
@@ -226,7 +227,7 @@ def test_every_declared_log_category_is_accepted_and_selects_its_messages(fmu_di
             fmu.freeInstance()
     md = read_model_description(str(fmu_dir / "ImpedanceController.fmu"))
     vr = {v.name: v.valueReference for v in md.modelVariables}
-    for selected in ("logSingularPose", "logStatusError"):
+    for selected in ("logSingularPose", "logStatusError", "logStatusWarning"):  # an error's message always
         log = []
         fmu = instantiate(md, tmp_path / "ImpedanceController", host_callbacks(log.append), selected)
         try:
