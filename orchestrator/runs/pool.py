@@ -6,6 +6,8 @@ command decides what stops."""
 from __future__ import annotations
 
 import contextlib
+import shutil
+import tempfile
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from typing import Iterable, Iterator
 
@@ -13,10 +15,14 @@ from orchestrator.errors import warnings_in_one_line
 from orchestrator.interrupt import ignore_interrupts, stopped_on_sigterm
 
 
-def _worker_setup() -> None:
+def _worker_setup(scratch: str) -> None:
     warnings_in_one_line()
     ignore_interrupts()
     _die_with_the_command()
+    # the worker's temporary files (its runs' unpacked FMUs) go into the pool's own folder, which
+    # the command removes once its workers are gone: a worker killed before its cleanup (SIGKILL
+    # after it did not stop on SIGTERM within 5 s) left about 1 MB per FMU behind
+    tempfile.tempdir = scratch
 
 
 def _die_with_the_command() -> None:
@@ -48,8 +54,18 @@ class _Pool(ProcessPoolExecutor):
 @contextlib.contextmanager
 def process_pool(workers: int) -> Iterator[ProcessPoolExecutor]:
     """Context: a pool of ``workers`` processes, shut down on the way out; at once on an error
-    or an interruption."""
-    pool = _Pool(max_workers=workers, initializer=_worker_setup)
+    or an interruption. Their temporary files are in a folder of the pool's, removed with it."""
+    scratch = tempfile.mkdtemp(prefix="rpic-pool-")
+    try:
+        with _stopped_on_the_way_out(_Pool(max_workers=workers, initializer=_worker_setup, initargs=(scratch,))) as pool:
+            yield pool
+    finally:  # every worker is gone by now, however it ended
+        shutil.rmtree(scratch, ignore_errors=True)
+
+
+@contextlib.contextmanager
+def _stopped_on_the_way_out(pool: ProcessPoolExecutor) -> Iterator[ProcessPoolExecutor]:
+    """Context: ``pool``, shut down on the way out; at once on an error or an interruption."""
     try:
         yield pool
     except BaseException:

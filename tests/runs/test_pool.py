@@ -69,3 +69,46 @@ def test_a_workers_stop_landing_in_a_weakref_callback_is_not_printed():
                           env={**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[2])})
     assert done.returncode == 0 and done.stdout == "went on\n", done
     assert "Interrupted" not in done.stderr and "ValueError: a real one" in done.stderr, done.stderr
+
+
+STUCK = r'''
+import signal, sys, tempfile, time
+from pathlib import Path
+from orchestrator.runs.pool import process_pool
+
+def stuck_with_a_temporary_folder(ready):
+    """A worker that unpacked an FMU and then does not stop on SIGTERM (one seen in fmi2Instantiate
+    under load): the command kills it after 5 s, and no cleanup of its own runs."""
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    folder = tempfile.mkdtemp()
+    (Path(folder) / "modelDescription.xml").write_text("<x/>")
+    Path(ready).write_text(folder)
+    time.sleep(60)
+
+if __name__ == "__main__":
+    ready = Path(sys.argv[1])
+    try:
+        with process_pool(1) as pool:
+            pool.submit(stuck_with_a_temporary_folder, str(ready))
+            while not ready.exists():
+                time.sleep(0.01)
+            raise KeyboardInterrupt
+    except KeyboardInterrupt:
+        print("out of the pool")
+'''
+
+
+def test_a_worker_killed_before_its_cleanup_leaves_no_temporary_folder(tmp_path):
+    """The interrupt test of reproduce found its TMPDIR holding one run's two unpacked FMUs (1 of
+    12 tries beside two busy loops): a worker that had not stopped within 5 s was killed. The
+    workers' temporary files are in the pool's folder, which goes with the pool."""
+    script, tmp = tmp_path / "child.py", tmp_path / "tmp"
+    script.write_text(STUCK)
+    tmp.mkdir()
+    env = {**os.environ, "TMPDIR": str(tmp),
+           "PYTHONPATH": os.pathsep.join(filter(None, [str(ROOT), os.environ.get("PYTHONPATH")]))}
+    done = subprocess.run([sys.executable, str(script), str(tmp_path / "ready")], env=env, capture_output=True,
+                          text=True, timeout=60)
+    assert done.stdout == "out of the pool\n", done
+    assert (tmp_path / "ready").read_text().startswith(str(tmp))  # the worker's folder was in TMPDIR
+    assert not list(tmp.iterdir())
