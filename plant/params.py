@@ -42,8 +42,8 @@ class Parameter:
         """``value`` as the parameter's type; ValueError naming the parameter when it is out of range."""
         if self.choices is not None:
             v = float(value)
-            if not v.is_integer() or int(v) not in self.choices:
-                raise ValueError(f"{self.name} must be {self.range_text()}, got {value!r}")
+            if not v.is_integer() or int(v) not in self.choices:  # a whole number said as one: "got 3", not 3.0
+                raise ValueError(f"{self.name} must be {self.range_text()}, got {int(v) if v.is_integer() else value!r}")
             return int(v)
         v = float(value)
         low_ok = v > self.minimum if self.exclusive else v >= self.minimum

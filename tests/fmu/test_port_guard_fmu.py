@@ -136,6 +136,8 @@ def test_port_guard_is_in_the_contract_and_the_shims_table(fmu_dir):
 def test_non_integer_port_guard_is_refused_naming_it(fmu_dir):
     with pytest.raises(ValueError, match="port_guard"):
         PLANT_PARAMETERS["port_guard"].check(0.5)
+    with pytest.raises(ValueError, match=r"port_guard must be one of 0 \(off\), 1 \(on\), got 2$"):
+        PLANT_PARAMETERS["port_guard"].check(2.0)  # a whole number said as one (it said 2.0)
     with pytest.raises(ScenarioError, match="port_guard"):
         Scenario(plant={"port_guard": 0.5}).effective_parameters()
     sim = Simulator(fmu_dir / "ArmWall.fmu", "ArmWall")
