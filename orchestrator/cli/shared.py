@@ -14,8 +14,7 @@ from typing import Callable, Iterator, Mapping, Optional, Sequence
 from orchestrator.errors import EXIT_BAD_INPUT, BadInput, EnvironmentProblem
 from orchestrator.master.algorithms import ALGORITHMS
 from orchestrator.runs.coupling import COUPLINGS
-from orchestrator.runs.scenario import CASES, Scenario, ScenarioError, check_runs, check_use, load_toml, \
-    parse_assignments
+from orchestrator.runs.scenario import CASES, Scenario, ScenarioError, check_runs, load_toml, parse_assignments
 
 CASE_HELP = "pic_exact (default), pic_mass1.8, rpic or ic"
 SET_HELP = ("override an FMU parameter, e.g. controller.gamma=50, plant.wall_point[1]=0.57 or (with "
@@ -203,7 +202,7 @@ def scenario_from(args: argparse.Namespace, unused: Mapping[str, str] = {}, coup
     assignments = parse_assignments(getattr(args, "set", None) or [])
     if not getattr(args, "scenario", None):
         scenario = Scenario(**{**carriers, **fields}).with_overrides(assignments)
-        check_use(scenario.overrides(), couplings or (scenario.coupling,), "--couplings" if couplings else "--coupling")
+        check_runs(scenario, couplings, values=False)  # its values: the run checks them before any FMU loads
         return scenario
     path = Path(args.scenario)
     with naming_the_file("scenario file", path, lambda: check_runs(load_toml(path, unused, under=carriers), couplings)):

@@ -272,12 +272,12 @@ def check_use(names: Sequence[tuple[str, str]], couplings: Sequence[str], option
                     f"{option}")
 
 
-def check_runs(scenario: Scenario, couplings: Optional[Sequence[str]] = None) -> None:
+def check_runs(scenario: Scenario, couplings: Optional[Sequence[str]] = None, values: bool = True) -> None:
     """What a command that runs ``scenario`` under each of ``couplings`` (None: its own, and the
-    option --coupling) refuses before any run: a parameter none of them uses, then each run's
-    values, as the run checks them (``effective_parameters``)."""
+    option --coupling) refuses before any run: a parameter none of them uses, then (``values``)
+    each run's values, as the run checks them (``effective_parameters``)."""
     check_use(scenario.overrides(), couplings or (scenario.coupling,), "--couplings" if couplings else "--coupling")
-    for c in couplings or (scenario.coupling,):
+    for c in (couplings or (scenario.coupling,)) if values else ():
         replace(scenario, coupling=c).only_used().effective_parameters()
 
 

@@ -24,28 +24,39 @@ def half_a_result(ready):
     frame.f_locals["result_queue"]._writer._send(struct.pack("!i", 1 << 20) + b"x" * 10)
     Path(ready).touch()
     time.sleep(60)
+'''
 
+#: The command of a child: one worker runs TASK, and the command is interrupted once the task
+#: says it is ready (and PAUSE s more).
+COMMAND = r'''
 if __name__ == "__main__":
     ready = Path(sys.argv[1])
     try:
         with process_pool(1) as pool:
-            pool.submit(half_a_result, str(ready))
+            pool.submit(TASK, str(ready))
             while not ready.exists():
                 time.sleep(0.01)
-            time.sleep(0.2)  # the pool's thread is reading the rest
+            time.sleep(PAUSE)
             raise KeyboardInterrupt
     except KeyboardInterrupt:
         print("out of the pool")
 '''
 
 
-def test_a_worker_terminated_while_it_sends_its_result_does_not_hang_the_exit(tmp_path):
+def interrupted_child(tmp_path: Path, source: str, task: str, pause: float = 0.0,
+                      env: dict | None = None) -> subprocess.CompletedProcess:
+    """Run ``source`` with COMMAND over its function ``task`` as a process of its own."""
     script = tmp_path / "child.py"
-    script.write_text(CHILD)
-    env = {**os.environ, "PYTHONPATH": os.pathsep.join(filter(None, [str(ROOT), os.environ.get("PYTHONPATH")]))}
-    done = subprocess.run([sys.executable, str(script), str(tmp_path / "ready")], env=env, cwd=tmp_path,
-                          capture_output=True, text=True, timeout=30)  # it hung for ever before the fix
-    assert done.returncode == 0 and done.stdout.strip() == "out of the pool", done.stderr
+    script.write_text(source + COMMAND.replace("TASK", task).replace("PAUSE", repr(pause)))
+    env = {**os.environ, **(env or {}),
+           "PYTHONPATH": os.pathsep.join(filter(None, [str(ROOT), os.environ.get("PYTHONPATH")]))}
+    return subprocess.run([sys.executable, str(script), str(tmp_path / "ready")], env=env, cwd=tmp_path,
+                          capture_output=True, text=True, timeout=60)
+
+
+def test_a_worker_terminated_while_it_sends_its_result_does_not_hang_the_exit(tmp_path):
+    done = interrupted_child(tmp_path, CHILD, "half_a_result", pause=0.2)  # the pool's thread reads the rest
+    assert done.returncode == 0 and done.stdout.strip() == "out of the pool", done.stderr  # it hung before the fix
 
 
 def test_a_workers_stop_landing_in_a_weakref_callback_is_not_printed():
@@ -84,17 +95,6 @@ def stuck_with_a_temporary_folder(ready):
     (Path(folder) / "modelDescription.xml").write_text("<x/>")
     Path(ready).write_text(folder)
     time.sleep(60)
-
-if __name__ == "__main__":
-    ready = Path(sys.argv[1])
-    try:
-        with process_pool(1) as pool:
-            pool.submit(stuck_with_a_temporary_folder, str(ready))
-            while not ready.exists():
-                time.sleep(0.01)
-            raise KeyboardInterrupt
-    except KeyboardInterrupt:
-        print("out of the pool")
 '''
 
 
@@ -102,13 +102,9 @@ def test_a_worker_killed_before_its_cleanup_leaves_no_temporary_folder(tmp_path)
     """The interrupt test of reproduce found its TMPDIR holding one run's two unpacked FMUs (1 of
     12 tries beside two busy loops): a worker that had not stopped within 5 s was killed. The
     workers' temporary files are in the pool's folder, which goes with the pool."""
-    script, tmp = tmp_path / "child.py", tmp_path / "tmp"
-    script.write_text(STUCK)
+    tmp = tmp_path / "tmp"
     tmp.mkdir()
-    env = {**os.environ, "TMPDIR": str(tmp),
-           "PYTHONPATH": os.pathsep.join(filter(None, [str(ROOT), os.environ.get("PYTHONPATH")]))}
-    done = subprocess.run([sys.executable, str(script), str(tmp_path / "ready")], env=env, capture_output=True,
-                          text=True, timeout=60)
+    done = interrupted_child(tmp_path, STUCK, "stuck_with_a_temporary_folder", env={"TMPDIR": str(tmp)})
     assert done.stdout == "out of the pool\n", done
     assert (tmp_path / "ready").read_text().startswith(str(tmp))  # the worker's folder was in TMPDIR
     assert not list(tmp.iterdir())
