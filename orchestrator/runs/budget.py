@@ -143,7 +143,8 @@ def budget_row(result: RunResult, b: Budget) -> dict:
     """One table row: the run, its max R and final R, per part the sum over the run, the
     largest single step and the sum up to max R; what the plant received beyond the controller's
     samples (G + L summed over the steps where it is positive), the share of that created in
-    steps where the controller's torque brakes the sampled motion, and U's sum and largest step."""
+    steps where the controller's torque brakes the sampled motion, and U's sum and largest step;
+    last, the run's parameter overrides (``plant.NAME``, ``controller.NAME``, ``layer.NAME``)."""
     sc = result.scenario
     finite = np.isfinite(b.R)
     row = {"case": sc.case, "algorithm": sc.algorithm, "coupling": sc.coupling, "step": sc.step,
@@ -164,4 +165,7 @@ def budget_row(result: RunResult, b: Budget) -> dict:
     row["created_braking_share"] = float(np.nansum(created[b.braking])) / total if total > 0.0 else 0.0
     row["U_sum"] = float(np.nansum(b.unavoidable))
     row["U_max_step"] = _largest(b.unavoidable)
+    # the run's overrides, so that a row says what it ran with (the tank's allowance, the layer's
+    # bound: a budget of several couplings gives each only what it uses)
+    row.update({f"{who}.{n}": float(getattr(sc, who)[n]) for who, n in sc.overrides()})
     return row

@@ -108,7 +108,8 @@ def _all_written(ended: dict, out_dir: Path) -> str:
 
 def write_rows(rows: Sequence[dict], path: Path) -> Path:
     with Path(path).open("w", newline="") as fh:
-        w = csv.DictWriter(fh, fieldnames=list(rows[0]) if rows else [])
+        # every row's columns, in order: runs of another coupling have other overrides (blank here)
+        w = csv.DictWriter(fh, fieldnames=list(dict.fromkeys(k for r in rows for k in r)), restval="")
         w.writeheader()
         w.writerows(rows)
     return path

@@ -64,6 +64,8 @@ def test_budget_takes_the_layers_parameters_to_its_layer_runs_and_a_mode_its_cas
     rows = list(csv.DictReader((tmp_path / "budget.csv").open()))
     assert [(r["coupling"], r["algorithm"], float(r["step"])) for r in rows] == [("zoh", "jacobi", 1e-2),
                                                                                 ("layer", "jacobi", 1e-2)]
+    # each row says what it ran with (an outside battery: the rows did not show it)
+    assert [(r["layer.inertia_bound"], r["controller.mode"]) for r in rows] == [("", "2.0"), ("0.05", "2.0")]
 
 
 @pytest.mark.parametrize("command,key,value", [("budget", "step", "0.02"), ("budget", "algorithm", '"jacobi"'),
