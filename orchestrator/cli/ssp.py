@@ -13,7 +13,7 @@ from pathlib import Path
 from orchestrator.cli.shared import add_scenario_options, file_identity, fmu_dir, named, run_and_report, \
     scenario_from, writing
 from orchestrator.interrupt import interrupted
-from orchestrator.runs.scenario import PARAMETERS_OF, ScenarioError, parse_assignments, uses, what_uses
+from orchestrator.runs.scenario import ScenarioError, first_unused, parse_assignments, what_uses
 
 
 def cmd_export_ssp(args: argparse.Namespace) -> int:
@@ -55,9 +55,9 @@ def cmd_run_ssp(args: argparse.Namespace) -> int:
         scenario = replace(scenario, phase=args.phase)
     overrides = parse_assignments(args.set or [])
     scenario = scenario.with_overrides(overrides)
-    unused = [(w, n) for w, n in scenario.overrides() if n in PARAMETERS_OF[w] and not uses(system.coupling, w, n)]
-    if unused:  # the remedy is another package, not --coupling: see above
-        what, owners = what_uses(*unused[0])
+    unused = first_unused(scenario.overrides(), (system.coupling,))
+    if unused is not None:  # the remedy is another package, not --coupling: see above
+        what, owners = what_uses(*unused)
         raise ScenarioError(f"{what}, and {args.ssp} is coupled by {system.coupling!r}: export the package again "
                             f"with --coupling {' or '.join(owners)}")
     with tempfile.TemporaryDirectory(prefix="rpic_ssp_") as tmp:

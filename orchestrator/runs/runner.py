@@ -162,8 +162,9 @@ class _StopWhenAsked(Observer):
     """Ends the run at the step after a stop was requested (STOP), however the signal's own
     exception fared. Raised inside an FMU it becomes the FMU's error, which the run then reads
     as the stop; but one that lands in a callback Python runs on its own (a weakref's, a
-    finalizer) is printed and dropped, and the run went on to its end: a worker then outlived
-    its 5 s to stop, was killed, and left its FMUs unpacked (the interrupt tests, under load)."""
+    finalizer) is dropped (a worker's unraisablehook: interrupt.ignore_interrupts), and without
+    this observer the run went on to its end: a worker then outlived its 5 s to stop, was killed,
+    and left its FMUs unpacked (the interrupt tests, under load)."""
 
     def step_complete(self, execution: Execution) -> None:
         if STOP.is_set():

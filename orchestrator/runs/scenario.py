@@ -185,8 +185,7 @@ class Scenario:
             check_names(who, getattr(self, who))
         check_use(self.overrides(), (self.coupling,))
         out = {}
-        for who, values in self.parameters().items():
-            check_names(who, values)
+        for who, values in self.parameters().items():  # the overrides' names checked above; the rest are ours
             table = PARAMETERS_OF[who]
             try:
                 for name, v in values.items():
@@ -252,24 +251,34 @@ def what_uses(who: str, name: str) -> tuple[str, list[str]]:
     return f"{who}.{name} is {what}", owners
 
 
-def check_use(names: Sequence[tuple[str, str]], couplings: Sequence[str], option: str = "--coupling",
-              error: type[ScenarioError] = ScenarioError) -> None:
-    """Refuse the first (simulator, name) of ``names`` that no run of ``couplings`` uses: it would
-    change nothing, or that no table has (check_names' refusal). ``option`` is the command's (--coupling
-    for one coupling, --couplings), and the message names the couplings that use it."""
+def first_unused(names: Sequence[tuple[str, str]], couplings: Sequence[str],
+                 error: type[ScenarioError] = ScenarioError) -> Optional[tuple[str, str]]:
+    """The first (simulator, name) of ``names`` that no run of ``couplings`` uses (it would change
+    nothing), None when each is used; ``error`` for a name no table has (check_names' refusal:
+    a typo is what to say, whichever coupling runs)."""
     for who, name in names:
-        if name not in PARAMETERS_OF[who]:  # a typo is what to say, whichever coupling runs
+        if name not in PARAMETERS_OF[who]:
             try:
                 check_names(who, [name])
             except ScenarioError as e:
                 raise error(str(e)) from None
-        if any(uses(c, who, name) for c in couplings):
-            continue
-        what, owners = what_uses(who, name)
-        if option == "--coupling":
-            raise error(f"{what}; coupling {couplings[0]!r} does not use it: add --coupling {' or '.join(owners)}")
-        raise error(f"{what}; no coupling run here ({', '.join(couplings)}) uses it: add {' or '.join(owners)} to "
-                    f"{option}")
+        if not any(uses(c, who, name) for c in couplings):
+            return who, name
+    return None
+
+
+def check_use(names: Sequence[tuple[str, str]], couplings: Sequence[str], option: str = "--coupling",
+              error: type[ScenarioError] = ScenarioError) -> None:
+    """Refuse what ``first_unused`` finds. ``option`` is the command's (--coupling for one
+    coupling, --couplings), and the message names the couplings that use it."""
+    unused = first_unused(names, couplings, error)
+    if unused is None:
+        return
+    what, owners = what_uses(*unused)
+    if option == "--coupling":
+        raise error(f"{what}; coupling {couplings[0]!r} does not use it: add --coupling {' or '.join(owners)}")
+    raise error(f"{what}; no coupling run here ({', '.join(couplings)}) uses it: add {' or '.join(owners)} to "
+                f"{option}")
 
 
 def check_runs(scenario: Scenario, couplings: Optional[Sequence[str]] = None, values: bool = True) -> None:

@@ -243,12 +243,8 @@ def _local_cluster(**kw) -> Iterator[object]:
     import signal
     import threading
 
-    import dask
-    from distributed import LocalCluster
-
     if threading.current_thread() is not threading.main_thread():
-        with _scratch_folder() as scratch, dask.config.set({"temporary-directory": scratch}), \
-                LocalCluster(local_directory=scratch, **kw) as cluster:
+        with _scratch_folder() as scratch, _new_cluster(scratch, **kw) as cluster:
             yield cluster
         return
     previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
@@ -261,8 +257,7 @@ def _local_cluster(**kw) -> Iterator[object]:
         try:
             with signals_deferred():
                 scratch = _scratch_folder()
-                with dask.config.set({"temporary-directory": scratch.name}):  # the scheduler's and the nannies' too
-                    cluster = LocalCluster(local_directory=scratch.name, **kw)
+                cluster = _new_cluster(scratch.name, **kw)
         except Exception as e:
             if STOP.is_set():  # a SIGTERM to the process group killed the starting workers too
                 raise interrupted() from None
@@ -278,6 +273,16 @@ def _local_cluster(**kw) -> Iterator[object]:
             cluster.close()
         if scratch is not None:
             scratch.cleanup()
+
+
+def _new_cluster(scratch: str, **kw) -> object:
+    """A LocalCluster whose servers keep their scratch folders in ``scratch``: the workers'
+    (local_directory), the scheduler's and the nannies' (temporary-directory, read as they start)."""
+    import dask
+    from distributed import LocalCluster
+
+    with dask.config.set({"temporary-directory": scratch}):
+        return LocalCluster(local_directory=scratch, **kw)
 
 
 def _scratch_folder() -> "tempfile.TemporaryDirectory[str]":
